@@ -1,0 +1,14 @@
+"""Package discovery only (metadata lives in pyproject.toml).
+
+The folders core/, server/ and clients/ are installed as granrom.core, granrom.server and
+granrom.clients; setuptools' find cannot add the prefix, so it is added here.
+"""
+from setuptools import find_packages, setup
+
+PACKAGES = [
+    "granrom." + name
+    for top in ("core", "server", "clients")
+    for name in find_packages(include=[top, top + ".*"])
+]
+
+setup(packages=PACKAGES)
