@@ -1,0 +1,88 @@
+"""Campaign bookkeeping: atomic run files, manifest, resume, failures, local pool and Dask."""
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from granrom.core.campaign import Campaign, RunSpec, execute_run, latin_hypercube
+
+KIND = "campaign_kinds:write_value"
+
+
+def _specs(n, fail=()):
+    return [RunSpec(run_id=f"r{i:03d}", kind=KIND, params={"value": i, "fail": i in fail}, seed=i)
+            for i in range(n)]
+
+
+def test_runspec_validation():
+    with pytest.raises(ValueError):
+        RunSpec(run_id="../x", kind=KIND)
+    with pytest.raises(ValueError):
+        RunSpec(run_id="a", kind="no-such-kind")
+
+
+def test_execute_run_atomic_and_failure(tmp_path):
+    (tmp_path / "runs").mkdir()
+    ok = execute_run(_specs(1)[0].to_dict(), str(tmp_path))
+    assert ok["status"] == "done" and len(ok["sha256"]) == 64
+    bad = execute_run(RunSpec("r9", KIND, params={"fail": True}).to_dict(), str(tmp_path))
+    assert bad["status"] == "failed" and "planned failure" in bad["error"]
+    # no temporary or partial files left behind
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["r000.h5"]
+
+
+def test_campaign_serial_resume_and_failures(tmp_path):
+    c = Campaign(tmp_path, _specs(5, fail={3}), meta={"scene": "test"})
+    s = c.run(workers=1, progress=False)
+    assert s == {**s, "done": 4, "failed": 1, "runs": 5}
+    man = json.loads((tmp_path / "manifest.json").read_text())
+    rec = {r["spec"]["run_id"]: r for r in man["runs"]}
+    assert rec["r003"]["status"] == "failed" and "planned failure" in rec["r003"]["error"]
+    assert rec["r001"]["wall_time_s"] > 0
+    # resume: finished runs are skipped (their files are untouched), the failed one is retried
+    mtime = os.stat(tmp_path / "runs" / "r001.h5").st_mtime_ns
+    c2 = Campaign(tmp_path, _specs(5, fail={3}))
+    assert [s.run_id for s in c2.todo()] == ["r003"]
+    c2.run(workers=1, progress=False)
+    assert os.stat(tmp_path / "runs" / "r001.h5").st_mtime_ns == mtime
+    # a corrupted file (hash mismatch) is redone
+    (tmp_path / "runs" / "r002.h5").write_bytes(b"garbage")
+    assert "r002" in [s.run_id for s in Campaign(tmp_path, []).todo()]
+
+
+def test_campaign_refuses_other_campaign_folder(tmp_path):
+    Campaign(tmp_path, _specs(2))
+    other = [RunSpec("r000", KIND, params={"value": 99})]
+    with pytest.raises(ValueError, match="different campaign"):
+        Campaign(tmp_path, other)
+
+
+def test_campaign_phases_in_order(tmp_path):
+    specs = [RunSpec("a", KIND, phase=0, params={"value": 1}),
+             RunSpec("b", KIND, phase=1, params={"value": 2, "needs": "a"})]
+    Campaign(tmp_path, specs).run(workers=1, progress=False)
+    assert (tmp_path / "runs" / "b.h5").read_text() == "2 after 1"
+
+
+def test_campaign_process_pool(tmp_path):
+    s = Campaign(tmp_path, _specs(4)).run(workers=2, progress=False)
+    assert s["done"] == 4
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [f"r{i:03d}.h5" for i in range(4)]
+
+
+def test_campaign_dask_local_cluster(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        s = Campaign(tmp_path, _specs(3, fail={1})).run(scheduler=client, progress=False)
+    assert s["done"] == 2 and s["failed"] == 1
+
+
+def test_latin_hypercube_strata():
+    pts = np.array(latin_hypercube(10, [(0.0, 0.5), (0.0, 149.0), (1.0, 1.0)], seed=1))
+    assert pts.shape == (10, 3)
+    # one point per stratum in each varying dimension
+    assert sorted(np.floor(pts[:, 0] / 0.05).astype(int)) == list(range(10))
+    assert np.all(pts[:, 2] == 1.0)
