@@ -1,0 +1,1 @@
+"""Numba kernels of the resolved DEM engine: pure functions on arrays (no classes, no I/O)."""

@@ -1,0 +1,85 @@
+"""Velocity-Verlet time integration of translation and rotation (spheres: no orientation).
+
+Dynamic rows (``flags & NONDYN == 0``) are kicked by ``f/m + g`` and ``tq/I``; kinematic, reduced
+and outlet rows keep their prescribed v, w and drift with v (reduced rows only when
+``move_reduced``); sleeping rows stay put.
+"""
+from __future__ import annotations
+
+import numba
+
+from granrom.core.jitflags import JIT_PARALLEL
+from granrom.core.dem.kernels.contacts import NONDYN
+
+SLEEPING = 2
+REDUCED = 4
+
+
+@numba.njit(**JIT_PARALLEL)
+def kick_drift(n, x, v, w, f, tq, mass, inertia, flags, dt, g0, g1, g2, x_build, move_reduced, out):
+    """Half kick then drift. ``out`` (n, 2) receives per row the squared step displacement and the
+    squared displacement since the last neighbour build (both NaN-propagating), m^2."""
+    h = 0.5 * dt
+    for i in numba.prange(n):
+        fl = flags[i]
+        if (fl & NONDYN) == 0:
+            im = h / mass[i]
+            ii = h / inertia[i]
+            v[i, 0] += f[i, 0] * im + g0 * h
+            v[i, 1] += f[i, 1] * im + g1 * h
+            v[i, 2] += f[i, 2] * im + g2 * h
+            w[i, 0] += tq[i, 0] * ii
+            w[i, 1] += tq[i, 1] * ii
+            w[i, 2] += tq[i, 2] * ii
+        elif (fl & SLEEPING) != 0 or ((fl & REDUCED) != 0 and not move_reduced):
+            a = x[i, 0] - x_build[i, 0]
+            b = x[i, 1] - x_build[i, 1]
+            c = x[i, 2] - x_build[i, 2]
+            out[i, 0] = 0.0
+            out[i, 1] = a * a + b * b + c * c
+            continue
+        d0 = v[i, 0] * dt
+        d1 = v[i, 1] * dt
+        d2 = v[i, 2] * dt
+        x[i, 0] += d0
+        x[i, 1] += d1
+        x[i, 2] += d2
+        a = x[i, 0] - x_build[i, 0]
+        b = x[i, 1] - x_build[i, 1]
+        c = x[i, 2] - x_build[i, 2]
+        out[i, 0] = d0 * d0 + d1 * d1 + d2 * d2
+        out[i, 1] = a * a + b * b + c * c
+
+
+@numba.njit(**JIT_PARALLEL)
+def kick(n, v, w, f, tq, mass, inertia, flags, dt, g0, g1, g2):
+    """Second half kick of dynamic rows with the new forces."""
+    h = 0.5 * dt
+    for i in numba.prange(n):
+        if (flags[i] & NONDYN) == 0:
+            im = h / mass[i]
+            ii = h / inertia[i]
+            v[i, 0] += f[i, 0] * im + g0 * h
+            v[i, 1] += f[i, 1] * im + g1 * h
+            v[i, 2] += f[i, 2] * im + g2 * h
+            w[i, 0] += tq[i, 0] * ii
+            w[i, 1] += tq[i, 1] * ii
+            w[i, 2] += tq[i, 2] * ii
+
+
+@numba.njit(**JIT_PARALLEL)
+def max_columns(out, n):
+    """Max over rows of out[:, 0] and out[:, 1] (NaN if any entry is NaN)."""
+    m0 = 0.0
+    m1 = 0.0
+    bad = 0
+    for i in numba.prange(n):
+        a = out[i, 0]
+        b = out[i, 1]
+        if not (a <= 1e300 and b <= 1e300):
+            bad += 1
+        m0 = max(m0, a)
+        m1 = max(m1, b)
+    if bad > 0:
+        return float("nan"), float("nan")
+    return m0, m1

@@ -1,0 +1,268 @@
+"""Linked-cell neighbour search with a Verlet skin, and contact-history transfer.
+
+The pair list is a *half* list in CSR form: for row ``i``, ``nbr[start[i]:start[i+1]]`` holds the
+rows ``j > i`` with ``|x_i - x_j| < r_i + r_j + skin`` at build time. Wall candidates are a CSR
+per row too: ``wall_idx[wstart[i]:wstart[i+1]]`` are the walls within ``skin`` of sphere ``i``.
+History arrays are (npairs, 3) / (nwall_entries, 3) m, aligned with those lists.
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from granrom.core.jitflags import JIT, JIT_PARALLEL
+
+
+@numba.njit(**JIT)
+def cell_grid(x, n, cell):
+    """Origin (3,) and dims (3,) int64 of a grid of cubes of side ``cell`` over x[:n]."""
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for d in range(3):
+        lo[d] = np.inf
+        hi[d] = -np.inf
+    for i in range(n):
+        for d in range(3):
+            if x[i, d] < lo[d]:
+                lo[d] = x[i, d]
+            if x[i, d] > hi[d]:
+                hi[d] = x[i, d]
+    dims = np.empty(3, dtype=np.int64)
+    for d in range(3):
+        dims[d] = max(1, int((hi[d] - lo[d]) / cell) + 1)
+    return lo, dims
+
+
+@numba.njit(**JIT)
+def bin_particles(x, n, lo, dims, cell):
+    """Counting sort of rows into cells: (cell_of (n,), cell_start (ncell+1,), cell_rows (n,))."""
+    nc = dims[0] * dims[1] * dims[2]
+    cell_of = np.empty(n, dtype=np.int64)
+    counts = np.zeros(nc + 1, dtype=np.int64)
+    for i in range(n):
+        ix = min(int((x[i, 0] - lo[0]) / cell), dims[0] - 1)
+        iy = min(int((x[i, 1] - lo[1]) / cell), dims[1] - 1)
+        iz = min(int((x[i, 2] - lo[2]) / cell), dims[2] - 1)
+        c = ix + dims[0] * (iy + dims[1] * iz)
+        cell_of[i] = c
+        counts[c + 1] += 1
+    for c in range(nc):
+        counts[c + 1] += counts[c]
+    fill = counts[:-1].copy()
+    rows = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = cell_of[i]
+        rows[fill[c]] = i
+        fill[c] += 1
+    return cell_of, counts, rows
+
+
+@numba.njit(**JIT_PARALLEL)
+def _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, nbr, fill):
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    for i in numba.prange(n):
+        c = cell_of[i]
+        cz = c // (nx * ny)
+        cy = (c // nx) % ny
+        cx = c % nx
+        k = 0
+        if fill:
+            k = start[i]
+        xi0, xi1, xi2, ri = x[i, 0], x[i, 1], x[i, 2], radius[i]
+        for dz in range(-1, 2):
+            z = cz + dz
+            if z < 0 or z >= nz:
+                continue
+            for dy in range(-1, 2):
+                y = cy + dy
+                if y < 0 or y >= ny:
+                    continue
+                for dx in range(-1, 2):
+                    xx = cx + dx
+                    if xx < 0 or xx >= nx:
+                        continue
+                    cc = xx + nx * (y + ny * z)
+                    for q in range(cell_start[cc], cell_start[cc + 1]):
+                        j = cell_rows[q]
+                        if j <= i:
+                            continue
+                        a = xi0 - x[j, 0]
+                        b = xi1 - x[j, 1]
+                        e = xi2 - x[j, 2]
+                        cut = ri + radius[j] + skin
+                        if a * a + b * b + e * e < cut * cut:
+                            if fill:
+                                nbr[k] = j
+                            k += 1
+        if not fill:
+            start[i + 1] = k
+
+
+@numba.njit(**JIT)
+def _prefix(start, n):
+    start[0] = 0
+    for i in range(n):
+        start[i + 1] += start[i]
+
+
+def build_pairs(x: np.ndarray, radius: np.ndarray, n: int, skin: float, cell: float, max_cells: int):
+    """Half pair list (start (n+1,), nbr (npairs,)) and the cell of each row (n,).
+
+    ``cell`` (m) must be >= 2 r_max + skin; it is enlarged when the grid would exceed ``max_cells``.
+    """
+    lo, dims = cell_grid(x, n, cell)
+    while int(dims[0]) * int(dims[1]) * int(dims[2]) > max_cells:
+        cell *= 1.26
+        lo, dims = cell_grid(x, n, cell)
+    cell_of, cell_start, cell_rows = bin_particles(x, n, lo, dims, cell)
+    start = np.zeros(n + 1, dtype=np.int64)
+    _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, start[:0], False)
+    _prefix(start, n)
+    nbr = np.empty(int(start[n]), dtype=np.int64)
+    _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, nbr, True)
+    return start, nbr, cell_of
+
+
+@numba.njit(**JIT)
+def wall_gap(px, py, pz, r, w, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth):
+    """Gap (m) between sphere surface and wall w, the unit contact normal (toward the sphere).
+
+    Returns (gap, n0, n1, n2, hit) with hit False when the wall cannot touch the sphere (behind a
+    one-sided wall's edge region or deeper than ``depth`` behind a bounded one-sided wall).
+    A one-sided wall pushes along its normal over its whole extent, even when the centre is
+    behind it (gap = s - r with s the signed distance, so no tunnelling at any speed).
+    """
+    dx = px - point[w, 0]
+    dy = py - point[w, 1]
+    dz = pz - point[w, 2]
+    s = dx * normal[w, 0] + dy * normal[w, 1] + dz * normal[w, 2]
+    u = dx * axis_u[w, 0] + dy * axis_u[w, 1] + dz * axis_u[w, 2]
+    v = dx * axis_v[w, 0] + dy * axis_v[w, 1] + dz * axis_v[w, 2]
+    hu = half_u[w]
+    hv = half_v[w]
+    inside = (u >= -hu) and (u <= hu) and (v >= -hv) and (v <= hv)
+    if one_sided[w] and inside:
+        bounded = hu < np.inf or hv < np.inf
+        if bounded and s < -depth:
+            return np.inf, 0.0, 0.0, 0.0, False
+        return s - r, normal[w, 0], normal[w, 1], normal[w, 2], True
+    if one_sided[w] and s < 0.0:
+        return np.inf, 0.0, 0.0, 0.0, False
+    uc = min(max(u, -hu), hu)
+    vc = min(max(v, -hv), hv)
+    ex = dx - uc * axis_u[w, 0] - vc * axis_v[w, 0]
+    ey = dy - uc * axis_u[w, 1] - vc * axis_v[w, 1]
+    ez = dz - uc * axis_u[w, 2] - vc * axis_v[w, 2]
+    dist = np.sqrt(ex * ex + ey * ey + ez * ez)
+    if dist < 1e-12 * (r + 1.0):
+        sg = 1.0 if s >= 0.0 else -1.0
+        return -r, sg * normal[w, 0], sg * normal[w, 1], sg * normal[w, 2], True
+    return dist - r, ex / dist, ey / dist, ez / dist, True
+
+
+@numba.njit(**JIT_PARALLEL)
+def _wall_pass(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u, half_v, one_sided,
+               wstart, widx, fill):
+    nw = point.shape[0]
+    for i in numba.prange(n):
+        k = 0
+        if fill:
+            k = wstart[i]
+        for w in range(nw):
+            g, _a, _b, _c, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], radius[i], w, point, normal, axis_u,
+                                          axis_v, half_u, half_v, one_sided, depth)
+            if hit and g < skin:
+                if fill:
+                    widx[k] = w
+                k += 1
+        if not fill:
+            wstart[i + 1] = k
+
+
+def build_wall_candidates(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u, half_v, one_sided):
+    """Per-row CSR (wstart (n+1,), widx (K,)) of walls within ``skin`` (m) of each sphere."""
+    wstart = np.zeros(n + 1, dtype=np.int64)
+    if point.shape[0] == 0:
+        return wstart, np.empty(0, dtype=np.int64)
+    _wall_pass(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u, half_v, one_sided,
+               wstart, wstart[:0], False)
+    _prefix(wstart, n)
+    widx = np.empty(int(wstart[n]), dtype=np.int64)
+    _wall_pass(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u, half_v, one_sided,
+               wstart, widx, True)
+    return wstart, widx
+
+
+@numba.njit(**JIT)
+def transfer_pair_history(old_start, old_nbr, old_ids, old_ht, old_hr, row_of_id, start, nbr, ht, hr):
+    """Copy non-zero contact history from the old list to the new one, matched by particle id.
+
+    ``row_of_id[id]`` is the new row of a particle (-1 if gone). Pairs whose order flips are
+    stored with negated history (it is the displacement of the lower row relative to the other).
+    """
+    n_old = old_start.shape[0] - 1
+    for i in range(n_old):
+        for k in range(old_start[i], old_start[i + 1]):
+            if (old_ht[k, 0] == 0.0 and old_ht[k, 1] == 0.0 and old_ht[k, 2] == 0.0
+                    and old_hr[k, 0] == 0.0 and old_hr[k, 1] == 0.0 and old_hr[k, 2] == 0.0):
+                continue
+            a = row_of_id[old_ids[i]]
+            b = row_of_id[old_ids[old_nbr[k]]]
+            if a < 0 or b < 0:
+                continue
+            sg = 1.0
+            if a > b:
+                a, b = b, a
+                sg = -1.0
+            for q in range(start[a], start[a + 1]):
+                if nbr[q] == b:
+                    for d in range(3):
+                        ht[q, d] = sg * old_ht[k, d]
+                        hr[q, d] = sg * old_hr[k, d]
+                    break
+
+
+@numba.njit(**JIT)
+def transfer_wall_history(old_wstart, old_widx, old_ids, old_ht, old_hr, row_of_id, wstart, widx, ht, hr):
+    """Copy non-zero wall-contact history to the new candidate list, matched by (id, wall)."""
+    n_old = old_wstart.shape[0] - 1
+    for i in range(n_old):
+        for k in range(old_wstart[i], old_wstart[i + 1]):
+            if (old_ht[k, 0] == 0.0 and old_ht[k, 1] == 0.0 and old_ht[k, 2] == 0.0
+                    and old_hr[k, 0] == 0.0 and old_hr[k, 1] == 0.0 and old_hr[k, 2] == 0.0):
+                continue
+            a = row_of_id[old_ids[i]]
+            if a < 0:
+                continue
+            for q in range(wstart[a], wstart[a + 1]):
+                if widx[q] == old_widx[k]:
+                    for d in range(3):
+                        ht[q, d] = old_ht[k, d]
+                        hr[q, d] = old_hr[k, d]
+                    break
+
+
+@numba.njit(**JIT)
+def row_of_id_map(ids, n, size):
+    """Array (size,) mapping particle id -> row (-1 where absent)."""
+    m = np.full(size, -1, dtype=np.int64)
+    for i in range(n):
+        m[ids[i]] = i
+    return m
+
+
+@numba.njit(**JIT)
+def balance_chunks(start, n, nchunks):
+    """Row boundaries (nchunks+1,) splitting the pair list into chunks of ~equal pair+row count."""
+    b = np.zeros(nchunks + 1, dtype=np.int64)
+    total = start[n] + n
+    c = 1
+    for i in range(n):
+        while c < nchunks and start[i] + i >= c * total / nchunks:
+            b[c] = i
+            c += 1
+    while c <= nchunks:
+        b[c] = n
+        c += 1
+    b[nchunks] = n
+    return b

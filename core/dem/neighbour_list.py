@@ -1,0 +1,86 @@
+"""Verlet neighbour list with contact history: build, rebuild criterion, history transfer.
+
+Holds the half pair list and the wall-candidate list of :mod:`granrom.core.dem.kernels.neighbours`
+together with the contact history (m) aligned with them. Rebuilding keeps the history of every
+touching pair/wall contact, matched by particle id, so it survives reordering and removal.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from granrom.core.dem.kernels import neighbours as K
+from granrom.core.dem.state import Particles, Walls
+
+
+class NeighbourList:
+    """Pairs within ``r_i + r_j + skin`` and walls within ``skin`` of each sphere, at build time.
+
+    Attributes:
+        skin: Verlet skin, m.
+        start, nbr: half pair list (CSR over rows). hist_t, hist_r: (npairs, 3) history, m.
+        wstart, widx: wall candidates (CSR over rows). whist_t, whist_r: (K, 3) history, m.
+        x_build: (cap, 3) positions at the last build, m. body_build: (B, 3) body positions then.
+        cell_of: (n,) cell index of each row at the last build (for spatial sorting).
+        builds: number of builds so far.
+    """
+
+    def __init__(self, skin: float) -> None:
+        if not skin > 0:
+            raise ValueError(f"skin must be > 0, got {skin}")
+        self.skin = float(skin)
+        z = np.zeros(1, dtype=np.int64)
+        self.start, self.nbr = z.copy(), np.zeros(0, dtype=np.int64)
+        self.wstart, self.widx = z.copy(), np.zeros(0, dtype=np.int64)
+        self.hist_t = self.hist_r = np.zeros((0, 3))
+        self.whist_t = self.whist_r = np.zeros((0, 3))
+        self.ids = np.zeros(0, dtype=np.int64)
+        self.x_build = np.zeros((0, 3))
+        self.body_build = np.zeros((0, 3))
+        self.cell_of = np.zeros(0, dtype=np.int64)
+        self.builds = 0
+        self.version = -1
+        self.n = 0
+
+    @property
+    def npairs(self) -> int:
+        return int(self.nbr.shape[0])
+
+    def build(self, p: Particles, walls: Walls, body_position: np.ndarray, depth: float) -> None:
+        """(Re)build both lists for the live rows of ``p`` and carry the history over by id."""
+        n = p.n
+        x, r = p.x, p.radius
+        r_max = float(r[:n].max()) if n else 1.0
+        cell = 2.0 * r_max + self.skin
+        start, nbr, cell_of = K.build_pairs(x, r, n, self.skin, cell, max(64 * n, 4096))
+        ht = np.zeros((nbr.shape[0], 3))
+        hr = np.zeros((nbr.shape[0], 3))
+        wstart, widx = K.build_wall_candidates(x, r, n, self.skin, depth, walls.point, walls.normal,
+                                               walls.axis_u, walls.axis_v, walls.half_u, walls.half_v,
+                                               walls.one_sided)
+        wht = np.zeros((widx.shape[0], 3))
+        whr = np.zeros((widx.shape[0], 3))
+        ids = p.ids[:n].copy()
+        if self.builds and (self.npairs or self.widx.shape[0]):
+            size = int(max(p.next_id, self.ids.max(initial=0) + 1))
+            row_of = K.row_of_id_map(ids, n, size)
+            if self.npairs:
+                K.transfer_pair_history(self.start, self.nbr, self.ids, self.hist_t, self.hist_r, row_of,
+                                        start, nbr, ht, hr)
+            if self.widx.shape[0]:
+                K.transfer_wall_history(self.wstart, self.widx, self.ids, self.whist_t, self.whist_r, row_of,
+                                        wstart, widx, wht, whr)
+        self.start, self.nbr, self.hist_t, self.hist_r = start, nbr, ht, hr
+        self.wstart, self.widx, self.whist_t, self.whist_r = wstart, widx, wht, whr
+        self.ids = ids
+        self.cell_of = cell_of
+        self.x_build = p.x.copy()
+        self.body_build = np.array(body_position, dtype=np.float64, copy=True)
+        self.builds += 1
+        self.version = p.version
+        self.n = n
+
+    def body_displacement(self, body_position: np.ndarray) -> float:
+        """Largest body displacement since the last build, m."""
+        if body_position.shape[0] == 0 or self.body_build.shape != body_position.shape:
+            return 0.0
+        return float(np.sqrt(((body_position - self.body_build) ** 2).sum(axis=1).max()))

@@ -1,0 +1,309 @@
+"""The resolved DEM simulation: orchestrates neighbour lists, contact kernels, integration,
+kinematic bodies and operations (numba kernels live in :mod:`granrom.core.dem.kernels`).
+
+Each step (velocity Verlet): half kick + drift of particles, bodies advance with their velocity
+(attached walls follow), neighbour rebuild when needed, contact forces (pairs, then walls, with
+the reaction on bodies), second half kick, body reaction, optional sleeping, then operations.
+"""
+from __future__ import annotations
+
+import time
+from typing import Iterable
+
+import numpy as np
+
+from granrom.core.dem import contact_law
+from granrom.core.dem.kernels import contacts as C
+from granrom.core.dem.kernels import integrate as I
+from granrom.core.dem.neighbour_list import NeighbourList
+from granrom.core.dem.state import KinematicBodies, Material, Particles, Walls
+from granrom.core.dem.timestep import UnstableTimeStepError, stable_dt
+from granrom.core.jitflags import set_num_threads
+
+__all__ = ["Simulation", "UnstableTimeStepError"]
+
+
+class Simulation:
+    """A resolved DEM system advancing in fixed time steps.
+
+    Args:
+        particles: the spheres (arrays may be modified by operations between steps).
+        material: particle material and contact law (walls use it too, with their own friction).
+        walls: planes/plates (None = no walls).
+        bodies: kinematic bodies carrying walls (None = none).
+        gravity: (3,) m/s^2.
+        dt: time step, s; None = ``dt_safety * stable_dt`` for the smallest radius present
+            (re-evaluated when smaller particles appear). A given dt above the stable limit raises
+            :class:`UnstableTimeStepError`.
+        dt_safety: fraction of the stable limit used for the automatic dt.
+        skin: Verlet skin, m (None = 0.4 x smallest radius at the first build).
+        threads: numba threads for the parallel kernels (None = all).
+        impact_velocity: characteristic impact speed for the Hertz time-step limit, m/s.
+        min_radius: smallest radius to expect (m), for the automatic dt/skin when the
+            simulation starts empty (e.g. filled by an emitter).
+        sort_every: reorder rows by cell every this many neighbour builds (0 = never).
+        move_reduced: REDUCED rows drift with their v inside ``step`` (False when the reduced
+            model moves them itself).
+        tangential_damping, rolling_stiffness: see :mod:`granrom.core.dem.contact_law`.
+        sleeping: optional :class:`granrom.core.dem.sleeping.SleepPolicy`.
+    """
+
+    def __init__(self, particles: Particles, material: Material, walls: Walls | None = None,
+                 bodies: KinematicBodies | None = None, gravity=(0.0, 0.0, -9.81), dt: float | None = None,
+                 dt_safety: float = 0.2, skin: float | None = None, threads: int | None = None,
+                 impact_velocity: float = 1.0, min_radius: float | None = None, sort_every: int = 20,
+                 move_reduced: bool = True, tangential_damping: float = 1.0, rolling_stiffness: float = 1.0,
+                 sleeping=None) -> None:
+        if not (0.0 < dt_safety <= 1.0):
+            raise ValueError(f"dt_safety must be in (0, 1], got {dt_safety}")
+        if dt is not None and not dt > 0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        self.particles = particles
+        self.material = material
+        self.walls = walls if walls is not None else Walls()
+        self.bodies = bodies if bodies is not None else KinematicBodies()
+        self.gravity = np.asarray(gravity, dtype=np.float64).reshape(3)
+        self.params = contact_law.contact_parameters(material, tangential_damping, rolling_stiffness)
+        self.dt_safety = float(dt_safety)
+        self.impact_velocity = float(impact_velocity)
+        self.threads = set_num_threads(threads)
+        self.sort_every = int(sort_every)
+        self.move_reduced = bool(move_reduced)
+        self.sleeping = sleeping
+        self.operations: list = []
+        self.t = 0.0
+        self.step_count = 0
+        self._user_dt = dt
+        self._r_min = float(min_radius) if min_radius else np.inf
+        self._skin = skin
+        self.dt = float(dt) if dt is not None else np.nan
+        self.nlist: NeighbourList | None = None
+        self._forces_ok = False
+        self._n_pair_contacts = 0
+        self._n_wall_contacts = 0
+        self._body_v_prev = self.bodies.velocity.copy()
+        self._fbuf = self._tbuf = None
+        self._ncontact = np.zeros(self.threads, dtype=np.int64)
+        self._out = np.zeros((0, 2))
+        self.timers = {"neighbours": 0.0, "pairs": 0.0, "walls": 0.0, "integrate": 0.0, "operations": 0.0}
+        self._update_radius_limits()
+        if self._user_dt is None and not np.isfinite(self.dt):
+            raise ValueError("dt=None needs particles or min_radius to set the automatic time step")
+
+    # ------------------------------------------------------------------ setup helpers
+    @property
+    def skin(self) -> float:
+        return float(self._skin) if self._skin else np.nan
+
+    def stable_dt(self) -> float:
+        """Hard stability limit, s, for the smallest radius seen so far."""
+        return stable_dt(self._r_min, self.material, self.params, self.impact_velocity)
+
+    def _update_radius_limits(self) -> None:
+        p = self.particles
+        if p.n:
+            self._r_min = min(self._r_min, float(p.radius[: p.n].min()))
+        if not np.isfinite(self._r_min):
+            return
+        if self._skin is None:
+            self._skin = 0.4 * self._r_min
+        limit = self.stable_dt()
+        if self._user_dt is None:
+            self.dt = min(self.dt, self.dt_safety * limit) if np.isfinite(self.dt) else self.dt_safety * limit
+        elif self._user_dt > limit:
+            raise UnstableTimeStepError(
+                f"dt = {self._user_dt:.3g} s is above the stable limit {limit:.3g} s for radius "
+                f"{self._r_min:.3g} m (Rayleigh / Hertz at {self.impact_velocity} m/s); use dt <= "
+                f"{self.dt_safety * limit:.3g} s")
+
+    def add_operation(self, op) -> None:
+        """Append an operation (``op.trigger(sim) -> bool``, ``op.act(sim)``)."""
+        if not (hasattr(op, "trigger") and hasattr(op, "act")):
+            raise ValueError("an operation needs trigger(sim) and act(sim)")
+        self.operations.append(op)
+
+    def remove_operation(self, op) -> None:
+        self.operations.remove(op)
+
+    # ------------------------------------------------------------------ geometry of body walls
+    def _place_body_walls(self) -> None:
+        w = self.walls
+        if w.count and self.bodies.count:
+            m = w.body >= 0
+            if m.any():
+                w.point[m] = self.bodies.position[w.body[m]] + w.local_point[m]
+
+    def _depth(self) -> float:
+        p = self.particles
+        r_max = float(p.radius[: p.n].max()) if p.n else 0.0
+        return 2.0 * (2.0 * r_max + self.skin)
+
+    # ------------------------------------------------------------------ neighbours and forces
+    def _rebuild(self) -> None:
+        t0 = time.perf_counter()
+        p = self.particles
+        if self.nlist is None:
+            self.nlist = NeighbourList(self.skin)
+        nl = self.nlist
+        if (self.sort_every and nl.builds and nl.builds % self.sort_every == 0 and nl.version == p.version
+                and nl.n == p.n and p.n > 1):
+            p.permute(np.argsort(nl.cell_of, kind="stable"))
+        nl.build(p, self.walls, self.bodies.position, self._depth())
+        cap = p.capacity
+        if self.threads > 1 and (self._fbuf is None or self._fbuf.shape[1] != cap):
+            self._fbuf = np.zeros((self.threads, cap, 3))
+            self._tbuf = np.zeros((self.threads, cap, 3))
+        from granrom.core.dem.kernels.neighbours import balance_chunks
+
+        self._bounds = balance_chunks(nl.start, p.n, self.threads)
+        if self._out.shape[0] < cap:
+            self._out = np.zeros((cap, 2))
+        self.timers["neighbours"] += time.perf_counter() - t0
+
+    def _compute_forces(self) -> None:
+        p, nl, prm = self.particles, self.nlist, self.params
+        n = p.n
+        t0 = time.perf_counter()
+        if self.threads > 1:
+            fb, tb = self._fbuf, self._tbuf
+        else:
+            fb, tb = p.f[np.newaxis], p.tq[np.newaxis]
+        C.pair_forces(p.x, p.v, p.w, p.radius, p.mass, p.flags, nl.start, nl.nbr, nl.hist_t, nl.hist_r,
+                      self._bounds, fb, tb, self._ncontact, prm.e_star, prm.g_star, prm.damp,
+                      prm.tangential_damping, prm.rolling_stiffness, prm.friction, prm.rolling_friction, self.dt)
+        if self.threads > 1:
+            C.reduce_buffers(fb, tb, n, p.f, p.tq)
+        self._n_pair_contacts = int(self._ncontact.sum())
+        t1 = time.perf_counter()
+        self.timers["pairs"] += t1 - t0
+        w, b = self.walls, self.bodies
+        if w.count:
+            self._n_wall_contacts = C.wall_forces(
+                p.x, p.v, p.w, p.radius, p.mass, p.flags, n, nl.wstart, nl.widx, nl.whist_t, nl.whist_r,
+                w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, self._depth(),
+                w.friction, w.rolling_friction, w.body, b.position, b.velocity, p.f, p.tq,
+                b.contact_force, b.contact_torque, prm.e_star, prm.g_star, prm.damp,
+                prm.tangential_damping, prm.rolling_stiffness, self.dt)
+        else:
+            self._n_wall_contacts = 0
+            b.contact_force[:] = 0.0
+            b.contact_torque[:] = 0.0
+        self.timers["walls"] += time.perf_counter() - t1
+
+    def _prepare(self) -> None:
+        """After construction or any add/remove/reorder: limits, lists and forces are fresh."""
+        self._update_radius_limits()
+        self._place_body_walls()
+        if self.particles.n:
+            self._rebuild()
+            self._compute_forces()
+        self._forces_ok = True
+
+    # ------------------------------------------------------------------ stepping
+    def _step_once(self) -> None:
+        p = self.particles
+        b = self.bodies
+        if b.count and self._body_v_prev.shape != b.velocity.shape:
+            self._body_v_prev = b.velocity.copy()
+        if not self._forces_ok or (self.nlist is not None and self.nlist.version != p.version) or (
+                self.nlist is None and p.n):
+            self._prepare()
+        dt = self.dt
+        g0, g1, g2 = self.gravity
+        n = p.n
+        t0 = time.perf_counter()
+        if n:
+            I.kick_drift(n, p.x, p.v, p.w, p.f, p.tq, p.mass, p.inertia, p.flags, dt, g0, g1, g2,
+                         self.nlist.x_build, self.move_reduced, self._out)
+            m_step, m_build = I.max_columns(self._out, n)
+        if b.count:
+            b.position += b.velocity * dt
+            self._place_body_walls()
+        self.timers["integrate"] += time.perf_counter() - t0
+        if n:
+            if not np.isfinite(m_step):
+                raise UnstableTimeStepError(
+                    f"non-finite particle state at t = {self.t:.6g} s (step {self.step_count}); dt = {dt:.3g} s "
+                    "is probably too large for the contacts present")
+            skin = self.skin
+            if np.sqrt(m_step) > skin:
+                raise UnstableTimeStepError(
+                    f"a particle moved {np.sqrt(m_step):.3g} m in one step (> skin {skin:.3g} m) at t = "
+                    f"{self.t:.6g} s; reduce dt (now {dt:.3g} s) or raise the skin")
+            d_build = np.sqrt(m_build)
+            if 2.0 * d_build > skin or d_build + self.nlist.body_displacement(b.position) > skin:
+                self._rebuild()
+            self._compute_forces()
+            t0 = time.perf_counter()
+            I.kick(n, p.v, p.w, p.f, p.tq, p.mass, p.inertia, p.flags, dt, g0, g1, g2)
+            self.timers["integrate"] += time.perf_counter() - t0
+        else:
+            b.contact_force[:] = 0.0
+            b.contact_torque[:] = 0.0
+        if b.count:
+            acc = (b.velocity - self._body_v_prev) / dt
+            b.reaction[:] = b.mass[:, None] * (acc - self.gravity) - b.contact_force
+            self._body_v_prev = b.velocity.copy()
+        if self.sleeping is not None and n:
+            self.sleeping.update(self)
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` DEM steps; operations act after each step when their trigger fires."""
+        set_num_threads(self.threads)
+        for _ in range(int(n)):
+            self._step_once()
+            self.t += self.dt
+            self.step_count += 1
+            if self.operations:
+                t0 = time.perf_counter()
+                for op in self.operations:
+                    if op.trigger(self):
+                        op.act(self)
+                self.timers["operations"] += time.perf_counter() - t0
+
+    def run(self, duration: float, progress: bool = False) -> int:
+        """Advance by ``duration`` seconds (rounded to whole steps); returns the steps taken."""
+        if duration < 0:
+            raise ValueError(f"duration must be >= 0, got {duration}")
+        if not np.isfinite(self.dt):
+            self._prepare()
+        steps = int(round(duration / self.dt))
+        if not progress:
+            self.step(steps)
+            return steps
+        from tqdm import tqdm
+
+        chunk = max(1, steps // 200)
+        with tqdm(total=steps, unit="step", desc="DEM") as bar:
+            done = 0
+            while done < steps:
+                k = min(chunk, steps - done)
+                self.step(k)
+                done += k
+                bar.update(k)
+                bar.set_postfix(n=self.particles.n, refresh=False)
+        return steps
+
+    # ------------------------------------------------------------------ diagnostics
+    def contacts_per_particle(self) -> float:
+        """(2 x touching pairs + wall contacts) / live particles, at the last force evaluation."""
+        n = self.particles.n
+        if n == 0:
+            return 0.0
+        if not self._forces_ok:
+            self._prepare()
+        return (2.0 * self._n_pair_contacts + self._n_wall_contacts) / n
+
+    @property
+    def n_contacts(self) -> tuple[int, int]:
+        """(touching particle pairs, particle-wall contacts) at the last force evaluation."""
+        return self._n_pair_contacts, self._n_wall_contacts
+
+    def kinetic_energy(self) -> float:
+        """Translational + rotational kinetic energy of the live rows, J."""
+        p = self.particles
+        s = slice(0, p.n)
+        return float(0.5 * (p.mass[s] * (p.v[s] ** 2).sum(1)).sum() + 0.5 * (p.inertia[s] * (p.w[s] ** 2).sum(1)).sum())
+
+    def operations_of(self, cls) -> Iterable:
+        return [op for op in self.operations if isinstance(op, cls)]
