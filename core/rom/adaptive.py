@@ -1,0 +1,161 @@
+"""Adaptive reduced DEM (paper section 3.5) and the engine coupling of the reduced DEM.
+
+With a resolved DEM engine (:class:`granrom.core.dem.simulation.Simulation`) sharing the
+particle set, :class:`~granrom.core.rom.reduced.ReducedSimulation` splits the particles into
+
+- set **A**, resolved: integrated by the engine with its own DEM step;
+- set **B**, reduced: flags ``REDUCED | KINEMATIC``, velocity set to the field ``u'`` at their
+  position, so the engine treats them as kinematic spheres (A collides with B as with moving
+  kinematic spheres; B does not respond to contacts); their positions are advanced by the
+  reduced step (CFL sub-stepped field advection with wall projection), not by the engine.
+
+The split (:func:`granrom.core.rom.interp.classify`) is re-evaluated at every reduced step with
+the thresholds of :class:`AdaptivePolicy` (paper defaults for the pile).
+
+One reduced step ``step(dt)`` does: re-predict if due; classify; set B velocities to the field;
+remember B positions; run ``ceil(dt / engine.dt)`` engine steps (A moves, B moves as kinematic
+spheres with the field velocity, so contacts A-B see them moving); put B back and advect them
+with the field over the same time (sub-stepped, walls projected). If the engine reorders or
+removes rows during its steps (spatial sorting, outlet), B positions are matched back by id.
+
+Blade force in adaptive mode: :attr:`ReducedSimulation.force` is the force model's prediction
+only. The contact force of the resolved particles on the blade is in the engine's
+``bodies.reaction`` / ``contact_force``; adding it would double-count the material that the
+force model already accounts for, so it is not added (``AdaptivePolicy.add_contact_force``
+adds it, for experiments).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED
+from granrom.core.rom import interp as K
+
+_REDUCED_BITS = int(REDUCED | KINEMATIC)
+
+
+@dataclass(frozen=True)
+class AdaptivePolicy:
+    """Thresholds of the adaptive split (paper 5.1 values as defaults).
+
+    Attributes:
+        eps, v0: relative-speed threshold ``eps * v0`` (m/s) to turn reduced (paper: 0.01 m/s).
+        surface_depth: d_s, particles less than this below the tracked surface stay resolved, m
+            (paper: 0.5 m). 0 disables.
+        settled_speed: a resolved particle counts for the tracked surface only when it moves
+            with the field to within this speed, m/s (keeps a falling stream from lifting the
+            surface above the pile it falls on).
+        impulse_speed: a reduced particle whose last contact impulse per mass |f| dt / m exceeds
+            this (m/s) and that lacks support (empty voxel below) turns resolved; <= 0 disables.
+            Needs the engine to report contact forces on kinematic particles (``Particles.f``).
+        outside: ``"resolved"`` (always resolved outside the grid; pile) or ``"rest"``
+            (resolved until ``|v| <= eps * v0``, then frozen at zero field; blade). Default:
+            by grid frame (world -> resolved, body -> rest).
+        add_contact_force: add the engine's contact force on the body to the predicted force.
+    """
+
+    eps: float = 0.01
+    v0: float = 1.0
+    surface_depth: float = 0.5
+    settled_speed: float = 0.5
+    impulse_speed: float = 0.1
+    outside: str | None = None
+    add_contact_force: bool = False
+
+    def __post_init__(self) -> None:
+        if not (self.eps > 0 and self.v0 > 0):
+            raise ValueError(f"eps and v0 must be positive, got {self.eps}, {self.v0}")
+        if self.surface_depth < 0 or self.settled_speed < 0:
+            raise ValueError("surface_depth and settled_speed must be >= 0")
+        if self.outside not in (None, "resolved", "rest"):
+            raise ValueError(f"outside must be 'resolved' or 'rest', got {self.outside!r}")
+
+    @property
+    def threshold(self) -> float:
+        """eps * v0, m/s."""
+        return self.eps * self.v0
+
+
+def _classify(rsim, dt: float) -> None:
+    """Split the particles into A and B (flags) and set B's velocity to the field."""
+    p = rsim.particles
+    n = p.n
+    org = rsim.grid_origin()
+    zero = rsim.outside == "zero"
+    K.interpolate(p.x, n, org, rsim._h, rsim._shape, rsim._field, zero, rsim._u, rsim._inside)
+    pol = rsim.policy
+    nx, ny, nz = rsim.grid.shape
+    occ3 = rsim._occ.reshape(nx, ny, nz)
+    if rsim.mode == "adaptive":
+        outside_rest = (pol.outside or ("rest" if rsim.grid.body is not None else "resolved")) == "rest"
+        use_depth = pol.surface_depth > 0
+        if use_depth:
+            K.settled_mask(p.v, rsim._u, p.flags, n, pol.settled_speed, int(REDUCED), int(OUTLET), rsim._mask)
+            K.surface_height(p.x, p.radius, rsim._mask, n, org, rsim._h, rsim._shape, -np.inf, rsim._surface)
+        threshold, rest, depth, imp = pol.threshold, pol.threshold, pol.surface_depth, pol.impulse_speed
+    else:  # fully reduced inside the grid; outside: resolved until at rest (then frozen)
+        outside_rest, use_depth = True, False
+        threshold, rest, depth, imp = np.inf, rsim.eps * rsim.v0, 0.0, 0.0
+    K.classify(p.x, p.v, p.w, p.f, p.mass, p.flags, n, rsim._u, rsim._inside, org, rsim._h, rsim._shape,
+               rsim._surface, use_depth, float(depth), float(threshold), float(imp), float(dt), occ3,
+               outside_rest, float(rest), _REDUCED_BITS, int(REDUCED), int(OUTLET))
+
+
+def _restore_b_positions(rsim, version_before: int, n_before: int) -> None:
+    """Put the reduced rows back to where they were before the engine steps."""
+    p = rsim.particles
+    n = p.n
+    if p.version == version_before and n == n_before:
+        b = (p.flags[:n] & REDUCED) != 0
+        p.x[:n][b] = rsim._x_save[:n][b]
+        return
+    # rows were reordered/removed: match by id
+    ids_old = rsim._ids_save[:n_before]
+    order = np.argsort(ids_old, kind="stable")
+    sorted_ids = ids_old[order]
+    ids_now = p.ids[:n]
+    pos = np.searchsorted(sorted_ids, ids_now)
+    pos = np.minimum(pos, max(n_before - 1, 0))
+    found = (n_before > 0) & (sorted_ids[pos] == ids_now) if n_before else np.zeros(n, bool)
+    b = ((p.flags[:n] & REDUCED) != 0) & found
+    p.x[:n][b] = rsim._x_save[order[pos[b]]]
+
+
+def engine_step(rsim, dt: float) -> None:
+    """One reduced step of ``dt`` s with the engine (see module doc). Called by
+    :meth:`ReducedSimulation.step`; ``rsim.t`` follows the engine's time."""
+    sim = rsim.engine
+    p = rsim.particles
+    n_dem = max(1, int(math.ceil(dt / sim.dt - 1e-9)))
+    dt_eff = n_dem * sim.dt
+    t0 = time.perf_counter()
+    _classify(rsim, dt_eff)
+    rsim.stats.t_classify += time.perf_counter() - t0
+    n = p.n
+    rsim._x_save[:n] = p.x[:n]
+    rsim._ids_save[:n] = p.ids[:n]
+    version, n_before = p.version, n
+    t0 = time.perf_counter()
+    sim.step(n_dem)
+    rsim.stats.t_engine += time.perf_counter() - t0
+    rsim._ensure_capacity_keep()
+    _restore_b_positions(rsim, version, n_before)
+    n = p.n
+    fl = p.flags[:n]
+    np.not_equal(fl & REDUCED, 0, out=rsim._bmask_bool[:n])
+    rsim._bmask_bool[:n] &= (fl & OUTLET) == 0
+    rsim._mask[:n] = rsim._bmask_bool[:n]
+    # advect B over the engine's elapsed time from the positions at the step start (the grid and
+    # the body walls have moved already: move them back for the sub-stepped advection)
+    rsim._advect_masked(dt_eff, rewind=True)
+    # B velocity: the field velocity at the new position (contact partner for the next step)
+    rsim._refresh_b_velocity()
+    rsim.t = float(sim.t)
+    if rsim.policy is not None and rsim.policy.add_contact_force and rsim._force is not None \
+            and rsim.body_index >= 0:
+        nf = rsim._force.shape[0]
+        rsim._force_total = rsim._force + sim.bodies.contact_force[rsim.body_index][:nf]

@@ -1,0 +1,503 @@
+"""Reduced DEM (paper section 3.2): particles advected by the predicted velocity field.
+
+:class:`ReducedSimulation` advances a :class:`~granrom.core.dem.state.Particles` set with the
+velocity field ``u'`` predicted by a :class:`~granrom.core.rom.predictor.Predictor` from the
+voxel occupancy and the control signals:
+
+- **Predictor period.** The field is re-predicted from the current occupancy (Heaviside
+  coarse-graining, :func:`granrom.core.cg.coarse_grain`, or a surface height map) every
+  ``predict_period`` seconds of simulated time (default 0.17 s for a world grid, the pile; 1/6 s
+  for a co-moving grid, the blade) and whenever the controls change by more than
+  ``control_tolerance``. Between predictions the field is frozen.
+- **Interpolation.** Trilinear between voxel centres; clamped to the outermost centre in the
+  half voxel next to the grid faces. Outside the grid: ``outside="clamp"`` keeps the nearest
+  boundary value (pile: the material under the grid keeps flowing to the outlet),
+  ``outside="zero"`` sets ``u' = 0`` (blade: paper 5.2). Default: zero for a body-frame grid,
+  clamp for a world grid.
+- **CFL.** Positions advance by explicit Euler with sub-steps so that
+  ``max|u' - u_grid| * dt_sub <= cfl * min(voxel size)`` (``cfl`` default 0.3, a factor 3.3
+  below the limit; the paper used 0.17 s at ~3.5x below). ``step(dt)`` with any ``dt`` is
+  therefore stable; the number of sub-steps of the last step is ``last_substeps``.
+- **Walls.** After each sub-step a particle that the field would carry into a wall (one-sided
+  planes/plates, or two-sided blade plates, with the particle radius) is projected back onto
+  the allowed side (:func:`granrom.core.rom.interp.project_walls_point`).
+- **No contacts** among reduced particles; no rotation.
+- **Outlet** (pile, no engine): pass the scene's outlet operation
+  (:class:`granrom.core.scene.outlet.Outlet`, anything with ``act(sim)``, ``exit_times``): after
+  each step it captures particles below its plane (flags OUTLET | KINEMATIC, v = (0, 0, -j)),
+  and removes them below its sink, recording the exit time by id; captured particles are moved
+  with their velocity, not by the field. ``outlet_control`` names the control that sets j
+  (``outlet.set_velocity``).
+- **Moving bodies** (blade, no engine): body positions advance with ``bodies.velocity`` and the
+  walls attached to a body move with it; the co-moving grid follows its body.
+- **With an engine** (``engine=Simulation``, sharing the same Particles): particles outside the
+  grid, and those the adaptive policy selects (``mode="adaptive"``, see
+  :mod:`granrom.core.rom.adaptive`), are resolved by the engine; the rest are flagged
+  ``REDUCED | KINEMATIC`` and are contact partners with the field velocity. ``mode="reduced"``
+  with an engine resolves only the particles outside the grid, until they are at rest
+  (``|v| <= eps * v0``); then they are frozen (zero field) until the grid reaches them again.
+  **Without an engine** particles that leave a zero-outside grid simply stop where they are
+  (no gravity, no contacts): a heap lifted by the blade stays in the air. Use an engine to
+  let them fall.
+
+Hot path: :meth:`step` allocates nothing of its own (buffers sized to the particle capacity,
+the coarse-graining workspace reused); the kernels are nogil numba. The predictor call and the
+engine are the other parts' concern.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED, KinematicBodies, Particles, Walls
+from granrom.core.grid import GridSpec
+from granrom.core.rom import interp as K
+
+MODES = ("reduced", "adaptive")
+
+DEFAULT_CFL = 0.3
+"""Courant number C in |u| dt <= C * min voxel size."""
+
+
+class _SimShim:
+    """What an outlet operation (``act(sim)``) needs from a simulation: particles and time."""
+
+    def __init__(self, particles: Particles, t: float) -> None:
+        self.particles = particles
+        self.t = t
+
+
+@dataclass
+class ReducedFields:
+    """Output fields of the last step (the arrays are views of internal buffers).
+
+    Attributes:
+        t: simulated time, s.
+        velocity: (nv, 3) predicted field u', m/s (world frame).
+        density: (nv,) coarse-grained mass density, kg/m^3 (from the particles; when the
+            occupancy came from a height map, the density of the particles anyway).
+        occupancy: (nv,) bool, the predictor's input.
+        surface: (nx, ny) surface height z per grid column, m (world); computed on first
+            access (a pass over the particles).
+        force: (nf,) predicted force on the body, N, or None.
+        extrapolating: the predictor's flag (controls outside the training envelope).
+        grid_origin: (3,) world lower corner of the grid, m.
+        n_total, n_reduced, n_resolved: particle counts (n_resolved excludes outlet particles).
+    """
+
+    t: float
+    velocity: np.ndarray
+    density: np.ndarray
+    occupancy: np.ndarray
+    surface_fn: Callable[[], np.ndarray]
+    force: np.ndarray | None
+    extrapolating: bool
+    grid_origin: np.ndarray
+    n_total: int
+    n_reduced: int
+    n_resolved: int
+    _surface: np.ndarray | None = None
+
+    @property
+    def surface(self) -> np.ndarray:
+        if self._surface is None:
+            self._surface = self.surface_fn()
+        return self._surface
+
+
+@dataclass
+class StepStats:
+    """Bookkeeping of a run (wall times in seconds)."""
+
+    steps: int = 0
+    predictions: int = 0
+    t_predict: float = 0.0
+    t_cg: float = 0.0
+    t_advect: float = 0.0
+    t_engine: float = 0.0
+    t_classify: float = 0.0
+    n_resolved_samples: list = field(default_factory=list)
+    n_total_samples: list = field(default_factory=list)
+
+
+class ReducedSimulation:
+    """Fully reduced or adaptive reduced DEM on a particle set.
+
+    Args:
+        particles: the particle state (shared with ``engine`` if one is given).
+        predictor: object with ``predict(occupancy (nv,) bool, controls (nj,)) -> Prediction``
+            and ``control_names`` (or ``model.control_names``).
+        grid: the model's voxel grid (world or body frame).
+        mode: ``"reduced"`` or ``"adaptive"`` (needs ``engine``).
+        walls: walls to project particles out of (default: the engine's, else none).
+        bodies: kinematic bodies (default: the engine's); needed for a body-frame grid.
+        engine: a resolved DEM :class:`~granrom.core.dem.simulation.Simulation` or None.
+        predict_period: s between predictions (default 0.17 world grid, 1/6 body grid).
+        cfl: Courant number C (0 < C <= 1).
+        outside: ``"clamp"`` or ``"zero"`` (default by grid frame, see module doc).
+        outlet: outlet operation for runs without an engine (``act(sim)``), or None.
+        outlet_control: control name passed to ``outlet.set_velocity`` each step (clipped at 0),
+            default ``"outlet_velocity"`` when the model has it.
+        occupancy_threshold: kg/m^3 for H(P) (as in training; default 0).
+        on_controls: called with the controls dict at each step before anything moves (e.g.
+            ``scene.set_controls`` that sets body velocities).
+        eps, v0: rest / relative-speed threshold ``eps * v0`` (m/s), paper: 0.01 m/s.
+        control_tolerance: re-predict early when a control changes by more than this.
+        policy: :class:`granrom.core.rom.adaptive.AdaptivePolicy` for ``mode="adaptive"``.
+        t0: initial simulated time, s (default: the engine's time, else 0).
+    """
+
+    def __init__(self, particles: Particles, predictor, grid: GridSpec, mode: str = "reduced", *,
+                 walls: Walls | None = None, bodies: KinematicBodies | None = None, engine=None,
+                 predict_period: float | None = None, cfl: float = DEFAULT_CFL, outside: str | None = None,
+                 outlet=None, outlet_control: str | None = "outlet_velocity", occupancy_threshold: float = 0.0,
+                 on_controls: Callable[[dict], None] | None = None, eps: float = 0.01, v0: float = 1.0,
+                 control_tolerance: float = 1e-9, policy=None, t0: float | None = None) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if mode == "adaptive" and engine is None:
+            raise ValueError("mode='adaptive' needs a resolved DEM engine (engine=Simulation)")
+        if not 0 < cfl <= 1:
+            raise ValueError(f"cfl must be in (0, 1], got {cfl}")
+        if engine is not None and engine.particles is not particles:
+            raise ValueError("engine.particles must be the same Particles object")
+        self.particles = particles
+        self.grid = grid
+        self.mode = mode
+        self.engine = engine
+        self.walls = walls if walls is not None else (engine.walls if engine is not None else Walls())
+        self.bodies = bodies if bodies is not None else (getattr(engine, "bodies", None) if engine is not None else None)
+        self.body_index = -1
+        if grid.body is not None:
+            if self.bodies is None or grid.body not in self.bodies.names:
+                raise ValueError(f"grid frame {grid.frame!r} needs bodies with a body named {grid.body!r}")
+            self.body_index = self.bodies.index(grid.body)
+        if predict_period is None:
+            predict_period = 0.17 if grid.body is None else 1.0 / 6.0
+        if not predict_period > 0:
+            raise ValueError(f"predict_period must be positive, got {predict_period}")
+        self.predict_period = float(predict_period)
+        self.cfl = float(cfl)
+        outside = outside or ("zero" if grid.body is not None else "clamp")
+        if outside not in ("clamp", "zero"):
+            raise ValueError(f"outside must be 'clamp' or 'zero', got {outside!r}")
+        self.outside = outside
+        if outlet is not None and engine is not None:
+            raise ValueError("with an engine, add the outlet to the engine's operations instead")
+        self.outlet = outlet
+        self.occupancy_threshold = float(occupancy_threshold)
+        self.on_controls = on_controls
+        self.eps, self.v0 = float(eps), float(v0)
+        self.control_tolerance = float(control_tolerance)
+        self.t = float(t0 if t0 is not None else (engine.t if engine is not None else 0.0))
+        self._exit_times: dict[int, float] = {}
+        self.stats = StepStats()
+        self.last_substeps = 0
+
+        names = getattr(predictor, "control_names", None)
+        if names is None:
+            names = getattr(getattr(predictor, "model", None), "control_names", None)
+        if names is None:
+            raise ValueError("predictor must expose control_names (or model.control_names)")
+        self.control_names = list(names)
+        self.outlet_control = outlet_control if outlet_control in self.control_names else None
+        self._predictor = predictor
+        self._pending_predictor = None
+
+        from granrom.core.cg import CGFields
+
+        nv = grid.n_voxels
+        nx, ny, nz = grid.shape
+        self._cg = CGFields.empty(grid)
+        self._h = np.asarray(grid.voxel_size, dtype=np.float64)
+        self._shape = np.asarray(grid.shape, dtype=np.int64)
+        self._hmin = float(self._h.min())
+        self._field = np.zeros((nx, ny, nz, 3))
+        self._field_flat = self._field.reshape(nv, 3)
+        self._occ = np.zeros(nv, dtype=bool)
+        self._force = None
+        self._extrapolating = False
+        self._J = np.zeros(len(self.control_names))
+        self._J_pred = np.full(len(self.control_names), np.nan)
+        self._t_pred = -np.inf
+        self._umax = 0.0
+        self._zero3 = np.zeros(3)
+        self._surface = np.zeros((nx, ny))
+        self._force_total = None
+        self._alloc(particles.capacity)
+        self.policy = None
+        if mode == "adaptive":
+            from granrom.core.rom.adaptive import AdaptivePolicy
+
+            self.policy = policy if policy is not None else AdaptivePolicy(eps=eps, v0=v0)
+
+    # -- buffers ---------------------------------------------------------------------------
+    def _alloc(self, cap: int) -> None:
+        self._cap = cap
+        self._mask = np.zeros(cap, dtype=np.uint8)       # rows advected by the field
+        self._inside = np.zeros(cap, dtype=np.uint8)
+        self._u = np.zeros((cap, 3))                     # field at particles
+        self._x_save = np.zeros((cap, 3))
+        self._ids_save = np.zeros(cap, dtype=np.int64)
+        self._rel = np.zeros(cap)
+        self._bmask_bool = np.zeros(cap, dtype=bool)
+
+    def _ensure_capacity_keep(self) -> None:
+        """Grow the buffers after the engine added rows, keeping the saved positions/ids."""
+        if self.particles.capacity != self._cap:
+            xs, ids = self._x_save, self._ids_save
+            self._alloc(self.particles.capacity)
+            m = min(len(xs), self._cap)
+            self._x_save[:m] = xs[:m]
+            self._ids_save[:m] = ids[:m]
+
+    def _ensure_capacity(self) -> None:
+        if self.particles.capacity != self._cap:
+            self._alloc(self.particles.capacity)
+
+    # -- predictor -------------------------------------------------------------------------
+    @property
+    def predictor(self):
+        return self._predictor
+
+    def set_predictor(self, predictor) -> None:
+        """Swap the predictor atomically: it takes effect at the start of the next step and
+        forces a new prediction then. The new model must have the same grid and controls."""
+        names = getattr(predictor, "control_names", None) or getattr(getattr(predictor, "model", None),
+                                                                     "control_names", None)
+        if names is not None and list(names) != self.control_names:
+            raise ValueError(f"new predictor controls {list(names)} differ from {self.control_names}")
+        g = getattr(getattr(predictor, "model", None), "grid", None)
+        if g is not None and (tuple(g.shape) != tuple(self.grid.shape) or tuple(g.extent) != tuple(self.grid.extent)):
+            raise ValueError("new predictor's grid differs from the simulation's grid")
+        self._pending_predictor = predictor
+
+    def controls_vector(self, controls: dict) -> np.ndarray:
+        """Controls dict -> (nj,) in the model's order; missing names raise ValueError."""
+        missing = [n for n in self.control_names if n not in controls]
+        if missing:
+            raise ValueError(f"missing controls {missing}; the model needs {self.control_names}")
+        for i, n in enumerate(self.control_names):
+            val = float(controls[n])
+            if not math.isfinite(val):
+                raise ValueError(f"control {n!r} is not finite: {val}")
+            self._J[i] = val
+        return self._J
+
+    # -- geometry --------------------------------------------------------------------------
+    def grid_origin(self) -> np.ndarray:
+        """(3,) world lower corner of the grid now, m."""
+        if self.body_index < 0:
+            return np.asarray(self.grid.origin, dtype=np.float64)
+        return self.grid.world_origin(self.bodies.position[self.body_index])
+
+    def grid_velocity(self) -> np.ndarray:
+        if self.body_index < 0:
+            return self._zero3
+        return self.bodies.velocity[self.body_index]
+
+    def _wall_velocity(self) -> np.ndarray:
+        w = self.walls
+        out = np.zeros((w.count, 3))
+        if self.bodies is not None and w.count:
+            attached = w.body >= 0
+            if attached.any():
+                out[attached] = self.bodies.velocity[w.body[attached]]
+        return out
+
+    # -- prediction ------------------------------------------------------------------------
+    def _coarse_grain(self) -> None:
+        from granrom.core.cg import coarse_grain
+
+        p = self.particles
+        n = p.n
+        t0 = time.perf_counter()
+        coarse_grain(p.x[:n], p.v[:n], p.mass[:n], p.radius[:n], self.grid, origin=self.grid_origin(),
+                     occupancy_threshold=self.occupancy_threshold, temperature=False, out=self._cg)
+        self.stats.t_cg += time.perf_counter() - t0
+
+    def predict(self, height_map: np.ndarray | None = None) -> None:
+        """Re-evaluate the field now from the particles' occupancy (or ``height_map`` (nx, ny),
+        world z in m, turned into occupancy under the surface)."""
+        self._coarse_grain()
+        if height_map is not None:
+            from granrom.core.cg import occupancy_from_height
+
+            self._occ[:] = occupancy_from_height(height_map, self.grid, origin=self.grid_origin())
+        else:
+            self._occ[:] = self._cg.occupancy
+        t0 = time.perf_counter()
+        out = self._predictor.predict(self._occ, self._J)
+        self.stats.t_predict += time.perf_counter() - t0
+        vel = np.asarray(out.velocity, dtype=np.float64).reshape(-1, 3)
+        if vel.shape != self._field_flat.shape:
+            raise ValueError(f"predictor returned velocity of shape {vel.shape}, expected {self._field_flat.shape}")
+        if not np.all(np.isfinite(vel)):
+            raise FloatingPointError("predictor returned a non-finite velocity field")
+        self._field_flat[:] = vel
+        self._force = None if out.force is None else np.asarray(out.force, dtype=np.float64).copy()
+        self._extrapolating = bool(out.extrapolating)
+        self._t_pred = self.t
+        self._J_pred[:] = self._J
+        g = self.grid_velocity()
+        self._umax = max(K.max_speed(self._field), K.max_speed(self._field - g))
+        self.stats.predictions += 1
+
+    def _need_prediction(self) -> bool:
+        if self.t - self._t_pred >= self.predict_period - 1e-12:
+            return True
+        return bool(np.any(np.abs(self._J - self._J_pred) > self.control_tolerance))
+
+    # -- stepping --------------------------------------------------------------------------
+    def step(self, dt: float, controls: dict, height_map: np.ndarray | None = None) -> ReducedFields:
+        """Advance by ``dt`` seconds with the given controls; returns the fields.
+
+        ``dt`` may exceed the CFL limit (sub-steps are taken). With an engine, the resolved
+        particles are advanced by ``ceil(dt / engine.dt)`` DEM steps of the engine's own dt, so
+        the simulated time advances by that multiple (``self.t`` follows the engine).
+        """
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be positive and finite, got {dt}")
+        if self._pending_predictor is not None:
+            self._predictor, self._pending_predictor = self._pending_predictor, None
+            self._t_pred = -np.inf
+        self.controls_vector(controls)
+        if self.on_controls is not None:
+            self.on_controls(controls)
+        self._ensure_capacity()
+        if self._need_prediction():
+            self.predict(height_map)
+        if self.engine is None:
+            self._step_no_engine(dt)
+        else:
+            from granrom.core.rom.adaptive import engine_step
+
+            engine_step(self, dt)
+        self.stats.steps += 1
+        self.stats.n_resolved_samples.append(self.n_resolved)
+        self.stats.n_total_samples.append(self.particles.n)
+        return self.fields()
+
+    def _advect_masked(self, dt: float, rewind: bool = False) -> None:
+        """Advect the rows with ``_mask == 1`` through the frozen field for ``dt``.
+
+        ``rewind``: the bodies (co-moving grid, body walls) have already moved by ``dt`` (the
+        engine moved them); advect from their positions at the start of the interval."""
+        p = self.particles
+        w = self.walls
+        n_sub = K.substeps(dt, self._umax, self._hmin, self.cfl)
+        self.last_substeps = n_sub
+        g = np.ascontiguousarray(self.grid_velocity())
+        wvel = self._wall_velocity()
+        origin = self.grid_origin()
+        wp = w.point
+        if rewind:
+            origin = origin - g * dt
+            wp = wp - wvel * dt
+        t0 = time.perf_counter()
+        K.advect(p.x, p.v, p.radius, self._mask, p.n, origin, self._h, self._shape, self._field,
+                 self.outside == "zero", float(dt), int(n_sub), g,
+                 np.ascontiguousarray(wp), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, wvel)
+        self.stats.t_advect += time.perf_counter() - t0
+
+    def _refresh_b_velocity(self) -> None:
+        """Reduced rows (``_mask``) get the field velocity at their current position."""
+        p = self.particles
+        K.interpolate(p.x, p.n, self.grid_origin(), self._h, self._shape, self._field, self.outside == "zero",
+                      self._u, self._inside)
+        K.copy_masked(p.v, self._u, self._mask, p.n)
+
+    def _step_no_engine(self, dt: float) -> None:
+        p = self.particles
+        n = p.n
+        fl = p.flags[:n]
+        self._mask[:n] = (fl & OUTLET) == 0
+        self._advect_masked(dt)
+        if self.outlet is not None:
+            self._outlet_step(dt)
+        if self.bodies is not None and self.bodies.count:
+            self.bodies.position += self.bodies.velocity * dt
+            w = self.walls
+            att = w.body >= 0
+            if att.any():
+                w.point[att] = w.local_point[att] + self.bodies.position[w.body[att]]
+        self.t += dt
+        fl = p.flags[: p.n]
+        fl |= REDUCED
+        fl[(fl & OUTLET) != 0] &= np.uint8(~REDUCED & 0xFF)
+
+    def _outlet_step(self, dt: float) -> None:
+        """Move the outlet's particles with their velocity, then let the outlet act."""
+        o = self.outlet
+        p = self.particles
+        if self.outlet_control is not None and hasattr(o, "set_velocity"):
+            o.set_velocity(max(0.0, float(self._J[self.control_names.index(self.outlet_control)])))
+        n = p.n
+        inq = (p.flags[:n] & OUTLET) != 0
+        if inq.any():
+            p.x[:n][inq] += p.v[:n][inq] * dt
+        o.act(_SimShim(p, self.t + dt))
+
+    @property
+    def exit_times(self) -> dict[int, float]:
+        """Particle id -> exit time, s (the outlet's record, or empty)."""
+        if self.outlet is not None and hasattr(self.outlet, "exit_times"):
+            return self.outlet.exit_times
+        return self._exit_times
+
+    # -- outputs ---------------------------------------------------------------------------
+    @property
+    def n_reduced(self) -> int:
+        p = self.particles
+        return int(np.count_nonzero(p.flags[: p.n] & REDUCED))
+
+    @property
+    def n_resolved(self) -> int:
+        """Particles integrated by the engine (not reduced, not in the outlet); 0 without one."""
+        if self.engine is None:
+            return 0
+        p = self.particles
+        fl = p.flags[: p.n]
+        return int(np.count_nonzero(((fl & REDUCED) == 0) & ((fl & OUTLET) == 0)))
+
+    @property
+    def field(self) -> np.ndarray:
+        """(nv, 3) current predicted field, m/s."""
+        return self._field_flat
+
+    @property
+    def force(self) -> np.ndarray | None:
+        """(nf,) predicted body force of the last prediction, N (the force model; in adaptive
+        mode the contact force of the resolved particles on the body is *not* added — it is in
+        ``engine.bodies.reaction`` for who wants the sum)."""
+        if self.policy is not None and self.policy.add_contact_force and self._force_total is not None:
+            return self._force_total
+        return self._force
+
+    def surface(self) -> np.ndarray:
+        """(nx, ny) surface height per grid column from the particles, m (world z)."""
+        from granrom.core.cg import particle_surface_height
+
+        p = self.particles
+        return particle_surface_height(p.x[: p.n], p.radius[: p.n], self.grid, origin=self.grid_origin())
+
+    def fields(self) -> ReducedFields:
+        """The output fields now (see :class:`ReducedFields`)."""
+        p = self.particles
+        nb = self.n_reduced
+        return ReducedFields(t=self.t, velocity=self._field_flat, density=self._cg.mass_density,
+                             occupancy=self._occ, surface_fn=self.surface, force=self.force,
+                             extrapolating=self._extrapolating, grid_origin=self.grid_origin(),
+                             n_total=p.n, n_reduced=nb, n_resolved=self.n_resolved)
+
+    def reduction_factor(self) -> float:
+        """R = mean N_A / N over the steps so far."""
+        from granrom.core.rom.metrics import reduction_factor
+
+        if not self.stats.steps:
+            return 0.0
+        return reduction_factor(np.asarray(self.stats.n_resolved_samples), np.asarray(self.stats.n_total_samples))

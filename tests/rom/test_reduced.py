@@ -1,0 +1,197 @@
+"""Fully reduced DEM: interpolation, CFL sub-stepping, walls, outlet, height-map input, swaps."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from fakes import FieldPredictor, uniform  # noqa: E402
+
+from granrom.core.dem.state import OUTLET, REDUCED, KinematicBodies, Particles, Walls  # noqa: E402
+from granrom.core.grid import GridSpec  # noqa: E402
+from granrom.core.rom import interp as K  # noqa: E402
+from granrom.core.rom.reduced import ReducedSimulation  # noqa: E402
+
+G = GridSpec((0.0, 0.0, 0.0), (10.0, 1.0, 5.0), (10, 1, 5))
+J1 = {"outlet_velocity": 1.0}
+
+
+def particles(x, r=0.1):
+    x = np.asarray(x, dtype=float).reshape(-1, 3)
+    return Particles.from_arrays(x, np.full(len(x), r), 2500.0)
+
+
+def test_trilinear_exact_for_linear_field_and_clamped_outside():
+    g = GridSpec((0, 0, 0), (4.0, 1.5, 10.0), (4, 3, 5))
+    A = np.array([[0.1, 0.2, 0.3], [0.0, -0.5, 0.1], [0.2, 0.1, -0.3]])
+    c = g.centres()
+    f = (c @ A.T).reshape(4, 3, 5, 3)
+    rng = np.random.default_rng(0)
+    x = rng.uniform(c.min(0), c.max(0), (200, 3))
+    u = np.zeros((200, 3))
+    ins = np.zeros(200, np.uint8)
+    K.interpolate(x, 200, np.zeros(3), g.voxel_size, np.array(g.shape), f, False, u, ins)
+    np.testing.assert_allclose(u, x @ A.T, atol=1e-12)
+    assert ins.all()
+    # beyond the outermost centre: the boundary centre's value (clamped); outside the box: zero
+    xo = np.array([[-5.0, 0.75, 5.0], [0.1, 0.75, 5.0]])
+    K.interpolate(xo, 2, np.zeros(3), g.voxel_size, np.array(g.shape), f, False, u, ins)
+    np.testing.assert_allclose(u[0], u[1])
+    assert ins[0] == 0 and ins[1] == 1
+    K.interpolate(xo, 2, np.zeros(3), g.voxel_size, np.array(g.shape), f, True, u, ins)
+    np.testing.assert_allclose(u[0], 0.0)
+
+
+def test_uniform_advection_and_cfl_substeps():
+    p = particles([[2.0, 0.5, 2.0], [5.0, 0.5, 3.0]])
+    pred = FieldPredictor(G, [uniform(G, (0.1, 0.0, 0.05))])
+    rs = ReducedSimulation(p, pred, G, cfl=0.3)
+    rs.step(2.0, J1)
+    np.testing.assert_allclose(p.x[:2], [[2.2, 0.5, 2.1], [5.2, 0.5, 3.1]], atol=1e-12)
+    np.testing.assert_allclose(p.v[:2], [[0.1, 0, 0.05]] * 2, atol=1e-12)
+    assert rs.last_substeps == 1  # |u| dt = 0.22 <= 0.3 m
+    pred.fields[0] = uniform(G, (3.0, 0.0, 0.0))
+    rs.set_predictor(pred)  # forces a re-prediction
+    rs.step(1.0, J1)
+    assert rs.last_substeps == 10  # 3 m/s * 1 s / (0.3 * 1 m)
+    assert K.substeps(1.0, 0.0, 1.0, 0.3) == 1
+    with pytest.raises(ValueError):
+        rs.step(0.0, J1)
+
+
+def test_shear_field_rigid_rotation_free():
+    # u_x = 0.2 * z: a particle at fixed z moves by 0.2 z dt; trilinear is exact for linear fields
+    c = G.centres()
+    f = np.zeros((G.n_voxels, 3))
+    f[:, 0] = 0.2 * c[:, 2]
+    p = particles([[3.0, 0.5, 1.5], [3.0, 0.5, 3.5]])
+    rs = ReducedSimulation(p, FieldPredictor(G, [f]), G)
+    for _ in range(5):
+        rs.step(0.5, J1)
+    np.testing.assert_allclose(p.x[:2, 0], [3.0 + 0.2 * 1.5 * 2.5, 3.0 + 0.2 * 3.5 * 2.5], atol=1e-12)
+
+
+def test_wall_projection_floor_and_inclined_wall():
+    w = Walls()
+    w.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0))  # normal +z
+    # 45 degree wall through (8, *, 0) keeping particles on its left (normal (-1, 0, 1)/sqrt2)
+    w.add("side", (8, 0.5, 0), (0, 1, 0), (1, 0, 1))
+    p = particles([[2.0, 0.5, 1.0], [6.0, 0.5, 1.5]], r=0.1)
+    rs = ReducedSimulation(p, FieldPredictor(G, [uniform(G, (1.0, 0.0, -2.0))]), G, walls=w)
+    for _ in range(10):
+        rs.step(1.0, J1)
+    x = p.x[:2]
+    assert np.all(x[:, 2] >= 0.1 - 1e-12)
+    d_side = (x - [8, 0.5, 0]) @ w.normal[1]
+    assert np.all(d_side >= 0.1 - 1e-9)
+    assert np.all(np.isfinite(x))
+
+
+def test_two_sided_plate_is_not_crossed():
+    w = Walls()
+    # vertical plate at x = 5, spanning y and z in the grid, two-sided
+    w.add("plate", (5.0, 0.5, 2.5), (0, 1, 0), (0, 0, 1), half_u=1.0, half_v=2.5, one_sided=False)
+    p = particles([[4.0, 0.5, 2.0], [6.0, 0.5, 2.0]], r=0.05)
+    f = np.zeros((G.n_voxels, 3))
+    f[:, 0] = np.where(G.centres()[:, 0] < 5, 2.0, -2.0)  # pushes both onto the plate
+    rs = ReducedSimulation(p, FieldPredictor(G, [f]), G, walls=w, cfl=1.0)
+    for _ in range(20):
+        rs.step(1.0, J1)  # each step moves 2 m: far more than the plate gap
+    assert p.x[0, 0] <= 5.0 - 0.05 + 1e-9
+    assert p.x[1, 0] >= 5.0 + 0.05 - 1e-9
+
+
+def test_outlet_removes_and_records_exit_times():
+    from granrom.core.scene.outlet import Outlet
+
+    out = Outlet(z_outlet=0.0, z_sink=-1.0, x_centre=5.0, width=2.0, every_steps=1)
+    rng = np.random.default_rng(1)
+    x = np.column_stack([rng.uniform(4.2, 5.8, 30), np.full(30, 0.5), rng.uniform(0.2, 4.0, 30)])
+    p = particles(x)
+    rs = ReducedSimulation(p, FieldPredictor(G, [uniform(G, (0.0, 0.0, -1.0))]), G, outlet=out)
+    n0 = p.n
+    for _ in range(80):
+        rs.step(0.1, {"outlet_velocity": 1.0})
+    assert p.n + len(rs.exit_times) == n0
+    assert len(rs.exit_times) > 0
+    assert np.all(p.x[: p.n, 2] >= -1.0)
+    t = np.array(list(rs.exit_times.values()))
+    assert t.min() > 0 and t.max() <= rs.t + 1e-9
+    assert out.velocity == 1.0
+    fl = p.flags[: p.n]
+    assert np.all(((fl & OUTLET) != 0) | ((fl & REDUCED) != 0))
+
+
+def test_height_map_input_sets_occupancy():
+    p = particles([[1.0, 0.5, 0.5]])
+    pred = FieldPredictor(G, [uniform(G, (0, 0, 0))])
+    rs = ReducedSimulation(p, pred, G)
+    hm = np.full((10, 1), 2.0)  # surface at z = 2 m: the two lowest voxel layers
+    rs.step(0.1, J1, height_map=hm)
+    occ = pred.last_occupancy.reshape(10, 1, 5)
+    assert occ[:, :, :2].all() and not occ[:, :, 2:].any()
+    fields = rs.fields()
+    assert fields.occupancy.sum() == 20
+    assert fields.density.sum() > 0  # density is still from the particles
+
+
+def test_predict_period_and_control_change():
+    p = particles([[1.0, 0.5, 0.5]])
+    pred = FieldPredictor(G, [uniform(G, (0.01, 0, 0))])
+    rs = ReducedSimulation(p, pred, G, predict_period=0.5)
+    for _ in range(10):
+        rs.step(0.1, J1)
+    assert pred.calls == 2  # t = 0 and t = 0.5
+    rs.step(0.1, {"outlet_velocity": 0.5})  # control changed: re-predict at once
+    assert pred.calls == 3
+    with pytest.raises(ValueError, match="missing controls"):
+        rs.step(0.1, {})
+    with pytest.raises(ValueError):
+        rs.step(0.1, {"outlet_velocity": float("nan")})
+
+
+def test_set_predictor_is_atomic_and_checked():
+    p = particles([[1.0, 0.5, 0.5]])
+    a = FieldPredictor(G, [uniform(G, (0.1, 0, 0))])
+    b = FieldPredictor(G, [uniform(G, (-0.1, 0, 0))])
+    rs = ReducedSimulation(p, a, G)
+    rs.step(1.0, J1)
+    rs.set_predictor(b)
+    assert rs.predictor is a  # not before the next step
+    rs.step(1.0, J1)
+    assert rs.predictor is b
+    np.testing.assert_allclose(p.x[0, 0], 1.0, atol=1e-12)
+    with pytest.raises(ValueError):
+        rs.set_predictor(FieldPredictor(G, [uniform(G, (0, 0, 0))], control_names=("blade_velocity",)))
+
+
+def test_body_grid_moves_with_body_and_zero_outside():
+    bodies = KinematicBodies()
+    bodies.add("blade", (0.0, 0.0, 0.0), mass=100.0, velocity=(1.0, 0.0, 0.0))
+    g = GridSpec((0.0, -1.0, 0.0), (1.0, 2.0, 1.0), (4, 2, 4), frame="body:blade")
+    # field = blade velocity inside the grid
+    pred = FieldPredictor(g, [uniform(g, (1.0, 0.0, 0.0))], control_names=("blade_velocity",))
+    p = particles([[0.5, 0.0, 0.5], [3.0, 0.0, 0.5]], r=0.05)
+    rs = ReducedSimulation(p, pred, g, bodies=bodies)
+    assert rs.outside == "zero"
+    for _ in range(10):
+        rs.step(0.1, {"blade_velocity": 1.0})
+    np.testing.assert_allclose(bodies.position[0], [1.0, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(p.x[0], [1.5, 0.0, 0.5], atol=1e-9)  # carried along
+    np.testing.assert_allclose(p.x[1], [3.0, 0.0, 0.5], atol=1e-12)  # outside: at rest
+    np.testing.assert_allclose(rs.grid_origin(), [1.0, -1.0, 0.0])
+    assert rs.force is not None and rs.fields().force[1] == 1.0
+
+
+def test_bad_arguments():
+    p = particles([[1.0, 0.5, 0.5]])
+    pred = FieldPredictor(G, [uniform(G, (0, 0, 0))])
+    with pytest.raises(ValueError):
+        ReducedSimulation(p, pred, G, mode="nonsense")
+    with pytest.raises(ValueError):
+        ReducedSimulation(p, pred, G, mode="adaptive")  # needs an engine
+    with pytest.raises(ValueError):
+        ReducedSimulation(p, pred, G, cfl=2.0)
+    with pytest.raises(ValueError):
+        ReducedSimulation(p, pred, GridSpec((0, 0, 0), (1, 1, 1), (1, 1, 1), frame="body:x"))
