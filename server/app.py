@@ -1,0 +1,57 @@
+"""FastAPI app factory: ``create_app(settings)``; the lifespan starts/stops the Service
+(registry, zenoh session, loop thread). One uvicorn worker per service (the loop lives in it)."""
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+
+from granrom.server.registry import Conflict, NotFound, RegistryError, TooLarge
+from granrom.server.service import Service, ServiceError
+from granrom.server.settings import Settings
+
+
+def create_app(settings: Settings | None = None, service: Service | None = None) -> FastAPI:
+    """Build the app. ``service`` may be given (already configured, not started) for tests."""
+    from granrom.server.routers import health, metrics, models, scene, status
+
+    svc = service or Service(settings or Settings())
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        svc.start()
+        try:
+            yield
+        finally:
+            svc.stop()
+
+    app = FastAPI(title="granrom service", version="1",
+                  description="Real-time reduced-order granular simulation: model management, status, "
+                              "scene control. Real-time data flows over zenoh (docs/wire.md).",
+                  lifespan=lifespan)
+    app.state.service = svc
+    for r in (health, models, status, metrics, scene):
+        app.include_router(r.router)
+
+    @app.exception_handler(TooLarge)
+    async def _too_large(request: Request, exc: TooLarge):
+        return JSONResponse({"detail": str(exc)}, status_code=413)
+
+    @app.exception_handler(Conflict)
+    async def _conflict(request: Request, exc: Conflict):
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(RegistryError)
+    async def _invalid(request: Request, exc: RegistryError):
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    @app.exception_handler(NotFound)
+    async def _missing(request: Request, exc: NotFound):
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(ServiceError)
+    async def _state(request: Request, exc: ServiceError):
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    return app

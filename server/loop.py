@@ -1,0 +1,471 @@
+"""The fixed-rate loop thread: inputs -> runtime.step -> outputs, with deadlines and a watchdog.
+
+Real-time mode: deadlines are absolute (``next += period``); a tick that ends after the next
+deadline skips the missed slots and counts them (no catch-up burst). Each tick:
+
+1. run commands queued by REST (model swap, reset, pause, mode) -- so they happen at a tick
+   boundary, and the reply says from which tick they apply;
+2. drain the inputs (latest-value semantics; bad inputs rejected, reported and counted);
+3. apply the watchdog (controls older than ``watchdog_s``: hold, or zero);
+4. ``runtime.step(period, controls, fresh sensor surface or None)`` and publish the outputs;
+5. answer queries (status; step in lockstep) and publish status at ``status_hz``.
+
+Lockstep mode: time advances only by ``step(n)`` requests (REST or the zenoh step queryable);
+the thread idles polling commands, inputs and queries every 2 ms. The watchdog is off in
+lockstep (time is the caller's).
+
+Everything in the loop thread is non-blocking; REST threads talk to it only through
+:meth:`Loop.submit` (a queue) and read :meth:`Loop.status` (a lock-protected snapshot).
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from concurrent.futures import Future
+from typing import Callable
+
+import numpy as np
+
+from granrom.core import wire
+from granrom.server.inputs import InputRejected, InputState, accept_control, accept_height_map
+from granrom.server.loopio import LoopIO, NullIO
+from granrom.server.runtime import Outputs, Runtime
+from granrom.server.stats import Window
+
+log = logging.getLogger("granrom.server.loop")
+
+_IDLE_POLL_S = 0.002
+
+
+class LoopConfig:
+    """The loop's knobs (a subset of Settings, so the loop can be built without pydantic)."""
+
+    def __init__(self, *, rate_hz: float = 60.0, status_hz: float = 5.0, stats_window: int = 600,
+                 lockstep: bool = False, watchdog_s: float = 0.5, watchdog_action: str = "hold",
+                 out_of_range: str = "reject", height_map_fresh_s: float = 1.0,
+                 ranges: dict[str, tuple[float, float]] | None = None, scene: str = "pile") -> None:
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        if watchdog_action not in ("hold", "zero"):
+            raise ValueError(f"watchdog_action must be 'hold' or 'zero', got {watchdog_action!r}")
+        if out_of_range not in ("reject", "clamp"):
+            raise ValueError(f"out_of_range must be 'reject' or 'clamp', got {out_of_range!r}")
+        self.rate_hz = float(rate_hz)
+        self.status_hz = float(status_hz)
+        self.stats_window = int(stats_window)
+        self.lockstep = bool(lockstep)
+        self.watchdog_s = float(watchdog_s)
+        self.watchdog_action = watchdog_action
+        self.out_of_range = out_of_range
+        self.height_map_fresh_s = float(height_map_fresh_s)
+        self.ranges = dict(ranges or {})
+        self.scene = scene
+
+    @classmethod
+    def from_settings(cls, s) -> "LoopConfig":
+        return cls(rate_hz=s.rate_hz, status_hz=s.status_hz, stats_window=s.stats_window,
+                   lockstep=s.lockstep, watchdog_s=s.watchdog_s, watchdog_action=s.watchdog_action,
+                   out_of_range=s.out_of_range, height_map_fresh_s=s.height_map_fresh_s,
+                   ranges=dict(s.control_limits), scene=s.scene)
+
+
+class Loop:
+    """The service loop. Start with :meth:`start`, stop with :meth:`stop` (joins the thread).
+
+    Args:
+        config: LoopConfig.
+        runtime: the simulation, or None (no model active: the loop ticks, rejects controls,
+            publishes only status).
+        io: the network (default: none).
+        model_info: JSON-ready description of the active model (for status).
+    """
+
+    def __init__(self, config: LoopConfig, runtime: Runtime | None = None, io: LoopIO | None = None,
+                 model_info: dict | None = None) -> None:
+        self.cfg = config
+        self.period = 1.0 / config.rate_hz
+        self.io: LoopIO = io or NullIO()
+        self.runtime = runtime
+        self.model_info = model_info
+        self.inputs = InputState()
+        if runtime is not None:
+            self.inputs.reset_controls(runtime.control_names)
+        self.tick = 0
+        self.sim_time = 0.0
+        self.missed = 0
+        self.paused = False
+        self.watchdog_active = False
+        self.watchdog_trips = 0
+        self.extrapolating = False
+        self.n_resolved = 0
+        self.n_reduced = 0
+        self.errors_published = 0
+        self.swaps: list[dict] = []
+        self.work = Window(config.stats_window)
+        self.late = Window(config.stats_window)
+        self._commands: queue.SimpleQueue = queue.SimpleQueue()
+        self._steps: queue.SimpleQueue = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.RLock()
+        self._t_start: float | None = None
+        self._wall_running = 0.0
+        self._last_status_pub = 0.0
+        self._ticking = threading.Event()
+        self.last_outputs: Outputs | None = None
+        self.on_tick: Callable[["Loop", Outputs], None] | None = None
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("loop already started")
+        if self.runtime is not None:
+            self.runtime.warmup()
+        self._thread = threading.Thread(target=self._run, name="granrom-loop", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+        # fail pending requests so no caller waits forever
+        for q in (self._commands, self._steps):
+            while True:
+                try:
+                    item = q.get_nowait()
+                except queue.Empty:
+                    break
+                fut = item[-1]
+                if not fut.done():
+                    fut.set_exception(RuntimeError("loop stopped"))
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def ticking(self) -> bool:
+        """True once the loop thread is up and has run (real time) or can run (lockstep) ticks."""
+        return self.running and self._ticking.is_set()
+
+    # -- requests from other threads -----------------------------------------------------
+    def submit(self, fn: Callable[["Loop"], object]) -> Future:
+        """Run ``fn(loop)`` in the loop thread at the next tick boundary; a Future of its result."""
+        fut: Future = Future()
+        if not self.running:
+            fut.set_exception(RuntimeError("loop is not running"))
+            return fut
+        self._commands.put((fn, fut))
+        return fut
+
+    def swap(self, make: Callable[[Runtime | None], Runtime], model_info: dict | None = None) -> Future:
+        """Atomically replace the model at a tick boundary.
+
+        ``make(current_runtime) -> Runtime`` runs in the loop thread (it may return a new runtime
+        or the current one after ``set_predictor``); if it raises, nothing changes and the Future
+        carries the error. Warm the new predictor up before calling this (compilation must not
+        happen in the loop thread). The Future gives the first tick that uses the new model.
+        """
+        def do(loop: "Loop") -> int:
+            rt = make(loop.runtime)
+            old = set(loop.runtime.control_names) if loop.runtime is not None else set()
+            loop.runtime = rt
+            if set(rt.control_names) != old:
+                loop.inputs.reset_controls(rt.control_names)
+            loop.model_info = model_info
+            first = loop.tick + 1
+            loop.swaps.append({"tick": first, "model": model_info})
+            return first
+        return self.submit(do)
+
+    def reset(self) -> Future:
+        """Back to the initial state (tick and sim time restart at 0); Future of the tick before."""
+        def do(loop: "Loop") -> int:
+            before = loop.tick
+            if loop.runtime is not None:
+                loop.runtime.reset()
+            loop.sim_time = 0.0
+            loop.tick = 0
+            return before
+        return self.submit(do)
+
+    def set_paused(self, paused: bool) -> Future:
+        def do(loop: "Loop") -> int:
+            loop.paused = bool(paused)
+            return loop.tick
+        return self.submit(do)
+
+    def set_ranges(self, ranges: dict[str, tuple[float, float]]) -> Future:
+        def do(loop: "Loop") -> None:
+            loop.cfg.ranges = dict(ranges)
+        return self.submit(do)
+
+    def step(self, n: int = 1) -> Future:
+        """Lockstep: advance ``n`` ticks; Future of ``{"tick", "sim_time"}`` after them."""
+        fut: Future = Future()
+        if not self.cfg.lockstep:
+            fut.set_exception(ValueError("step requests need lockstep mode (start with --lockstep)"))
+        elif not isinstance(n, int) or n < 1:
+            fut.set_exception(ValueError(f"step count must be a positive integer, got {n!r}"))
+        elif not self.running:
+            fut.set_exception(RuntimeError("loop is not running"))
+        else:
+            self._steps.put((n, fut))
+        return fut
+
+    # -- status ----------------------------------------------------------------------------
+    def status(self) -> dict:
+        """A JSON-ready snapshot of the loop's state and statistics."""
+        with self._lock:
+            inp = self.inputs
+            wall = self._wall_running
+            return {
+                "scene": self.cfg.scene,
+                "model": self.model_info,
+                "mode": getattr(self.runtime, "mode", None),
+                "tick": self.tick,
+                "sim_time": self.sim_time,
+                "real_time_factor": (self.sim_time / wall) if wall > 0 and not self.cfg.lockstep else None,
+                "rate_hz": self.cfg.rate_hz,
+                "lockstep": self.cfg.lockstep,
+                "paused": self.paused,
+                "ticking": self.ticking,
+                "work_ms": self.work.summary(),
+                "lateness_ms": self.late.summary(),
+                "missed_deadlines": self.missed,
+                "inputs": {"received": dict(inp.received), "rejected": dict(inp.rejected),
+                           "clamped": inp.clamped, "last_error": inp.last_error,
+                           "control_seq": inp.control_seq, "controls": dict(inp.controls)},
+                "watchdog": {"active": self.watchdog_active, "trips": self.watchdog_trips,
+                             "action": self.cfg.watchdog_action, "timeout_s": self.cfg.watchdog_s},
+                "extrapolating": self.extrapolating,
+                "particles": {"resolved": self.n_resolved, "reduced": self.n_reduced},
+                "swaps": self.swaps[-5:],
+            }
+
+    # -- the thread ------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            if self.cfg.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        except Exception:  # pragma: no cover - a bug; keep the reason in the log and status
+            log.exception("loop thread died")
+            with self._lock:
+                self.inputs.last_error = "loop thread died (see log)"
+            self._ticking.clear()
+
+    def _run_realtime(self) -> None:
+        period = self.period
+        nxt = time.perf_counter() + period
+        self._t_start = time.perf_counter()
+        self._ticking.set()
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            if now < nxt:
+                if self._stop.wait(nxt - now):
+                    break
+            wake = time.perf_counter()
+            self.late.add(max(0.0, wake - nxt))
+            self._run_commands()
+            self._drain_inputs(wake)
+            self._watchdog(wake)
+            self._tick(period, wake)
+            self._answer_queries()
+            self._maybe_status(wake)
+            end = time.perf_counter()
+            self.work.add(end - wake)
+            nxt += period
+            if end > nxt:
+                skipped = int((end - nxt) // period) + 1
+                nxt += skipped * period
+                with self._lock:
+                    self.missed += skipped
+
+    def _run_lockstep(self) -> None:
+        self._ticking.set()
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            self._run_commands()
+            self._drain_inputs(now)
+            try:
+                n, fut = self._steps.get_nowait()
+            except queue.Empty:
+                self._answer_queries()
+                self._maybe_status(now)
+                self._stop.wait(_IDLE_POLL_S)
+                continue
+            try:
+                res = self._do_steps(n)
+            except Exception as exc:  # pragma: no cover
+                fut.set_exception(exc)
+            else:
+                fut.set_result(res)
+
+    def _do_steps(self, n: int) -> dict:
+        for _ in range(n):
+            t0 = time.perf_counter()
+            self._run_commands()
+            self._drain_inputs(t0)
+            self._tick(self.period, t0)
+            self.work.add(time.perf_counter() - t0)
+        self._maybe_status(time.perf_counter())
+        return {"tick": self.tick, "sim_time": self.sim_time}
+
+    def _run_commands(self) -> None:
+        while True:
+            try:
+                fn, fut = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                with self._lock:
+                    res = fn(self)
+            except Exception as exc:
+                fut.set_exception(exc)
+            else:
+                fut.set_result(res)
+
+    def _error(self, kind: str, reason: str, key: str) -> None:
+        with self._lock:
+            self.inputs.rejected[kind] = self.inputs.rejected.get(kind, 0) + 1
+            self.inputs.last_error = f"{key}: {reason}"
+            count = self.inputs.rejected[kind]
+        self.errors_published += 1
+        try:
+            self.io.publish("out/error", wire.encode_json(
+                {"key": key, "kind": kind, "reason": reason, "tick": self.tick, "count": count}))
+        except Exception:  # pragma: no cover - publishing must never stop the loop
+            log.exception("publishing out/error failed")
+
+    def _drain_inputs(self, now: float) -> None:
+        for rel, payload in self.io.poll_inputs():
+            if rel == "in/control":
+                self.inputs.received["control"] += 1
+                if self.runtime is None:
+                    self._error("control", "no model is active; controls are ignored", rel)
+                    continue
+                try:
+                    with self._lock:
+                        accept_control(self.inputs, payload, self.runtime.control_names, self.cfg.ranges,
+                                       self.cfg.out_of_range, now)
+                except InputRejected as exc:
+                    self._error(exc.kind, exc.reason, rel)
+            elif rel == "in/height_map":
+                self.inputs.received["height_map"] += 1
+                if self.runtime is None:
+                    self._error("height_map", "no model is active; height maps are ignored", rel)
+                    continue
+                origin = self.last_outputs.grid_origin if self.last_outputs is not None else None
+                try:
+                    accept_height_map(self.inputs, payload, self.runtime.grid, now, origin)
+                except InputRejected as exc:
+                    self._error(exc.kind, exc.reason, rel)
+            else:
+                self.inputs.received["other"] += 1
+                self._error("other", f"unknown input key {rel!r}; inputs are in/control and in/height_map", rel)
+
+    def _watchdog(self, now: float) -> None:
+        t = self.inputs.control_time
+        stale = t is None or (now - t) > self.cfg.watchdog_s
+        if stale and not self.watchdog_active and t is not None:
+            self.watchdog_trips += 1
+        self.watchdog_active = stale and t is not None
+
+    def _current_controls(self) -> dict[str, float]:
+        if self.watchdog_active and self.cfg.watchdog_action == "zero":
+            return {k: 0.0 for k in self.inputs.controls}
+        return self.inputs.controls
+
+    def _tick(self, dt: float, now: float) -> None:
+        rt = self.runtime
+        if rt is None or self.paused:
+            return
+        surf = None
+        st = self.inputs.surface_time
+        if st is not None and (self.cfg.lockstep or now - st <= self.cfg.height_map_fresh_s):
+            surf = self.inputs.surface
+        out = rt.step(dt, self._current_controls(), surf)
+        with self._lock:
+            self.tick += 1
+            self.sim_time += dt
+            if not self.cfg.lockstep and self._t_start is not None:
+                self._wall_running = time.perf_counter() - self._t_start
+            self.extrapolating = out.extrapolating
+            self.n_resolved, self.n_reduced = out.n_resolved, out.n_reduced
+        self.last_outputs = out
+        self._publish(out, rt)
+        if self.on_tick is not None:
+            self.on_tick(self, out)
+
+    def _flags(self, out: Outputs) -> int:
+        f = 0
+        if out.extrapolating:
+            f |= wire.FLAG_EXTRAPOLATING
+        if self.paused:
+            f |= wire.FLAG_PAUSED
+        if out.sensor_surface:
+            f |= wire.FLAG_SENSOR_SURFACE
+        if self.watchdog_active:
+            f |= wire.FLAG_WATCHDOG
+        if self.cfg.lockstep:
+            f |= wire.FLAG_LOCKSTEP
+        return f
+
+    def _publish(self, out: Outputs, rt: Runtime) -> None:
+        if not self.io.is_open:
+            return
+        g = rt.grid
+        meta = dict(tick=self.tick, sim_time=self.sim_time, control_seq=self.inputs.control_seq,
+                    flags=self._flags(out), origin=tuple(out.grid_origin), spacing=tuple(g.voxel_size))
+        nx, ny, nz = g.shape
+        try:
+            self.io.publish("out/velocity", wire.encode_array(out.velocity.reshape(nx, ny, nz, 3), **meta))
+            self.io.publish("out/density", wire.encode_array(out.density.reshape(nx, ny, nz), **meta))
+            self.io.publish("out/surface", wire.encode_array(out.surface, **meta))
+            if out.blade_force is not None:
+                self.io.publish("out/blade_force", wire.encode_array(out.blade_force, **meta))
+        except Exception:  # pragma: no cover
+            log.exception("publishing outputs failed")
+
+    def _answer_queries(self) -> None:
+        for q in self.io.poll_queries():
+            try:
+                if q.kind == "status":
+                    q.reply(wire.encode_json(self.status()))
+                elif q.kind == "step":
+                    if not self.cfg.lockstep:
+                        q.reply_err(wire.encode_json({"error": "step requests need lockstep mode"}))
+                        continue
+                    try:
+                        n = wire.decode_step_request(q.payload)
+                    except wire.WireError as exc:
+                        self._error("other", str(exc), "q/step")
+                        q.reply_err(wire.encode_json({"error": str(exc)}))
+                        continue
+                    q.reply(wire.encode_json(self._do_steps(n)))
+                else:
+                    q.reply_err(wire.encode_json({"error": f"unknown query {q.kind!r}"}))
+            except Exception:  # pragma: no cover
+                log.exception("answering a query failed")
+
+    def _maybe_status(self, now: float) -> None:
+        if now - self._last_status_pub < 1.0 / self.cfg.status_hz or not self.io.is_open:
+            return
+        self._last_status_pub = now
+        try:
+            self.io.publish("out/status", wire.encode_json(self.status()))
+        except Exception:  # pragma: no cover
+            log.exception("publishing status failed")
+
+
+def outputs_to_frames(payloads: dict[str, bytes]) -> dict[str, wire.Frame]:
+    """Decode published payloads (helper for tests and clients)."""
+    return {k: wire.decode_array(v) for k, v in payloads.items()}
+
+
+__all__ = ["Loop", "LoopConfig", "outputs_to_frames", "np"]

@@ -1,0 +1,20 @@
+"""``GET /health/live`` and ``GET /health/ready``."""
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends
+from fastapi.responses import JSONResponse
+
+from granrom.server.deps import get_service
+
+router = APIRouter(prefix="/health", tags=["health"])
+
+
+@router.get("/live", summary="the process is up")
+def live() -> dict:
+    return {"live": True}
+
+
+@router.get("/ready", summary="model active, loop ticking, zenoh open (503 otherwise)")
+def ready(svc=Depends(get_service)):
+    r = svc.readiness()
+    return JSONResponse(r, status_code=200 if r["ready"] else 503)

@@ -1,0 +1,208 @@
+"""The service object: settings + registry + zenoh bridge + loop, started and stopped together.
+
+The FastAPI app (granrom.server.app) holds one :class:`Service` and starts it in its lifespan;
+tests and benchmarks can also drive a Service directly.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from concurrent.futures import TimeoutError as FutureTimeout
+
+from granrom.core import wire
+from granrom.server.loop import Loop, LoopConfig
+from granrom.server.modelinfo import allowed_ranges
+from granrom.server.registry import Conflict, NotFound, Registry, RegistryError
+from granrom.server.settings import Settings
+
+log = logging.getLogger("granrom.server")
+
+RUNTIME_MODES = ("predict", "reduced", "adaptive")
+
+
+class ServiceError(RuntimeError):
+    """A request that cannot be served in the current state (HTTP 409)."""
+
+
+def scene_grid(scene: str):
+    """The scene's voxel grid from granrom.core.scene, or None if that is not available."""
+    try:
+        from granrom.core.scene import load_scene_spec  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    try:
+        spec = load_scene_spec(scene)
+    except Exception:  # pragma: no cover - scene module in progress
+        log.warning("could not load scene spec %r; models are checked against each other only", scene)
+        return None
+    g = getattr(spec, "grid", None)
+    return g if g is not None and hasattr(g, "n_voxels") else None
+
+
+def make_runtime(mode: str, model, predictor, settings: Settings):
+    """A Runtime for ``mode`` (see granrom.server.runtime)."""
+    if mode == "predict":
+        from granrom.server.runtime import PredictRuntime
+
+        return PredictRuntime(model, predictor, bulk_density=settings.bulk_density,
+                              default_fill=settings.default_fill, predict_every=settings.predict_every)
+    if mode in ("reduced", "adaptive"):
+        try:
+            from granrom.server.reduced_runtime import ReducedRuntime
+        except ImportError as exc:
+            raise ServiceError(f"mode {mode!r} needs the reduced DEM (granrom.core.rom.reduced), "
+                               f"which is not available: {exc}") from None
+        return ReducedRuntime(model, predictor, settings, mode=mode)
+    raise ValueError(f"unknown mode {mode!r}; choose one of {RUNTIME_MODES}")
+
+
+def load_predictor(path):
+    """Load + validate a model file and build a warmed-up Predictor (compiles kernels)."""
+    from granrom.core.rom.modelfile import load_model
+    from granrom.core.rom.predictor import Predictor
+
+    model = load_model(path)
+    pred = Predictor(model)
+    pred.warmup()
+    return model, pred
+
+
+class Service:
+    """One running service instance."""
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.keys = wire.Keys(settings.instance, settings.key_prefix)
+        self.registry: Registry | None = None
+        self.bridge = None
+        self.loop: Loop | None = None
+        self.mode = settings.mode
+        self.model = None
+        self.predictor = None
+        self.startup_message: str | None = None
+        self._swap_lock = threading.Lock()
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def start(self) -> None:
+        s = self.settings
+        self.registry = Registry(s.model_dir, s.scene, grid=scene_grid(s.scene) if s.check_scene_grid else None, max_bytes=s.max_upload_bytes)
+        active = self._initial_model()
+        runtime = None
+        info = None
+        if active is not None:
+            name, version = active.split("/", 1)
+            self.model, self.predictor = load_predictor(self.registry.path_of(name, version))
+            runtime = make_runtime(self.mode, self.model, self.predictor, s)
+            info = self._info(name, version)
+        else:
+            self.startup_message = (f"no model is active: upload one (POST /models) and activate it, or "
+                                    f"start with --model FILE; registry {self.registry.root}")
+            log.warning(self.startup_message)
+        if s.zenoh:
+            from granrom.server.zenoh_bridge import ZenohBridge, make_config
+
+            self.bridge = ZenohBridge(self.keys, make_config(s.zenoh_mode, s.zenoh_listen, s.zenoh_connect,
+                                                             s.zenoh_multicast))
+        cfg = LoopConfig.from_settings(s)
+        if self.model is not None:
+            cfg.ranges = allowed_ranges(self.model, s.control_margin, dict(s.control_limits))
+        self.loop = Loop(cfg, runtime, io=self.bridge, model_info=info)
+        self.loop.start()
+
+    def _initial_model(self) -> str | None:
+        s, reg = self.settings, self.registry
+        if s.model is not None:
+            try:
+                e = reg.store_path(s.model)
+            except Conflict:
+                # the same file was stored before under its default id: reuse that entry
+                import hashlib
+
+                sha = hashlib.sha256(open(s.model, "rb").read()).hexdigest()
+                same = [x for x in reg.list() if x["sha256"] == sha]
+                if not same:
+                    raise
+                e = same[0]
+            reg.set_active(e["name"], e["version"])
+            return e["id"]
+        if reg.active is not None:
+            return reg.active
+        return None
+
+    def stop(self) -> None:
+        if self.loop is not None:
+            self.loop.stop()
+        if self.bridge is not None:
+            self.bridge.close()
+
+    # -- state -----------------------------------------------------------------------------
+    def _info(self, name: str, version: str) -> dict:
+        e = self.registry.get(name, version)
+        return {"id": e["id"], "name": name, "version": version, "sha256": e["sha256"]}
+
+    @property
+    def zenoh_open(self) -> bool:
+        return bool(self.bridge is not None and self.bridge.is_open)
+
+    def readiness(self) -> dict:
+        loop = self.loop
+        checks = {
+            "model_active": bool(loop is not None and loop.runtime is not None),
+            "loop_ticking": bool(loop is not None and loop.ticking),
+            "zenoh_open": self.zenoh_open or not self.settings.zenoh,
+        }
+        out = {"ready": all(checks.values()), **checks}
+        if not checks["model_active"] and self.startup_message:
+            out["reason"] = self.startup_message
+        return out
+
+    def status(self) -> dict:
+        st = self.loop.status() if self.loop is not None else {}
+        st["zenoh"] = {"open": self.zenoh_open, "mode": self.settings.zenoh_mode, "key_prefix": self.keys.base}
+        st["ready"] = self.readiness()["ready"]
+        return st
+
+    def activate(self, name: str, version: str, timeout: float = 30.0) -> dict:
+        """Validate, warm up and swap in a stored model at a tick boundary; returns the swap tick."""
+        path = self.registry.path_of(name, version)  # NotFound
+        with self._swap_lock:
+            try:
+                model, pred = load_predictor(path)
+            except ValueError as exc:
+                raise RegistryError(f"stored model {name}/{version} does not load: {exc}") from None
+            s = self.settings
+
+            def make(rt):
+                if rt is not None and rt.mode == self.mode:
+                    rt.set_predictor(pred, model)
+                    return rt
+                return make_runtime(self.mode, model, pred, s)
+
+            info = self._info(name, version)
+            fut = self.loop.swap(make, info)
+            try:
+                tick = fut.result(timeout)
+            except FutureTimeout:
+                raise ServiceError("the loop did not reach a tick boundary in time") from None
+            except ValueError as exc:
+                raise Conflict(f"cannot activate {name}/{version}: {exc}") from None
+            self.loop.set_ranges(allowed_ranges(model, s.control_margin, dict(s.control_limits))).result(timeout)
+            self.model, self.predictor = model, pred
+            self.registry.set_active(name, version)
+            self.startup_message = None
+            return {"id": info["id"], "active_from_tick": tick}
+
+    def set_mode(self, mode: str, timeout: float = 30.0) -> dict:
+        if mode not in RUNTIME_MODES:
+            raise RegistryError(f"unknown mode {mode!r}; choose one of {list(RUNTIME_MODES)}")
+        if self.model is None:
+            raise ServiceError("no model is active; activate one before switching mode")
+        with self._swap_lock:
+            rt = make_runtime(mode, self.model, self.predictor, self.settings)
+            rt.warmup()
+            tick = self.loop.swap(lambda _old: rt, self.loop.model_info).result(timeout)
+            self.mode = mode
+            return {"mode": mode, "active_from_tick": tick}
+
+
+__all__ = ["Service", "ServiceError", "NotFound", "Conflict", "RegistryError", "make_runtime", "load_predictor"]

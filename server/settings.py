@@ -1,0 +1,120 @@
+"""Service settings (pydantic-settings): environment variables with the ``GRANROM_`` prefix,
+an optional JSON or TOML file, and explicit overrides (command line), in increasing priority.
+
+Examples::
+
+    GRANROM_SCENE=blade GRANROM_PORT=8010 granrom serve
+    GRANROM_ZENOH_MODE=client GRANROM_ZENOH_CONNECT='["tcp/10.0.0.2:7447"]' granrom serve
+    granrom serve --config service.toml
+"""
+from __future__ import annotations
+
+import ipaddress
+import json
+import os
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def default_model_dir() -> Path:
+    """``$XDG_DATA_HOME/granrom/models`` (or ``~/.local/share/granrom/models``)."""
+    base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local", "share")
+    return Path(base) / "granrom" / "models"
+
+
+def is_loopback(host: str) -> bool:
+    """True for ``localhost`` and loopback IP addresses."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(BaseSettings):
+    """Everything ``granrom serve`` can be told; every field has a working default."""
+
+    model_config = SettingsConfigDict(env_prefix="GRANROM_", extra="forbid")
+
+    # scene and model
+    scene: Literal["pile", "blade"] = "pile"
+    model: Path | None = Field(None, description="model file to register and activate at start")
+    model_dir: Path = Field(default_factory=default_model_dir, description="the model registry directory")
+    check_scene_grid: bool = Field(True, description="refuse models whose grid differs from the "
+                                   "scene's default grid (off for scaled scenes and tests)")
+    mode: Literal["predict", "reduced", "adaptive"] = Field(
+        "predict", description="runtime: 'predict' = predictor on the (sensed or default) surface; "
+        "'reduced'/'adaptive' = reduced DEM (issue 5)")
+    bulk_density: float = Field(1500.0, gt=0, description="kg/m^3 of occupied voxels in predict mode")
+    default_fill: float = Field(0.5, ge=0, le=1, description="default surface height as a fraction "
+                                "of the grid height when no sensor map is fresh (predict mode)")
+    predict_every: int = Field(1, ge=1, description="evaluate the predictor every N ticks")
+
+    # REST
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    token: SecretStr | None = Field(None, description="bearer token for state-changing REST calls")
+    max_upload_bytes: int = Field(256 * 1024 * 1024, gt=0)
+
+    # loop
+    rate_hz: float = Field(60.0, gt=0, le=10_000)
+    status_hz: float = Field(5.0, gt=0, le=100)
+    stats_window: int = Field(600, ge=10, description="ticks in the timing-percentile window")
+    lockstep: bool = False
+    watchdog_s: float = Field(0.5, gt=0, description="controls older than this are stale (real-time mode)")
+    watchdog_action: Literal["hold", "zero"] = "hold"
+    out_of_range: Literal["reject", "clamp"] = "reject"
+    control_limits: dict[str, tuple[float, float]] = Field(
+        default_factory=dict, description="allowed [lo, hi] per control; default: the model's "
+        "training envelope widened by control_margin times its span on each side")
+    control_margin: float = Field(2.0, ge=0)
+    height_map_fresh_s: float = Field(1.0, gt=0, description="a sensor map replaces the default "
+                                      "surface for this long after it arrives")
+
+    # zenoh
+    instance: str = "default"
+    key_prefix: str = "granrom"
+    zenoh: bool = Field(True, description="open a zenoh session (off: REST only)")
+    zenoh_mode: Literal["peer", "client"] = "peer"
+    zenoh_listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    zenoh_connect: list[str] = Field(default_factory=list)
+    zenoh_multicast: bool = False
+
+    @field_validator("control_limits")
+    @classmethod
+    def _limits(cls, v):
+        for k, (lo, hi) in v.items():
+            if not lo <= hi:
+                raise ValueError(f"control_limits[{k!r}]: lo {lo} > hi {hi}")
+        return v
+
+    @model_validator(mode="after")
+    def _safe_binding(self):
+        if not is_loopback(self.host) and not self.token:
+            raise ValueError(f"refusing to bind REST to non-loopback host {self.host!r} without a "
+                             "token: set GRANROM_TOKEN (or --token)")
+        if self.zenoh_mode == "client" and not self.zenoh_connect:
+            raise ValueError("zenoh client mode needs zenoh_connect endpoints (e.g. tcp/127.0.0.1:7447)")
+        return self
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, **overrides) -> "Settings":
+        """Settings from env, then ``path`` (JSON or TOML; keys as the field names), then overrides
+        (None values are ignored)."""
+        data: dict = {}
+        if path is not None:
+            p = Path(path)
+            text = p.read_text()
+            data = tomllib.loads(text) if p.suffix == ".toml" else json.loads(text)
+            if not isinstance(data, dict):
+                raise ValueError(f"settings file {p} must hold a table/object")
+        data.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**data)
+
+    def token_value(self) -> str | None:
+        return self.token.get_secret_value() if self.token else None

@@ -1,0 +1,155 @@
+"""The service's zenoh session: subscribers, publishers, queryables, liveliness (zenoh 1.x).
+
+Implements :class:`granrom.server.loopio.LoopIO`. No work happens in zenoh callbacks: every
+input and query lands in a ``zenoh.handlers.RingChannel`` (bounded, latest wins, never blocks
+the network) that the loop thread drains with ``try_recv``. Outputs are declared publishers with
+``CongestionControl.DROP`` and ``Priority.REAL_TIME`` (status and errors: ``DATA_HIGH``).
+Everything is undeclared before ``session.close()``.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+
+from granrom.core import wire
+
+log = logging.getLogger("granrom.server.zenoh")
+
+OUTPUT_KEYS = ("out/velocity", "out/density", "out/surface", "out/blade_force")
+EVENT_KEYS = ("out/status", "out/error")
+INPUT_RING = 8
+QUERY_RING = 16
+
+
+def make_config(mode: str = "peer", listen=("tcp/127.0.0.1:7447",), connect=(), multicast: bool = False):
+    """A zenoh.Config: peer/client mode, listen/connect endpoints, multicast scouting on/off."""
+    import zenoh
+
+    if mode not in ("peer", "client", "router"):
+        raise ValueError(f"zenoh mode must be 'peer' or 'client', got {mode!r}")
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    if mode != "client":
+        c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    c.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+    return c
+
+
+@dataclass
+class _Query:
+    """A received query, answered (once) from the loop thread."""
+
+    kind: str
+    payload: bytes | None
+    _q: object
+    _key: str
+
+    def reply(self, payload: bytes) -> None:
+        try:
+            self._q.reply(self._key, payload)
+        finally:
+            self._finish()
+
+    def reply_err(self, payload: bytes) -> None:
+        try:
+            self._q.reply_err(payload)
+        finally:
+            self._finish()
+
+    def _finish(self) -> None:
+        drop = getattr(self._q, "drop", None)
+        if drop is not None:
+            drop()
+        self._q = None
+
+
+class ZenohBridge:
+    """Opens the session and declares everything under ``keys.base``.
+
+    Args:
+        keys: the instance's key names.
+        config: a zenoh.Config (see :func:`make_config`).
+    """
+
+    def __init__(self, keys: wire.Keys, config) -> None:
+        import zenoh
+
+        self.keys = keys
+        self._zenoh = zenoh
+        self.session = zenoh.open(config)
+        self._undeclare: list = []
+        try:
+            self._inputs = self.session.declare_subscriber(keys.inputs_wildcard, zenoh.handlers.RingChannel(INPUT_RING))
+            self._undeclare.append(self._inputs)
+            self._pubs = {}
+            for rel in OUTPUT_KEYS:
+                self._pubs[rel] = self.session.declare_publisher(
+                    keys.key(rel), congestion_control=zenoh.CongestionControl.DROP,
+                    priority=zenoh.Priority.REAL_TIME)
+            for rel in EVENT_KEYS:
+                self._pubs[rel] = self.session.declare_publisher(
+                    keys.key(rel), congestion_control=zenoh.CongestionControl.DROP,
+                    priority=zenoh.Priority.DATA_HIGH)
+            self._undeclare.extend(self._pubs.values())
+            self._queries = {
+                "status": self.session.declare_queryable(keys.query_status, zenoh.handlers.RingChannel(QUERY_RING)),
+                "step": self.session.declare_queryable(keys.query_step, zenoh.handlers.RingChannel(QUERY_RING)),
+            }
+            self._undeclare.extend(self._queries.values())
+            self._token = self.session.liveliness().declare_token(keys.alive)
+            self._undeclare.append(self._token)
+        except BaseException:
+            self.close()
+            raise
+        self.is_open = True
+        self._base = keys.base + "/"
+        self.dropped_inputs = 0
+
+    # -- LoopIO ----------------------------------------------------------------------------
+    def poll_inputs(self) -> list[tuple[str, bytes]]:
+        out = []
+        while True:
+            s = self._inputs.try_recv()
+            if s is None:
+                break
+            k = str(s.key_expr)
+            rel = k[len(self._base):] if k.startswith(self._base) else k
+            out.append((rel, s.payload.to_bytes()))
+        return out
+
+    def poll_queries(self) -> list[_Query]:
+        out = []
+        for kind, qa in self._queries.items():
+            while True:
+                q = qa.try_recv()
+                if q is None:
+                    break
+                p = q.payload
+                out.append(_Query(kind, None if p is None else p.to_bytes(), q, str(q.key_expr)))
+        return out
+
+    def publish(self, rel_key: str, payload: bytes) -> None:
+        pub = self._pubs.get(rel_key)
+        if pub is None:
+            raise KeyError(f"no publisher for {rel_key!r}")
+        pub.put(payload)
+
+    # -- shutdown --------------------------------------------------------------------------
+    def close(self) -> None:
+        """Undeclare every entity, then close the session (idempotent)."""
+        self.is_open = False
+        for e in reversed(self._undeclare):
+            try:
+                e.undeclare()
+            except Exception:  # pragma: no cover
+                log.debug("undeclare failed", exc_info=True)
+        self._undeclare = []
+        s = getattr(self, "session", None)
+        if s is not None:
+            try:
+                s.close()
+            except Exception:  # pragma: no cover
+                log.debug("session close failed", exc_info=True)
+            self.session = None

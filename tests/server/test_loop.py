@@ -1,0 +1,172 @@
+"""The loop alone (no zenoh): deadlines, lockstep, watchdog, swap at a tick boundary, bad inputs."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from granrom.core import wire
+from granrom.core.rom.modelfile import load_model
+from granrom.core.rom.predictor import Predictor
+from granrom.server.loop import Loop, LoopConfig
+from granrom.server.loopio import MemoryIO
+from granrom.server.runtime import PredictRuntime
+from granrom.server.stats import Window
+
+
+def _runtime(path):
+    m = load_model(path)
+    p = Predictor(m)
+    p.warmup()
+    return PredictRuntime(m, p)
+
+
+def test_window_percentiles():
+    w = Window(100)
+    for i in range(1, 201):
+        w.add(i * 1e-3)
+    s = w.summary()
+    assert s["max"] == pytest.approx(200.0) and s["p50"] == pytest.approx(150.5)
+    assert s["max_all"] == pytest.approx(200.0)
+    with pytest.raises(ValueError):
+        Window(0)
+
+
+class SlowRuntime:
+    """A runtime whose every k-th step takes `slow` seconds (to force overruns)."""
+
+    mode = "test"
+
+    def __init__(self, inner, every=5, slow=0.05):
+        self.inner, self.every, self.slow, self.n = inner, every, slow, 0
+        self.grid, self.control_names, self.force_names = inner.grid, inner.control_names, inner.force_names
+
+    def step(self, dt, controls, surface):
+        self.n += 1
+        if self.n % self.every == 0:
+            time.sleep(self.slow)
+        return self.inner.step(dt, controls, surface)
+
+    def set_predictor(self, p, m):
+        self.inner.set_predictor(p, m)
+
+    def reset(self):
+        self.inner.reset()
+
+    def warmup(self):
+        self.inner.warmup()
+
+
+def test_overruns_are_skipped_and_counted(model_files):
+    rt = SlowRuntime(_runtime(model_files["pile"]), every=5, slow=0.06)
+    loop = Loop(LoopConfig(rate_hz=100.0), rt, io=MemoryIO())
+    loop.start()
+    try:
+        deadline = time.monotonic() + 10
+        while loop.tick < 25 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        loop.stop()
+    st = loop.status()
+    slow_ticks = rt.n // 5
+    # each 60 ms stall at a 10 ms period misses >= 5 slots; no catch-up burst: ticks stay below
+    # elapsed/period
+    assert st["missed_deadlines"] >= 5 * slow_ticks
+    assert st["work_ms"]["max"] >= 50.0
+    assert st["sim_time"] == pytest.approx(loop.tick * 0.01)
+
+
+def test_lockstep_is_deterministic(model_files):
+    outs = []
+    for _ in range(2):
+        io = MemoryIO()
+        loop = Loop(LoopConfig(lockstep=True), _runtime(model_files["pile"]), io=io)
+        loop.start()
+        try:
+            io.feed("in/control", wire.encode_control(1, {"outlet_velocity": 0.25}))
+            assert loop.step(4).result(10) == {"tick": 4, "sim_time": pytest.approx(4 / 60)}
+        finally:
+            loop.stop()
+        outs.append([wire.decode_array(p).data.copy() for p in io.of("out/velocity")])
+    assert len(outs[0]) == 4
+    for a, b in zip(*outs):
+        np.testing.assert_array_equal(a, b)
+    f = wire.decode_array(io.of("out/velocity")[-1])
+    assert f.control_seq == 1 and f.tick == 4 and f.flags & wire.FLAG_LOCKSTEP
+
+
+def test_step_needs_lockstep(model_files):
+    loop = Loop(LoopConfig(), _runtime(model_files["pile"]), io=MemoryIO())
+    with pytest.raises(ValueError, match="lockstep"):
+        loop.step(1).result(1)
+
+
+def test_watchdog_zero_and_hold(model_files):
+    for action, expect in (("zero", 0.0), ("hold", 0.3)):
+        io = MemoryIO()
+        loop = Loop(LoopConfig(rate_hz=100, watchdog_s=0.05, watchdog_action=action),
+                    _runtime(model_files["pile"]), io=io)
+        loop.start()
+        try:
+            io.feed("in/control", wire.encode_control(1, {"outlet_velocity": 0.3}))
+            t0 = time.monotonic()
+            while not loop.status()["watchdog"]["active"] and time.monotonic() - t0 < 5:
+                time.sleep(0.01)
+            time.sleep(0.05)
+            st = loop.status()
+        finally:
+            loop.stop()
+        assert st["watchdog"]["active"] and st["watchdog"]["trips"] == 1
+        assert loop._current_controls()["outlet_velocity"] == expect
+        last = wire.decode_array(io.of("out/velocity")[-1])
+        assert last.flags & wire.FLAG_WATCHDOG
+
+
+def test_swap_reports_tick_and_changes_prediction(model_files):
+    io = MemoryIO()
+    loop = Loop(LoopConfig(lockstep=True), _runtime(model_files["pile"]), io=io)
+    loop.start()
+    try:
+        io.feed("in/control", wire.encode_control(1, {"outlet_velocity": 0.3}))
+        loop.step(3).result(10)
+        m2 = load_model(model_files["pile2"])
+        p2 = Predictor(m2)
+        p2.warmup()
+        tick = loop.swap(lambda rt: (rt.set_predictor(p2, m2), rt)[1], {"id": "b"}).result(10)
+        assert tick == 4
+        loop.step(2).result(10)
+    finally:
+        loop.stop()
+    v = [wire.decode_array(p) for p in io.of("out/velocity")]
+    assert [f.tick for f in v] == [1, 2, 3, 4, 5]
+    np.testing.assert_array_equal(v[1].data, v[2].data)
+    assert not np.array_equal(v[2].data, v[3].data)
+    assert loop.status()["model"] == {"id": "b"} and loop.status()["swaps"][-1]["tick"] == 4
+
+
+def test_swap_failure_changes_nothing(model_files):
+    loop = Loop(LoopConfig(lockstep=True), _runtime(model_files["pile"]), io=MemoryIO(), model_info={"id": "a"})
+    loop.start()
+    try:
+        m = load_model(model_files["blade"])
+        with pytest.raises(ValueError, match="grid"):
+            loop.swap(lambda rt: (rt.set_predictor(Predictor(m), m), rt)[1], {"id": "blade"}).result(10)
+        assert loop.status()["model"] == {"id": "a"}
+        assert loop.step(1).result(10)["tick"] == 1
+    finally:
+        loop.stop()
+
+
+def test_no_model_loop_rejects_inputs():
+    io = MemoryIO()
+    loop = Loop(LoopConfig(lockstep=True), None, io=io)
+    loop.start()
+    try:
+        io.feed("in/control", wire.encode_control(1, {"x": 1.0}))
+        time.sleep(0.05)
+        assert loop.step(1).result(10)["tick"] == 0
+    finally:
+        loop.stop()
+    assert loop.status()["inputs"]["rejected"]["control"] == 1
+    assert "no model" in loop.status()["inputs"]["last_error"]
