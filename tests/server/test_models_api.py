@@ -1,0 +1,149 @@
+"""Model management over REST: validation before storing, immutability, auth, persistence."""
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from granrom.server.registry import Registry, RegistryError
+from granrom.server.settings import Settings
+from granrom.server.testing import ServiceHarness
+
+TOKEN = "s3cret"
+
+
+def _upload(h, path_or_bytes, name=None, version=None, headers=None):
+    data = path_or_bytes if isinstance(path_or_bytes, bytes) else path_or_bytes.read_bytes()
+    form = {k: v for k, v in (("name", name), ("version", version)) if v}
+    return h.client.post("/models", files={"file": ("m.h5", data)}, data=form, headers=h.auth() if headers is None else headers)
+
+
+@pytest.fixture
+def api(tmp_path, model_files):
+    with ServiceHarness(tmp_path, lockstep=True, model=model_files["pile"], token=TOKEN,
+                        max_upload_bytes=2_000_000, zenoh_client=False) as h:
+        yield h
+
+
+def _nan_model(src, dst):
+    dst.write_bytes(src.read_bytes())
+    with h5py.File(dst, "r+") as f:
+        ds = f["velocity/intercept"]
+        a = ds[...]
+        a[0] = np.nan
+        ds[...] = a
+    return dst
+
+
+def test_upload_get_activate_delete(api, model_files):
+    h = api
+    r = _upload(h, model_files["pile2"], "pile", "v2")
+    assert r.status_code == 201, r.text
+    e = r.json()
+    assert e["id"] == "pile/v2" and len(e["sha256"]) == 64 and e["size"] == model_files["pile2"].stat().st_size
+    assert e["scene"] == "pile" and "outlet_velocity" in e["envelope"] and "velocity" in e["scores"]
+    assert h.client.get("/models/pile/v2").json()["sha256"] == e["sha256"]
+    ids = {m["id"]: m["active"] for m in h.client.get("/models").json()}
+    assert ids["pile/v2"] is False and sum(ids.values()) == 1
+    r = h.client.post("/models/pile/v2/activate", headers=h.auth())
+    assert r.status_code == 200 and r.json()["active_from_tick"] == 1
+    old = [m["id"] for m in h.client.get("/models").json() if not m["active"]][0]
+    r = h.client.delete("/models/pile/v2", headers=h.auth())
+    assert r.status_code == 409 and "active" in r.json()["detail"]
+    n, v = old.split("/")
+    assert h.client.delete(f"/models/{n}/{v}", headers=h.auth()).status_code == 200
+    assert h.client.get(f"/models/{n}/{v}").status_code == 404
+
+
+def test_duplicate_version_409(api, model_files):
+    assert _upload(api, model_files["pile2"], "pile", "v2").status_code == 201
+    r = _upload(api, model_files["pile"], "pile", "v2")
+    assert r.status_code == 409 and "immutable" in r.json()["detail"]
+
+
+@pytest.mark.parametrize("kind", ["garbage", "truncated", "nan", "other_scene", "bad_name"])
+def test_bad_uploads_422_with_reason(api, model_files, tmp_path, kind):
+    src = model_files["pile2"]
+    name, version, reason = "pile", "bad", "invalid model file"
+    if kind == "garbage":
+        data = b"this is not hdf5" * 100
+    elif kind == "truncated":
+        data = src.read_bytes()[: src.stat().st_size // 2]
+    elif kind == "nan":
+        data = _nan_model(src, tmp_path / "nan.h5").read_bytes()
+        reason = "finite"
+    elif kind == "other_scene":
+        data = model_files["blade"].read_bytes()
+        reason = "scene"
+    else:
+        data, name, reason = src.read_bytes(), "../etc", "invalid model name"
+    r = _upload(api, data, name, version)
+    assert r.status_code == 422, r.text
+    assert reason in r.json()["detail"]
+    assert "bad" not in {m["version"] for m in api.client.get("/models").json()}
+    assert not list((api.root / "registry").glob(".upload-*"))
+
+
+def test_upload_size_limit_413(api):
+    r = _upload(api, b"\0" * 2_100_000, "pile", "big")
+    assert r.status_code == 413
+
+
+def test_token_required_for_changes(api, model_files):
+    h = api
+    assert _upload(h, model_files["pile2"], "pile", "v9", headers={}).status_code == 401
+    assert _upload(h, model_files["pile2"], "pile", "v9",
+                   headers={"Authorization": "Bearer nope"}).status_code == 403
+    assert h.client.post("/scene/reset").status_code == 401
+    assert h.client.post("/scene/pause", headers={"Authorization": "Bearer nope"}).status_code == 403
+    # reads stay open
+    assert h.client.get("/models").status_code == 200 and h.client.get("/status").status_code == 200
+
+
+def test_registry_and_active_model_survive_restart(tmp_path, model_files):
+    with ServiceHarness(tmp_path, lockstep=True, model=model_files["pile"], zenoh_client=False) as h:
+        assert _upload(h, model_files["pile2"], "pile", "v2").status_code == 201
+        assert h.client.post("/models/pile/v2/activate").status_code == 200
+    with ServiceHarness(tmp_path, lockstep=True, model=None, zenoh_client=False) as h:
+        st = h.client.get("/status").json()
+        assert st["model"]["id"] == "pile/v2" and st["ready"]
+        assert len(h.client.get("/models").json()) == 2
+
+
+def test_starts_without_model_not_ready(tmp_path):
+    with ServiceHarness(tmp_path, lockstep=True, model=None, zenoh_client=False) as h:
+        r = h.client.get("/health/ready")
+        assert r.status_code == 503
+        assert r.json()["model_active"] is False and "no model is active" in r.json()["reason"]
+        assert h.client.get("/health/live").status_code == 200
+
+
+def test_registry_index_is_atomic_and_validates(tmp_path, model_files):
+    reg = Registry(tmp_path / "r", "pile")
+    e = reg.store_path(model_files["pile"], "pile", "a")
+    assert (tmp_path / "r" / "files" / e["file"]).is_file()
+    (tmp_path / "r" / ".upload-x.tmp").write_bytes(b"partial")
+    reg2 = Registry(tmp_path / "r", "pile")  # reopen: index read back, stale temp removed
+    assert [m["id"] for m in reg2.list()] == ["pile/a"]
+    assert not (tmp_path / "r" / ".upload-x.tmp").exists()
+    with pytest.raises(RegistryError, match="scene"):
+        reg2.store_path(model_files["blade"], "blade", "a")
+
+
+def test_non_loopback_bind_needs_token():
+    with pytest.raises(ValueError, match="non-loopback"):
+        Settings(host="0.0.0.0")
+    assert Settings(host="0.0.0.0", token="x").host == "0.0.0.0"
+    assert Settings(host="::1").host == "::1"
+
+
+def test_settings_from_env_and_file(tmp_path, monkeypatch):
+    monkeypatch.setenv("GRANROM_PORT", "8123")
+    monkeypatch.setenv("GRANROM_ZENOH_LISTEN", '["tcp/127.0.0.1:9999"]')
+    p = tmp_path / "s.toml"
+    p.write_text('scene = "blade"\nwatchdog_action = "zero"\n')
+    s = Settings.load(p, lockstep=True, host=None)
+    assert (s.port, s.scene, s.watchdog_action, s.lockstep) == (8123, "blade", "zero", True)
+    assert s.zenoh_listen == ["tcp/127.0.0.1:9999"] and s.zenoh_multicast is False
+    with pytest.raises(ValueError):
+        Settings(zenoh_mode="client")
