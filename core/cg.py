@@ -129,7 +129,7 @@ def occupancy(mass_density: np.ndarray, threshold: float = 0.0) -> np.ndarray:
     return np.asarray(mass_density) > threshold
 
 
-def _as_particles(x, v, mass, radius, need_radius: bool = True):
+def _as_particles(x, v, mass, radius, need_radius: bool = True, check: bool = True):
     x = np.ascontiguousarray(x, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] != 3:
         if x.size == 0:
@@ -154,7 +154,7 @@ def _as_particles(x, v, mass, radius, need_radius: bool = True):
         np.full(n, float(radius))
     if radius.shape != (n,):
         raise ValueError(f"radius must have shape ({n},), got {radius.shape}")
-    if n:
+    if n and check:
         if not (np.isfinite(x).all() and np.isfinite(v).all()):
             raise ValueError("particle positions and velocities must be finite")
         if not (mass.min() >= 0 and np.isfinite(mass).all()):
@@ -185,7 +185,7 @@ def coarse_grain(x: np.ndarray, v: np.ndarray, mass: np.ndarray, radius: np.ndar
                  grid: GridSpec, origin: np.ndarray | None = None, method: str = "heaviside",
                  R: float | None = None, *, occupancy_threshold: float = 0.0,
                  temperature: bool = True, stress: bool = False,
-                 out: CGFields | None = None) -> CGFields:
+                 out: CGFields | None = None, check: bool = True) -> CGFields:
     """Coarse-grain particles onto ``grid``.
 
     Args:
@@ -204,6 +204,8 @@ def coarse_grain(x: np.ndarray, v: np.ndarray, mass: np.ndarray, radius: np.ndar
         stress: also compute the kinetic stress tensor with an exact second pass (the
             temperature then comes from that pass, sum w m |v - u|^2 / sum w m).
         out: workspace from :meth:`CGFields.empty`; filled in place and returned.
+        check: validate finiteness and signs of the particle arrays (shapes are always
+            checked); the online loop may pass False for arrays it owns.
 
     Returns:
         CGFields (``out`` when given; its arrays are overwritten by the next call with it).
@@ -212,7 +214,8 @@ def coarse_grain(x: np.ndarray, v: np.ndarray, mass: np.ndarray, radius: np.ndar
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if occupancy_threshold < 0:
         raise ValueError(f"occupancy_threshold must be >= 0 kg/m^3, got {occupancy_threshold}")
-    x, v, mass, radius = _as_particles(x, v, mass, radius, need_radius=(method == "heaviside"))
+    x, v, mass, radius = _as_particles(x, v, mass, radius, need_radius=(method == "heaviside"),
+                                       check=check)
     o = _origin(grid, origin)
     nx, ny, nz = grid.shape
     h = grid.voxel_size

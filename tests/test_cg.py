@@ -201,7 +201,7 @@ def test_workspace_is_reused_and_matches_fresh_call():
         x = np.asarray(GRID.origin) + rng.uniform(0, 1, (50, 3)) * np.asarray(GRID.extent)
         v = rng.normal(size=(50, 3))
         out = coarse_grain(x, v, 1.0, 0.1, GRID, out=ws, occupancy_threshold=0.5)
-        ref = coarse_grain(x, v, 1.0, 0.1, GRID, occupancy_threshold=0.5)
+        ref = coarse_grain(x, v, 1.0, 0.1, GRID, occupancy_threshold=0.5, check=False)
         assert out is ws
         np.testing.assert_array_equal(out.mass_density, ref.mass_density)
         np.testing.assert_array_equal(out.velocity, ref.velocity)
@@ -264,3 +264,20 @@ def test_surface_from_particles_and_fields():
                                [[np.nan], [np.nan]])
     with pytest.raises(ValueError):
         occupancy_from_height(np.zeros((3, 3)), g)
+
+
+def test_bench_cg_command_writes_cases(tmp_path, capsys):
+    import json
+
+    from granrom.core.cli import main
+
+    out = tmp_path / "cg.json"
+    assert main(["bench", "cg", "--n", "2000", "--repeats", "2", "--gaussian-repeats", "1",
+                 "--json", str(out)]) == 0
+    cases = json.loads(out.read_text())["cases"]
+    assert {c["method"] for c in cases} >= {"heaviside", "gaussian"}
+    assert {c["grid"] for c in cases} == {"pile 40x3x25", "blade 8x5x8"}
+    for c in cases:
+        assert c["n_particles"] == 2000 and c["ms_per_call"] > 0
+        assert 0.3 < c["mass_inside_fraction"] < 0.8   # particles spread 10 % beyond each face
+    assert "heaviside" in capsys.readouterr().out
