@@ -1,0 +1,197 @@
+"""Initial states: filled piles and settled blade beds, saved to files and cached.
+
+A state file (``.npz``) holds the live particle rows (x, v, w, radius, mass, inertia, ids,
+flags), ``next_id``, the time and a JSON ``extra`` dict (scene spec, seed, how it was made,
+bed surface height). Contact history is not stored: a settled state re-settles within a few
+steps after loading.
+
+Cached states live in ``$GRANROM_CACHE_DIR`` (default ``~/.cache/granrom/states``), named by a
+hash of the spec and the recipe, so tests and campaigns reuse them.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from granrom.core.dem.state import Particles
+from granrom.core.scene.spec import BladeSpec, PileSpec, spec_to_dict
+
+_FIELDS = ("x", "v", "w", "radius", "mass", "inertia", "ids", "flags")
+
+
+def cache_dir() -> Path:
+    """Directory of cached initial states (created on demand)."""
+    d = Path(os.environ.get("GRANROM_CACHE_DIR", Path.home() / ".cache" / "granrom")) / "states"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def save_state(path: str | Path, particles: Particles, t: float = 0.0, extra: dict[str, Any] | None = None) -> Path:
+    """Write the live particles, time (s) and ``extra`` to ``path`` (.npz), atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    n = particles.n
+    arrays = {k: getattr(particles, k)[:n] for k in _FIELDS}
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}.npz")
+    np.savez_compressed(tmp, next_id=np.int64(particles.next_id), t=np.float64(t),
+                        extra=np.frombuffer(json.dumps(extra or {}, sort_keys=True).encode(), dtype=np.uint8), **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+def load_state(path: str | Path) -> tuple[Particles, float, dict[str, Any]]:
+    """Read a state file: (particles, time s, extra dict)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"state file {path} does not exist")
+    with np.load(path) as z:
+        missing = [k for k in _FIELDS if k not in z]
+        if missing:
+            raise ValueError(f"{path} is not a granrom state file (missing {missing})")
+        n = len(z["x"])
+        p = Particles.empty(max(n, 1024))
+        for k in _FIELDS:
+            getattr(p, k)[:n] = z[k]
+        p.n = n
+        p.next_id = int(z["next_id"])
+        p.version += 1
+        t = float(z["t"])
+        extra = json.loads(bytes(z["extra"]).decode() or "{}")
+    return p, t, extra
+
+
+def _key(spec, recipe: dict[str, Any]) -> str:
+    blob = json.dumps({"spec": spec_to_dict(spec), "recipe": recipe}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def bed_surface_height(particles: Particles, area: float | None = None) -> float:
+    """Height (m) of a bed's free surface: the median top (z + r) of the highest layer.
+
+    ``area`` (m^2, the bed's footprint) sets how many particles make one layer; without it the
+    top 5% of particles are used.
+    """
+    n = particles.n
+    if n == 0:
+        return 0.0
+    top = particles.x[:n, 2] + particles.radius[:n]
+    if area is not None:
+        d = 2.0 * float(np.median(particles.radius[:n]))
+        k = int(max(1, min(n, area / (d * d))))
+    else:
+        k = max(1, n // 20)
+    return float(np.median(np.sort(top)[-k:]))
+
+
+# ------------------------------------------------------------------------------ blade bed
+def make_blade_bed(spec: BladeSpec, seed: int = 0, settle_time: float = 1.0, progress: bool = False) -> tuple[Particles, float]:
+    """A settled bed of thickness ~``spec.bed_thickness`` filling the bed box.
+
+    A jittered simple-cubic lattice (taller than the target, as it compacts) collapses under
+    gravity into a random packing; particles above the target thickness are then removed and
+    the bed settles again. Returns (particles, surface height m).
+    """
+    from granrom.core.scene.geometry import blade_bodies_and_walls
+    from granrom.core.scene.scene import _make_sim
+
+    rng = np.random.default_rng(seed)
+    sizes = spec.sizes
+    d = sizes.d_max
+    L, W, H = spec.bed_length, spec.bed_width_eff, spec.bed_thickness
+    a = 1.05 * d
+    nx, ny = int(L / a), int(W / a)
+    nz = int(math.ceil(H / (0.85 * a))) + 1
+    gx = (np.arange(nx) + 0.5) * (L / nx)
+    gy = (np.arange(ny) + 0.5) * (W / ny) - 0.5 * W
+    gz = 0.5 * a + np.arange(nz) * a
+    X = np.stack(np.meshgrid(gx, gy, gz, indexing="ij"), -1).reshape(-1, 3)
+    slack = np.array([L / nx - d, W / ny - d, a - d]) * 0.45
+    X = X + rng.uniform(-1, 1, X.shape) * slack
+    diam = sizes.sample(len(X), rng)
+    p = Particles.empty(len(X))
+    p.add(X, 0.5 * diam, spec.material.density)
+    # the blade far above the bed during the preparation
+    bodies, walls = blade_bodies_and_walls(spec, np.array([spec.start_x, 0.0, H + 2.0]))
+    sim = _make_sim(spec, p, walls, bodies, impact_velocity=2.0)
+    sim.run(settle_time, progress=progress)
+    above = p.x[: p.n, 2] + p.radius[: p.n] > H
+    p.remove(above)
+    p.v[: p.n] = 0.0
+    p.w[: p.n] = 0.0
+    sim.run(0.3 * settle_time, progress=progress)
+    p.v[: p.n] = 0.0
+    p.w[: p.n] = 0.0
+    return p, bed_surface_height(p, area=L * W)
+
+
+def blade_bed(spec: BladeSpec, seed: int = 0, refresh: bool = False, progress: bool = False) -> tuple[Particles, float]:
+    """The settled bed for ``spec`` (cached by spec and seed): (particles, surface height m)."""
+    recipe = {"kind": "blade_bed", "seed": int(seed), "v": 1}
+    path = cache_dir() / f"blade-{_key(spec, recipe)}.npz"
+    if path.exists() and not refresh:
+        p, _, extra = load_state(path)
+        return p, float(extra["bed_surface"])
+    p, surface = make_blade_bed(spec, seed=seed, progress=progress)
+    save_state(path, p, 0.0, {"scene": "blade", "spec": spec_to_dict(spec), "seed": seed, "bed_surface": surface,
+                              "recipe": recipe})
+    return p, surface
+
+
+# ------------------------------------------------------------------------------ pile fill
+def fill_pile(spec: PileSpec, seed: int = 0, fill_mass: float | None = None, rate: float | None = None,
+              emitter_path: list[float] | None = None, outlet_velocity: float = 0.0, settle_time: float = 2.0,
+              max_time: float = 600.0, progress: bool = False):
+    """Fill the hopper from the emitter and let it settle; returns the :class:`PileScene`.
+
+    Args:
+        fill_mass: kg to insert (default: half the hopper's volume at bulk density 0.6 rho).
+        rate: emitter mass rate, kg/s (default: 0.5 x the spec's maximum).
+        emitter_path: emitter x positions (m) visited in equal time shares while filling
+            (default: the centre); with the outlet open, material also leaves during filling.
+        outlet_velocity: j during filling, m/s (0 = closed).
+        settle_time: s of settling after filling, with emitter off and the outlet closed.
+    """
+    from granrom.core.scene.scene import build_pile
+
+    scene = build_pile(spec, seed=seed)
+    if fill_mass is None:
+        fill_mass = 0.5 * hopper_volume(spec) * 0.6 * spec.material.density
+    if rate is None:
+        rate = 0.5 * spec.emitter_rate_max_eff
+    path = list(emitter_path) if emitter_path else [0.0]
+    fill_time = fill_mass / rate
+    scene.set_controls({"emitter_rate": rate, "emitter_x": path[0], "outlet_velocity": outlet_velocity})
+    share = fill_time / len(path)
+    sim = scene.sim
+    for x in path:
+        scene.set_controls({"emitter_x": x})
+        sim.run(share, progress=progress)
+    while scene.emitter.mass_inserted < fill_mass and sim.t < max_time:
+        sim.run(min(1.0, (fill_mass - scene.emitter.mass_inserted) / rate + 0.05), progress=progress)
+    scene.set_controls({"emitter_rate": 0.0, "outlet_velocity": 0.0})
+    sim.run(settle_time, progress=progress)
+    return scene
+
+
+def hopper_volume(spec: PileSpec) -> float:
+    """Volume (m^3) of the hopper below the plateau."""
+    return 0.5 * (spec.outlet_width_eff + spec.plateau_width_eff) * spec.hopper_height * spec.depth_eff
+
+
+def pile_state(spec: PileSpec, seed: int = 0, refresh: bool = False, progress: bool = False, **recipe: Any) -> Path:
+    """Path of a cached filled-and-settled pile state (built by :func:`fill_pile` with ``recipe``)."""
+    rec = {"kind": "pile_fill", "seed": int(seed), "v": 1, **recipe}
+    path = cache_dir() / f"pile-{_key(spec, rec)}.npz"
+    if path.exists() and not refresh:
+        return path
+    scene = fill_pile(spec, seed=seed, progress=progress, **recipe)
+    p = scene.sim.particles
+    save_state(path, p, 0.0, {"scene": "pile", "spec": spec_to_dict(spec), "seed": seed, "recipe": rec,
+                              "mass": float(p.mass[: p.n].sum())})
+    return path

@@ -1,0 +1,66 @@
+"""Prescribed velocity profiles: piecewise-constant phases (the blade's standard trajectory).
+
+A profile is a list of phases ``(duration s, vx m/s, vz m/s)``; before the first phase and after
+the last the velocity is zero. :class:`VelocityDriver` is an operation that sets a kinematic
+body's velocity from a profile every step.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class PiecewiseVelocity:
+    """Velocity (vx, vz) as a function of time from phases (duration, vx, vz)."""
+
+    def __init__(self, phases: list[tuple[float, float, float]], t0: float = 0.0) -> None:
+        ph = np.asarray(phases, dtype=np.float64).reshape(-1, 3)
+        if np.any(ph[:, 0] < 0):
+            raise ValueError("phase durations must be >= 0 s")
+        self.phases = ph
+        self.t0 = float(t0)
+        self.ends = self.t0 + np.cumsum(ph[:, 0])
+
+    @property
+    def duration(self) -> float:
+        return float(self.ends[-1] - self.t0) if len(self.ends) else 0.0
+
+    def velocity(self, t: float) -> tuple[float, float]:
+        """(vx, vz) m/s at time t (s)."""
+        if t < self.t0 or len(self.ends) == 0 or t >= self.ends[-1]:
+            return 0.0, 0.0
+        i = int(np.searchsorted(self.ends, t, side="right"))
+        return float(self.phases[i, 1]), float(self.phases[i, 2])
+
+    def displacement(self, t: float) -> tuple[float, float]:
+        """(dx, dz) m travelled from t0 to t."""
+        dx = dz = 0.0
+        start = self.t0
+        for (dur, vx, vz), end in zip(self.phases, self.ends):
+            seg = max(0.0, min(t, end) - start)
+            dx += vx * seg
+            dz += vz * seg
+            start = end
+            if t <= end:
+                break
+        return dx, dz
+
+
+class VelocityDriver:
+    """Operation: sets body ``body`` velocity to (vx(t), 0, vz(t)) every step.
+
+    It acts after each step (so the velocity for the next step follows the profile at the
+    time reached); call :meth:`act` once before running to set the first step's velocity.
+    """
+
+    def __init__(self, profile: PiecewiseVelocity, body: int = 0, every_steps: int = 1) -> None:
+        from granrom.core.dem.operations import Periodic
+
+        self.profile = profile
+        self.body = int(body)
+        self.trigger = Periodic(every_steps)
+        self.last = (0.0, 0.0)
+
+    def act(self, sim) -> None:
+        vx, vz = self.profile.velocity(float(sim.t))
+        sim.bodies.velocity[self.body] = (vx, 0.0, vz)
+        self.last = (vx, vz)
