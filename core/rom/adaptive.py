@@ -100,9 +100,9 @@ def _classify(rsim, dt: float) -> None:
     else:  # fully reduced inside the grid; outside: resolved until at rest (then frozen)
         outside_rest, use_depth = True, False
         threshold, rest, depth, imp = np.inf, rsim.eps * rsim.v0, 0.0, 0.0
-    K.classify(p.x, p.v, p.w, p.f, p.mass, p.flags, n, rsim._u, rsim._inside, org, rsim._h, rsim._shape,
+    K.classify(p.x, p.v, p.w, p.f, p.mass, p.radius, p.flags, n, rsim._u, rsim._inside, org, rsim._h, rsim._shape,
                rsim._surface, use_depth, float(depth), float(threshold), float(imp), float(dt), occ3,
-               outside_rest, float(rest), _REDUCED_BITS, int(REDUCED), int(OUTLET))
+               rsim.mode == "adaptive", outside_rest, float(rest), _REDUCED_BITS, int(REDUCED), int(OUTLET))
 
 
 def _restore_b_positions(rsim, version_before: int, n_before: int) -> None:
@@ -133,7 +133,7 @@ def engine_step(rsim, dt: float) -> None:
     n_dem = max(1, int(math.ceil(dt / sim.dt - 1e-9)))
     dt_eff = n_dem * sim.dt
     t0 = time.perf_counter()
-    _classify(rsim, dt_eff)
+    _classify(rsim, sim.dt)  # impulse of one DEM step
     rsim.stats.t_classify += time.perf_counter() - t0
     n = p.n
     rsim._x_save[:n] = p.x[:n]

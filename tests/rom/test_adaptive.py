@@ -1,0 +1,110 @@
+"""Adaptive reduced DEM (paper 3.5) with the resolved engine: the A/B split and its coupling."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from fakes import FieldPredictor, uniform  # noqa: E402
+
+from granrom.core.dem.simulation import Simulation  # noqa: E402
+from granrom.core.dem.state import KINEMATIC, REDUCED, Material, Particles, Walls  # noqa: E402
+from granrom.core.grid import GridSpec  # noqa: E402
+from granrom.core.rom.adaptive import AdaptivePolicy  # noqa: E402
+from granrom.core.rom.reduced import ReducedSimulation  # noqa: E402
+
+R = 0.05
+G = GridSpec((0.0, 0.0, 0.0), (0.8, 0.3, 0.8), (4, 2, 4))
+MAT = Material(youngs_modulus=1e6, restitution=0.1)
+J0 = {"outlet_velocity": 0.0}
+
+
+def box_walls():
+    w = Walls()
+    w.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0))
+    w.add("left", (0, 0, 0), (0, 1, 0), (0, 0, 1))
+    w.add("right", (0.8, 0, 0), (0, 0, 1), (0, 1, 0))
+    w.add("front", (0, 0, 0), (0, 0, 1), (1, 0, 0))
+    w.add("back", (0, 0.3, 0), (1, 0, 0), (0, 0, 1))
+    return w
+
+
+def stacked_bed(layers=3, extra=()):
+    """A simple cubic stack of touching spheres at rest on the floor (an equilibrium)."""
+    xs = [[R + 2 * R * i, R + 2 * R * j, R + 2 * R * k] for k in range(layers) for i in range(8) for j in range(3)]
+    xs += list(extra)
+    return Particles.from_arrays(np.array(xs, dtype=float), np.full(len(xs), R), 2500.0)
+
+
+def make(p, field=(0.0, 0.0, 0.0), policy=None, grid=G):
+    sim = Simulation(p, MAT, box_walls())
+    pred = FieldPredictor(grid, [uniform(grid, field)])
+    rs = ReducedSimulation(p, pred, grid, mode="adaptive", engine=sim, policy=policy or AdaptivePolicy(surface_depth=0.12))
+    return sim, rs
+
+
+def test_bed_at_rest_turns_reduced_below_the_surface_layer():
+    p = stacked_bed(layers=3)
+    sim, rs = make(p)
+    z0 = p.x[: p.n].copy()
+    rs.step(0.01, J0)
+    fl = p.flags[: p.n]
+    red = (fl & REDUCED) != 0
+    assert np.all(((fl & KINEMATIC) != 0) == red)
+    # surface at z = 6R = 0.3; depth d_s = 0.12: the two lower layers are reduced
+    z = p.x[: p.n, 2]
+    assert red[z < 0.2].all()
+    assert not red[z > 0.2].any()
+    assert rs.n_reduced + rs.n_resolved == p.n
+    # zero field: the reduced particles do not move at all
+    np.testing.assert_allclose(p.x[: p.n][red], z0[red], atol=1e-12)
+    assert sim.t == pytest.approx(rs.t)
+
+
+def test_falling_particle_stays_resolved_and_bed_holds():
+    p = stacked_bed(layers=3, extra=[[0.4, 0.15, 0.7]])
+    sim, rs = make(p, policy=AdaptivePolicy(surface_depth=0.0))
+    drop_id = p.ids[p.n - 1]
+    for _ in range(8):
+        rs.step(0.02, J0)
+        row = int(np.flatnonzero(p.ids[: p.n] == drop_id)[0])
+        if p.x[row, 2] > 0.45:
+            assert (p.flags[row] & REDUCED) == 0  # falling: resolved
+    row = int(np.flatnonzero(p.ids[: p.n] == drop_id)[0])
+    assert p.x[row, 2] > 0.3  # landed on the reduced bed, did not pass through it
+    z = p.x[: p.n, 2]
+    assert np.all(z >= R - 1e-3)
+    assert rs.reduction_factor() < 0.5
+
+
+def test_reduced_set_moves_with_the_field_and_outside_is_resolved():
+    # a world grid covering only the left half: particles to the right are outside -> resolved
+    g = GridSpec((0.0, 0.0, 0.0), (0.4, 0.3, 0.8), (2, 2, 4))
+    p = stacked_bed(layers=1)
+    sim, rs = make(p, field=(0.0, 0.0, 0.0), grid=g, policy=AdaptivePolicy(surface_depth=0.0))
+    rs.step(0.01, J0)
+    fl = p.flags[: p.n]
+    x = p.x[: p.n]
+    inside = x[:, 0] <= 0.4
+    assert ((fl[inside] & REDUCED) != 0).all()
+    assert ((fl[~inside] & REDUCED) == 0).all()
+    # now a field lifting the reduced particles: they follow it exactly (no contacts among them)
+    rs.set_predictor(FieldPredictor(g, [uniform(g, (0.0, 0.0, 0.1))]))
+    ids_in = p.ids[: p.n][inside].copy()
+    z_before = {int(i): float(z) for i, z in zip(p.ids[: p.n], p.x[: p.n, 2])}
+    rs.step(0.05, {"outlet_velocity": 1.0})  # the fake field scales with the control
+    dt = rs.engine.dt * np.ceil(0.05 / rs.engine.dt - 1e-9)
+    for row in range(p.n):
+        i = int(p.ids[row])
+        if i in set(ids_in.tolist()) and (p.flags[row] & REDUCED):
+            assert p.x[row, 2] - z_before[i] == pytest.approx(0.1 * dt, rel=1e-6)
+
+
+def test_policy_validation():
+    with pytest.raises(ValueError):
+        AdaptivePolicy(eps=0.0)
+    with pytest.raises(ValueError):
+        AdaptivePolicy(outside="sometimes")
+    assert AdaptivePolicy().threshold == pytest.approx(0.01)
+    assert AdaptivePolicy().surface_depth == 0.5
