@@ -51,14 +51,14 @@ def columns_from_map(h: np.ndarray, origin, spacing, grid: GridSpec,
 def occupancy_under(surface: np.ndarray, grid: GridSpec, grid_origin: np.ndarray | None = None) -> np.ndarray:
     """(nv,) bool: voxels whose centre lies below the column's surface height (flat C order).
 
-    ``surface`` is (nx, ny) in m (world z).
+    ``surface`` is (nx, ny) in m (world z); delegates to granrom.core.cg.occupancy_from_height.
     """
+    from granrom.core.cg import occupancy_from_height
+
     s = np.asarray(surface, dtype=np.float64)
     if s.shape != grid.shape[:2]:
         raise ValueError(f"surface shape {s.shape} != grid columns {grid.shape[:2]}")
-    go = np.asarray(grid.origin if grid_origin is None else grid_origin, dtype=np.float64)
-    zc = go[2] + (np.arange(grid.shape[2]) + 0.5) * grid.voxel_size[2]
-    return (zc[None, None, :] < s[:, :, None]).reshape(-1)
+    return np.asarray(occupancy_from_height(s, grid, origin=grid_origin), dtype=bool).reshape(-1)
 
 
 def surface_from_occupancy(occ: np.ndarray, grid: GridSpec, grid_origin: np.ndarray | None = None) -> np.ndarray:

@@ -53,6 +53,8 @@ class Settings(BaseSettings):
     bulk_density: float = Field(1500.0, gt=0, description="kg/m^3 of occupied voxels in predict mode")
     default_fill: float = Field(0.5, ge=0, le=1, description="default surface height as a fraction "
                                 "of the grid height when no sensor map is fresh (predict mode)")
+    reduced_particles: int = Field(10_000, ge=1, description="particles of the 'reduced' runtime's "
+                                   "initial random fill")
     predict_every: int = Field(1, ge=1, description="evaluate the predictor every N ticks")
 
     # REST

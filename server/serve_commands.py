@@ -1,0 +1,96 @@
+"""``granrom serve`` and ``granrom bench loop`` (registered by granrom.server.commands)."""
+from __future__ import annotations
+
+import argparse
+
+
+def _configure_serve(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="settings file (JSON or TOML; keys as the GRANROM_* settings)")
+    p.add_argument("--scene", choices=("pile", "blade"), help="scene (default pile)")
+    p.add_argument("--model", help="model file to register and activate (default: the registry's active "
+                   "model, else the shipped models/<scene>*.h5)")
+    p.add_argument("--model-dir", help="model registry directory")
+    p.add_argument("--mode", choices=("predict", "reduced", "adaptive"), help="runtime mode")
+    p.add_argument("--host", help="REST host (default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="REST port (default 8000)")
+    p.add_argument("--token", help="bearer token for state-changing calls (or GRANROM_TOKEN)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--zenoh-listen", action="append", metavar="EP",
+                   help="zenoh peer listen endpoint (default tcp/127.0.0.1:7447; repeatable)")
+    g.add_argument("--zenoh-connect", action="append", metavar="EP",
+                   help="connect as a zenoh client to this router endpoint (repeatable)")
+    p.add_argument("--instance", help="key prefix instance: granrom/<instance>/...")
+    p.add_argument("--rate", type=float, help="loop rate, Hz (default 60)")
+    p.add_argument("--lockstep", action="store_true", default=None,
+                   help="time advances only on step requests (REST POST /scene/step, zenoh q/step)")
+    p.add_argument("--log-level", default="info")
+
+
+def shipped_model(scene: str):
+    """The newest shipped ``models/<scene>*.h5`` next to the package tree, or None."""
+    from pathlib import Path
+
+    import granrom.server as srv
+
+    root = Path(srv.__file__).resolve().parent.parent / "models"
+    files = sorted(root.glob(f"{scene}*.h5"))
+    return files[-1] if files else None
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import logging
+
+    import uvicorn
+
+    from granrom.server.app import create_app
+    from granrom.server.registry import Registry
+    from granrom.server.settings import Settings
+
+    over = dict(scene=args.scene, model=args.model, model_dir=args.model_dir, mode=args.mode, host=args.host,
+                port=args.port, token=args.token, instance=args.instance, rate_hz=args.rate,
+                lockstep=args.lockstep)
+    if args.zenoh_listen:
+        over["zenoh_listen"] = args.zenoh_listen
+    if args.zenoh_connect:
+        over.update(zenoh_mode="client", zenoh_connect=args.zenoh_connect)
+    s = Settings.load(args.config, **over)
+    if s.model is None and Registry(s.model_dir, s.scene).active is None:
+        m = shipped_model(s.scene)
+        if m is not None:
+            s = s.model_copy(update={"model": m})
+            print(f"granrom serve: using the shipped model {m}")
+        else:
+            print(f"granrom serve: no model given, none active in {s.model_dir} and none shipped: the service "
+                  "starts with ready=false; upload one (granrom models upload / POST /models) and activate it, "
+                  "or pass --model FILE")
+    logging.basicConfig(level=args.log_level.upper())
+    app = create_app(s)
+    print(f"granrom serve: scene {s.scene}, REST http://{s.host}:{s.port} (docs at /docs), zenoh {s.zenoh_mode} "
+          f"{s.zenoh_listen if s.zenoh_mode == 'peer' else s.zenoh_connect}, keys granrom/{s.instance}/..., "
+          f"{'lockstep' if s.lockstep else f'{s.rate_hz:g} Hz'}")
+    uvicorn.run(app, host=s.host, port=s.port, workers=1, log_level=args.log_level)
+    return 0
+
+
+def _configure_bench(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=float, default=10.0, help="wall time per case, s")
+    p.add_argument("--particles", default="",
+                   help="comma-separated particle counts for the fully reduced runtime, e.g. 1e3,1e4,1e5 "
+                        "(empty: only the predict runtime)")
+    p.add_argument("--scene", choices=("pile", "blade"), default="pile")
+    p.add_argument("--model", help="model file (default: the shipped one, else a synthetic test model)")
+    p.add_argument("--rate", type=float, default=60.0)
+    p.add_argument("--json", help="write the results here")
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from granrom.server.bench_loop import main
+
+    return main(args)
+
+
+def register(tree) -> None:
+    tree.add("serve", help="run the real-time service (REST + zenoh + 60 Hz loop)",
+             configure=_configure_serve, handler=_serve)
+    tree.add("bench", "loop", help="loop tick time and jitter at 60 Hz, and zenoh control-to-output latency",
+             configure=_configure_bench, handler=_bench)

@@ -1,0 +1,83 @@
+"""`granrom serve` as a subprocess (smoke), `granrom bench loop` JSON, the reduced runtime."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from granrom.core import wire
+from granrom.core.cli import main as cli
+from granrom.server.testing import ServiceHarness, free_port
+
+
+def test_bench_loop_json(tmp_path, model_files):
+    out = tmp_path / "b.json"
+    assert cli(["bench", "loop", "--seconds", "0.5", "--particles", "300", "--model", str(model_files["pile"]),
+                "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert [c["mode"] for c in d["cases"]] == ["predict", "reduced"]
+    for c in d["cases"]:
+        for k in ("particles", "mode", "seconds", "ticks", "missed", "work_ms_p50", "work_ms_p99", "work_ms_max"):
+            assert k in c
+        assert c["ticks"] > 0 and c["work_ms_max"] >= c["work_ms_p50"] > 0
+    assert d["cases"][1]["particles"] == 300
+    assert d["latency_ms_p50"] is not None and d["latency_ms_p99"] >= d["latency_ms_p50"] > 0
+
+
+def test_reduced_runtime_in_lockstep(tmp_path, model_files):
+    with ServiceHarness(tmp_path, lockstep=True, model=model_files["pile"], mode="reduced",
+                        reduced_particles=500) as h:
+        h.zc.publish_control(1, {"outlet_velocity": 0.3})
+        h.drain()
+        h.step(3)
+        st = h.client.get("/status").json()
+        assert st["mode"] == "reduced" and st["particles"]["reduced"] == 500
+        d = h.zc.wait_for("out/density", lambda f: f.tick == 3)
+        assert d.data.sum() > 0 and np.isfinite(d.data).all()
+        assert h.client.post("/scene/mode", json={"mode": "predict"}).json()["active_from_tick"] == 4
+        r = h.client.post("/scene/mode", json={"mode": "adaptive"})
+        assert r.status_code == 409 and "engine" in r.json()["detail"]
+
+
+def test_serve_subprocess_smoke(tmp_path, model_files):
+    port, zport = free_port(), free_port()
+    env = dict(os.environ, GRANROM_MODEL_DIR=str(tmp_path / "reg"))
+    cmd = [sys.executable, "-m", "granrom.core.cli", "serve", "--port", str(port), "--model",
+           str(model_files["pile"]), "--zenoh-listen", f"tcp/127.0.0.1:{zport}", "--log-level", "warning"]
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        url = f"http://127.0.0.1:{port}"
+        deadline = time.monotonic() + 60
+        ready = None
+        while time.monotonic() < deadline and p.poll() is None:
+            try:
+                ready = httpx.get(url + "/health/ready", timeout=1.0)
+                if ready.status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        assert ready is not None and ready.status_code == 200, p.stdout.read() if p.poll() is not None else ""
+        st = httpx.get(url + "/status").json()
+        assert st["scene"] == "pile" and st["lockstep"] is False
+        assert httpx.get(url + "/openapi.json").json()["paths"]["/models"]
+    finally:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0
+
+
+def test_serve_refuses_public_bind_without_token(tmp_path):
+    rc = cli(["serve", "--host", "0.0.0.0", "--model-dir", str(tmp_path)])
+    assert rc == 2
