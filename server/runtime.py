@@ -110,11 +110,14 @@ class PredictRuntime:
         self.grid: GridSpec = grid_of(model)
         self.control_names = tuple(control_names_of(model))
         self.force_names = tuple(force_names_of(model))
+        # a body-frame (co-moving) grid is taken at body position 0: sensed maps and outputs are
+        # then in the body's frame (a tool-mounted sensor)
+        self.origin = self.grid.world_origin(np.zeros(3)) if self.grid.body else np.asarray(self.grid.origin)
         self.reset()
 
     def default_surface(self) -> np.ndarray:
         """(nx, ny) flat surface at ``default_fill`` of the grid height, m."""
-        z = self.grid.origin[2] + self.default_fill * self.grid.extent[2]
+        z = float(self.origin[2]) + self.default_fill * self.grid.extent[2]
         return np.full(self.grid.shape[:2], z, dtype=np.float32)
 
     def reset(self) -> None:
@@ -141,13 +144,13 @@ class PredictRuntime:
         self._steps += 1
         if self._last is not None and not due and key == self._last_key:
             return self._last
-        occ = occupancy_under(surf, self.grid)
+        occ = occupancy_under(surf, self.grid, self.origin)
         pred = self.predictor.predict(occ, J)
         vel = np.ascontiguousarray(pred.velocity, dtype=np.float32).reshape(self.grid.n_voxels, 3)
         force = None if getattr(pred, "force", None) is None else np.asarray(pred.force, dtype=np.float32)
         out = Outputs(velocity=vel, density=(occ * np.float32(self.bulk_density)).astype(np.float32),
                       occupancy=occ, surface=surf,
-                      blade_force=force, grid_origin=np.asarray(self.grid.origin, dtype=np.float64),
+                      blade_force=force, grid_origin=np.asarray(self.origin, dtype=np.float64),
                       extrapolating=bool(getattr(pred, "extrapolating", False)), sensor_surface=sensed)
         self._last, self._last_key = out, key
         return out

@@ -191,3 +191,19 @@ def test_mode_switch(lockstep):
 def test_step_refused_in_realtime(realtime):
     r = realtime.client.post("/scene/step", json={"n": 1})
     assert r.status_code == 409 and "lockstep" in r.json()["detail"]
+
+
+def test_blade_force_published(tmp_path, model_files):
+    with ServiceHarness(tmp_path, lockstep=True, scene="blade", model=model_files["blade"]) as h:
+        names = h.service.loop.runtime.control_names
+        h.zc.publish_control(5, {names[0]: 0.5})
+        h.drain()
+        h.step(2)
+        f = h.zc.wait_for("out/blade_force", lambda f: f.tick == 2)
+        assert f.data.shape == (len(h.service.loop.runtime.force_names),) and np.isfinite(f.data).all()
+        assert f.control_seq == 5
+        assert h.client.get("/status").json()["scene"] == "blade"
+        # a pile model is refused by the blade service
+        r = h.client.post("/models", files={"file": ("p.h5", model_files["pile"].read_bytes())},
+                          data={"version": "x"})
+        assert r.status_code == 422 and "scene" in r.json()["detail"]
