@@ -331,6 +331,37 @@ class SampleAccumulator:
                         controls if controls is not None else getattr(snap, "controls", None),
                         forces, origin=origin, t=getattr(snap, "t", None))
 
+    @classmethod
+    def for_scene(cls, scene, n_tau: int, run: int = 0, **kwargs) -> "SampleAccumulator":
+        """An accumulator on ``scene.grid`` with the scene's control and force names/units and
+        provenance attrs (scene_spec, scale, seed); ``kwargs`` go to the constructor."""
+        units = scene.control_units
+        cu = [units.get(k, "") for k in scene.control_names] if isinstance(units, Mapping) else list(units)
+        attrs = dict(kwargs.pop("attrs", None) or {})
+        spec = scene.spec_dict() if hasattr(scene, "spec_dict") else {}
+        attrs.setdefault("scene", getattr(scene, "name", spec.get("scene", "")))
+        attrs.setdefault("scene_spec", spec)
+        if "scale" in spec:
+            attrs.setdefault("scale", spec["scale"])
+        attrs.setdefault("seed", int(getattr(scene, "seed", 0)))
+        return cls(scene.grid, n_tau, list(scene.control_names), list(scene.force_names),
+                   control_units=cu, force_units=list(scene.force_units) or None, run=run,
+                   attrs=attrs, **kwargs)
+
+    def add_scene(self, scene, exclude_flags: int = 0) -> bool:
+        """Add the scene's current state as a snapshot: live particles of ``scene.sim.particles``
+        (those with any of ``exclude_flags`` set are left out), ``scene.control_vector()``,
+        ``scene.forces()``, the grid origin from ``scene.body_position()``, ``scene.sim.t``."""
+        p = scene.sim.particles
+        n = p.n
+        x, v, m, r = p.x[:n], p.v[:n], p.mass[:n], p.radius[:n]
+        if exclude_flags:
+            keep = (p.flags[:n] & exclude_flags) == 0
+            x, v, m, r = x[keep], v[keep], m[keep], r[keep]
+        origin = self.grid.world_origin(scene.body_position()) if self.grid.body is not None else None
+        forces = scene.forces() if self.force_names else None
+        return self.add(x, v, m, r, scene.control_vector(), forces, origin=origin, t=scene.sim.t)
+
     def discard_partial(self) -> None:
         """Drop the snapshots of the current incomplete window (e.g. after a transient)."""
         self._P[:] = 0.0

@@ -221,3 +221,30 @@ def test_empty_and_invalid_sets(tmp_path):
     (tmp_path / "junk.h5").write_bytes(b"not hdf5")
     with pytest.raises(ValueError):
         read_samples(tmp_path / "junk.h5")
+
+
+def test_accumulator_for_scene_uses_scene_names_state_and_body_origin():
+    rng = np.random.default_rng(9)
+    n = 30
+    body = np.array([2.0, 0.0, 0.3])
+    x, v, m, r = _particles(rng, n, BLADE, origin=BLADE.world_origin(body))
+    flags = np.zeros(n + 5, np.uint8)
+    flags[:5] = 8  # excluded below
+    pad = lambda a: np.concatenate([a, np.zeros((5,) + a.shape[1:])])  # capacity rows beyond n
+    parts = SimpleNamespace(x=pad(x), v=pad(v), mass=pad(m), radius=pad(r), flags=flags, n=n)
+    scene = SimpleNamespace(
+        grid=BLADE, name="blade", seed=3, control_names=("blade_velocity",),
+        control_units={"blade_velocity": "m/s"}, force_names=("fx", "fy", "fz"),
+        force_units=("N", "N", "N"), sim=SimpleNamespace(particles=parts, t=1.25),
+        spec_dict=lambda: {"scene": "blade", "scale": 0.2}, control_vector=lambda: np.array([0.8]),
+        forces=lambda: np.array([1.0, 2.0, 3.0]), body_position=lambda: body)
+    acc = SampleAccumulator.for_scene(scene, n_tau=1, run=4)
+    assert acc.add_scene(scene, exclude_flags=8)
+    ss = acc.pop()
+    ref = coarse_grain(x[5:], v[5:], m[5:], r[5:], BLADE, origin=BLADE.world_origin(body))
+    np.testing.assert_allclose(ss.P[0], ref.mass_density, rtol=1e-6)
+    np.testing.assert_allclose(ss.F[0], [1, 2, 3])
+    assert ss.J[0, 0] == pytest.approx(0.8) and ss.t[0] == 1.25 and ss.run[0] == 4
+    assert ss.control_units == ["m/s"] and ss.force_names == ["fx", "fy", "fz"]
+    assert ss.attrs["scene_spec"] == {"scene": "blade", "scale": 0.2}
+    assert ss.attrs["scale"] == 0.2 and ss.attrs["seed"] == 3
