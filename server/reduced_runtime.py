@@ -40,6 +40,10 @@ def random_fill(grid: GridSpec, n: int, fill: float = 0.5, seed: int = 0):
 class ReducedRuntime:
     """Runtime wrapper of :class:`granrom.core.rom.reduced.ReducedSimulation` (mode "reduced")."""
 
+    SURFACE_EVERY = 6
+    """The particle surface (a pass over all particles) is recomputed every 6 steps (10 Hz at
+    60 Hz); out/surface repeats the last one in between."""
+
     def __init__(self, model, predictor, settings=None, mode: str = "reduced", particles=None,
                  n_particles: int | None = None, seed: int = 0) -> None:
         if mode != "reduced":
@@ -72,6 +76,8 @@ class ReducedRuntime:
 
         self.particles = self._copy_initial()
         self.sim = ReducedSimulation(self.particles, self._predictor, self.grid, mode="reduced", outside="clamp")
+        self._steps = 0
+        self._surface: np.ndarray | None = None
 
     def set_predictor(self, predictor, model) -> None:
         g = grid_of(model)
@@ -88,8 +94,11 @@ class ReducedRuntime:
         full = {n: float(controls.get(n, 0.0)) for n in self.control_names}
         f = self.sim.step(dt, full, height_map=surface)
         force = None if f.force is None else np.asarray(f.force, dtype=np.float32)
+        if self._surface is None or self._steps % self.SURFACE_EVERY == 0:
+            self._surface = np.asarray(f.surface, dtype=np.float32)
+        self._steps += 1
         return Outputs(velocity=np.asarray(f.velocity, dtype=np.float32), density=np.asarray(f.density, dtype=np.float32),
-                       occupancy=f.occupancy, surface=np.asarray(f.surface, dtype=np.float32), blade_force=force,
+                       occupancy=f.occupancy, surface=self._surface, blade_force=force,
                        grid_origin=np.asarray(f.grid_origin, dtype=np.float64), n_resolved=f.n_resolved,
                        n_reduced=f.n_reduced if f.n_reduced else f.n_total - f.n_resolved,
                        extrapolating=f.extrapolating, sensor_surface=surface is not None)

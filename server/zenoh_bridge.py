@@ -18,7 +18,10 @@ log = logging.getLogger("granrom.server.zenoh")
 
 OUTPUT_KEYS = ("out/velocity", "out/density", "out/surface", "out/blade_force")
 EVENT_KEYS = ("out/status", "out/error")
-INPUT_RING = 8
+INPUT_RINGS = {"in/control": 8, "in/height_map": 2}
+"""Ring sizes per input key: each key has its own ring, so a flood on one key (or on unknown
+keys) cannot push another key's latest value out."""
+OTHER_RING = 4
 QUERY_RING = 16
 
 
@@ -81,8 +84,12 @@ class ZenohBridge:
         self.session = zenoh.open(config)
         self._undeclare: list = []
         try:
-            self._inputs = self.session.declare_subscriber(keys.inputs_wildcard, zenoh.handlers.RingChannel(INPUT_RING))
-            self._undeclare.append(self._inputs)
+            self._inputs = [(rel, self.session.declare_subscriber(keys.key(rel), zenoh.handlers.RingChannel(n)))
+                            for rel, n in INPUT_RINGS.items()]
+            # everything else under in/ (reported as unknown keys)
+            self._inputs.append(("*", self.session.declare_subscriber(keys.inputs_wildcard,
+                                                                        zenoh.handlers.RingChannel(OTHER_RING))))
+            self._undeclare.extend(sub for _, sub in self._inputs)
             self._pubs = {}
             for rel in OUTPUT_KEYS:
                 self._pubs[rel] = self.session.declare_publisher(
@@ -110,13 +117,16 @@ class ZenohBridge:
     # -- LoopIO ----------------------------------------------------------------------------
     def poll_inputs(self) -> list[tuple[str, bytes]]:
         out = []
-        while True:
-            s = self._inputs.try_recv()
-            if s is None:
-                break
-            k = str(s.key_expr)
-            rel = k[len(self._base):] if k.startswith(self._base) else k
-            out.append((rel, s.payload.to_bytes()))
+        for which, sub in self._inputs:
+            while True:
+                s = sub.try_recv()
+                if s is None:
+                    break
+                k = str(s.key_expr)
+                rel = k[len(self._base):] if k.startswith(self._base) else k
+                if which == "*" and rel in INPUT_RINGS:
+                    continue  # known keys come through their own ring
+                out.append((rel, s.payload.to_bytes()))
         return out
 
     def poll_queries(self) -> list[_Query]:

@@ -207,3 +207,18 @@ def test_blade_force_published(tmp_path, model_files):
         r = h.client.post("/models", files={"file": ("p.h5", model_files["pile"].read_bytes())},
                           data={"version": "x"})
         assert r.status_code == 422 and "scene" in r.json()["detail"]
+
+
+def test_flood_on_other_keys_keeps_latest_control(lockstep):
+    h = lockstep
+    mid, _, _ = _envelope_mid(h)
+    for i in range(200):
+        h.zc.publish("in/bogus", b"x")
+        h.zc.publish("in/height_map", b"bad")
+    h.zc.publish_control(9, {"outlet_velocity": mid})
+    h.drain(0.2)
+    h.step(1)
+    st = h.client.get("/status").json()
+    assert st["inputs"]["control_seq"] == 9 and st["inputs"]["rejected"]["control"] == 0
+    assert st["inputs"]["rejected"]["other"] >= 1 and st["inputs"]["rejected"]["height_map"] >= 1
+    assert h.zc.wait_for("out/velocity", lambda f: f.tick == 1).control_seq == 9
