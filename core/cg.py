@@ -155,12 +155,11 @@ def _as_particles(x, v, mass, radius, need_radius: bool = True, check: bool = Tr
     if radius.shape != (n,):
         raise ValueError(f"radius must have shape ({n},), got {radius.shape}")
     if n and check:
-        if not (np.isfinite(x).all() and np.isfinite(v).all()):
-            raise ValueError("particle positions and velocities must be finite")
-        if not (mass.min() >= 0 and np.isfinite(mass).all()):
-            raise ValueError("particle masses must be finite and >= 0")
-        if not (radius.min() >= 0 and np.isfinite(radius).all()):
-            raise ValueError("particle radii must be finite and >= 0")
+        code = K.check_particles(x, v, mass, radius)
+        if code:
+            raise ValueError({1: "particle positions and velocities must be finite",
+                              2: "particle masses must be finite and >= 0",
+                              3: "particle radii must be finite and >= 0"}[code])
     return x, v, mass, radius
 
 

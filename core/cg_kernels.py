@@ -362,3 +362,18 @@ def particle_top(x, radius, o, h, nx, ny, lz_top, out):
             z = lz_top
         if z > out[i, j]:
             out[i, j] = z
+
+
+@numba.njit(**JIT)
+def check_particles(x, v, mass, radius):
+    """One-pass input check: 0 = fine, 1 = non-finite x or v, 2 = mass < 0 or non-finite,
+    3 = radius < 0 or non-finite (NaN fails every comparison, so ``not (m >= 0)`` catches it)."""
+    for a in range(x.shape[0]):
+        for c in range(3):
+            if not (math.isfinite(x[a, c]) and math.isfinite(v[a, c])):
+                return 1
+        if not (mass[a] >= 0.0 and mass[a] < math.inf):
+            return 2
+        if not (radius[a] >= 0.0 and radius[a] < math.inf):
+            return 3
+    return 0
