@@ -34,6 +34,17 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     for r in (health, models, status, metrics, scene):
         app.include_router(r.router)
 
+    @app.middleware("http")
+    async def _limit_body(request: Request, call_next):
+        # refuse an oversized upload from its Content-Length before the body is read (the
+        # registry also counts the bytes it copies, for chunked uploads without a length)
+        n = request.headers.get("content-length")
+        limit = svc.settings.max_upload_bytes + 64 * 1024
+        if request.method in ("POST", "PUT") and n is not None and n.isdigit() and int(n) > limit:
+            return JSONResponse({"detail": f"request of {n} bytes exceeds the upload limit of "
+                                           f"{svc.settings.max_upload_bytes} bytes"}, status_code=413)
+        return await call_next(request)
+
     @app.exception_handler(TooLarge)
     async def _too_large(request: Request, exc: TooLarge):
         return JSONResponse({"detail": str(exc)}, status_code=413)

@@ -147,3 +147,14 @@ def test_settings_from_env_and_file(tmp_path, monkeypatch):
     assert s.zenoh_listen == ["tcp/127.0.0.1:9999"] and s.zenoh_multicast is False
     with pytest.raises(ValueError):
         Settings(zenoh_mode="client")
+
+
+def test_chunked_upload_over_limit_413(api):
+    # no Content-Length: the registry counts the bytes while copying
+    from granrom.server.registry import Registry, TooLarge
+    import io
+
+    reg = Registry(api.root / "r2", "pile", max_bytes=1000)
+    with pytest.raises(TooLarge):
+        reg.store_stream(io.BytesIO(b"\0" * 5000), "pile", "x")
+    assert not list((api.root / "r2").glob(".upload-*"))
