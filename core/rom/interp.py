@@ -107,7 +107,8 @@ def project_walls_point(ox: float, oy: float, oz: float, nx_: float, ny_: float,
     ``(ox, oy, oz)`` is the position before the move (decides the side of a two-sided plate and
     whether a finite one-sided wall was crossed). Wall ``w`` is at ``wp[w] + wvel[w] * tshift``.
     One-sided walls keep the sphere centre at least ``r`` on the +normal side where it lies
-    over the wall's rectangle (infinite planes: everywhere); two-sided plates keep the centre at
+    over the wall's rectangle (infinite planes: everywhere) and at least ``r`` from the
+    rectangle's edges and corners beside it; two-sided plates keep the centre at
     least ``r`` from the rectangle, on the side it came from. Two passes handle corners between
     walls. Returns the corrected position ``(x, y, z)``.
     """
@@ -130,11 +131,29 @@ def project_walls_point(ox: float, oy: float, oz: float, nx_: float, ny_: float,
             a = dxn0 * wu[w, 0] + dxn1 * wu[w, 1] + dxn2 * wu[w, 2]
             b = dxn0 * wv[w, 0] + dxn1 * wv[w, 1] + dxn2 * wv[w, 2]
             if one_sided[w]:
-                if abs(a) > hu[w] or abs(b) > hv[w]:
-                    continue
                 finite = hu[w] < np.inf or hv[w] < np.inf
                 if finite and do < -r:
                     continue  # was behind a finite wall already: not ours to move
+                if abs(a) > hu[w] or abs(b) > hv[w]:
+                    # beside the rectangle: keep clear of its edges and corners
+                    ac = min(max(a, -hu[w]), hu[w])
+                    bc = min(max(b, -hv[w]), hv[w])
+                    e0 = xn0 - (p0 + ac * wu[w, 0] + bc * wv[w, 0])
+                    e1 = xn1 - (p1 + ac * wu[w, 1] + bc * wv[w, 1])
+                    e2 = xn2 - (p2 + ac * wu[w, 2] + bc * wv[w, 2])
+                    dist = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+                    if dist >= r:
+                        continue
+                    if dist < 1e-12:
+                        xn0 += r * wn[w, 0]
+                        xn1 += r * wn[w, 1]
+                        xn2 += r * wn[w, 2]
+                    else:
+                        s = (r - dist) / dist
+                        xn0 += s * e0
+                        xn1 += s * e1
+                        xn2 += s * e2
+                    continue
                 push = r - dn
                 xn0 += push * wn[w, 0]
                 xn1 += push * wn[w, 1]

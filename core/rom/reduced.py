@@ -12,8 +12,9 @@ voxel occupancy and the control signals:
 - **Interpolation.** Trilinear between voxel centres; clamped to the outermost centre in the
   half voxel next to the grid faces. Outside the grid: ``outside="clamp"`` keeps the nearest
   boundary value (pile: the material under the grid keeps flowing to the outlet),
-  ``outside="zero"`` sets ``u' = 0`` (blade: paper 5.2). Default: zero for a body-frame grid,
-  clamp for a world grid.
+  ``outside="zero"`` sets ``u' = 0`` (blade: paper 5.2). Default: zero for every grid — a
+  clamped field can carry a particle away from the grid for ever (e.g. upward over the pile);
+  in the pile the outlet captures particles right at the grid's bottom face.
 - **CFL.** Positions advance by explicit Euler with sub-steps so that
   ``max|u' - u_grid| * dt_sub <= cfl * min(voxel size)`` (``cfl`` default 0.3, a factor 3.3
   below the limit; the paper used 0.17 s at ~3.5x below). ``step(dt)`` with any ``dt`` is
@@ -138,7 +139,7 @@ class ReducedSimulation:
         engine: a resolved DEM :class:`~granrom.core.dem.simulation.Simulation` or None.
         predict_period: s between predictions (default 0.17 world grid, 1/6 body grid).
         cfl: Courant number C (0 < C <= 1).
-        outside: ``"clamp"`` or ``"zero"`` (default by grid frame, see module doc).
+        outside: ``"zero"`` (default) or ``"clamp"`` (see module doc).
         outlet: outlet operation for runs without an engine (``act(sim)``), or None.
         outlet_control: control name passed to ``outlet.set_velocity`` each step (clipped at 0),
             default ``"outlet_velocity"`` when the model has it.
@@ -149,6 +150,10 @@ class ReducedSimulation:
         control_tolerance: re-predict early when a control changes by more than this.
         policy: :class:`granrom.core.rom.adaptive.AdaptivePolicy` for ``mode="adaptive"``.
         t0: initial simulated time, s (default: the engine's time, else 0).
+        static_at_zero_control: when every control is exactly zero (outlet closed, blade
+            still) the field is zero instead of the model's intercept ``b0`` (eq. 19 gives
+            ``U = b0`` at J = 0, a fitting residual of order 1e-2 m/s that would make a closed
+            pile creep); the force is still predicted (the blade's weight).
     """
 
     def __init__(self, particles: Particles, predictor, grid: GridSpec, mode: str = "reduced", *,
@@ -156,7 +161,8 @@ class ReducedSimulation:
                  predict_period: float | None = None, cfl: float = DEFAULT_CFL, outside: str | None = None,
                  outlet=None, outlet_control: str | None = "outlet_velocity", occupancy_threshold: float = 0.0,
                  on_controls: Callable[[dict], None] | None = None, eps: float = 0.01, v0: float = 1.0,
-                 control_tolerance: float = 1e-9, policy=None, t0: float | None = None) -> None:
+                 control_tolerance: float = 1e-9, policy=None, t0: float | None = None,
+                 static_at_zero_control: bool = True) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode == "adaptive" and engine is None:
@@ -182,7 +188,7 @@ class ReducedSimulation:
             raise ValueError(f"predict_period must be positive, got {predict_period}")
         self.predict_period = float(predict_period)
         self.cfl = float(cfl)
-        outside = outside or ("zero" if grid.body is not None else "clamp")
+        outside = outside or "zero"
         if outside not in ("clamp", "zero"):
             raise ValueError(f"outside must be 'clamp' or 'zero', got {outside!r}")
         self.outside = outside
@@ -193,6 +199,7 @@ class ReducedSimulation:
         self.on_controls = on_controls
         self.eps, self.v0 = float(eps), float(v0)
         self.control_tolerance = float(control_tolerance)
+        self.static_at_zero_control = bool(static_at_zero_control)
         self.t = float(t0 if t0 is not None else (engine.t if engine is not None else 0.0))
         self._exit_times: dict[int, float] = {}
         self.stats = StepStats()
@@ -338,7 +345,10 @@ class ReducedSimulation:
             raise ValueError(f"predictor returned velocity of shape {vel.shape}, expected {self._field_flat.shape}")
         if not np.all(np.isfinite(vel)):
             raise FloatingPointError("predictor returned a non-finite velocity field")
-        self._field_flat[:] = vel
+        if self.static_at_zero_control and not np.any(self._J):
+            self._field_flat[:] = 0.0  # all controls zero: the material is at rest (see class doc)
+        else:
+            self._field_flat[:] = vel
         self._force = None if out.force is None else np.asarray(out.force, dtype=np.float64).copy()
         self._extrapolating = bool(out.extrapolating)
         self._t_pred = self.t
