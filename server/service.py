@@ -27,7 +27,7 @@ class ServiceError(RuntimeError):
 def scene_grid(scene: str):
     """The scene's voxel grid from granrom.core.scene, or None if that is not available."""
     try:
-        from granrom.core.scene import load_scene_spec  # type: ignore[attr-defined]
+        from granrom.core.scene.spec import load_scene_spec  # type: ignore[attr-defined]
     except ImportError:
         return None
     try:

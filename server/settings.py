@@ -45,8 +45,9 @@ class Settings(BaseSettings):
     scene: Literal["pile", "blade"] = "pile"
     model: Path | None = Field(None, description="model file to register and activate at start")
     model_dir: Path = Field(default_factory=default_model_dir, description="the model registry directory")
-    check_scene_grid: bool = Field(True, description="refuse models whose grid differs from the "
-                                   "scene's default grid (off for scaled scenes and tests)")
+    check_scene_grid: bool = Field(False, description="also refuse uploads whose grid differs from the "
+                                   "scene's scale-1 grid (off by default: scenes may be scaled; a model "
+                                   "on another grid than the running one is refused at activation, 409)")
     mode: Literal["predict", "reduced", "adaptive"] = Field(
         "predict", description="runtime: 'predict' = predictor on the (sensed or default) surface; "
         "'reduced'/'adaptive' = reduced DEM (issue 5)")
