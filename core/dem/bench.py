@@ -1,0 +1,205 @@
+"""`granrom bench dem`: particle-steps per second on a settled polydisperse bed (and LAMMPS).
+
+The bed: diameters uniform 0.1-0.3 m, 2500 kg/m^3, E 1e8 Pa, nu 0.3, e 0.1, mu 0.5, rolling 0.2,
+a box of five frictional walls, dt 2e-4 s. It is poured and settled once per N and cached as a
+state file; every case (engine x threads) is then timed for K steps from that same state (one
+warm-up run of 50 steps first, so JIT compilation and the first neighbour build are excluded).
+With ``vs_lammps`` the same state runs in LAMMPS GRANULAR (one MPI rank, one thread) in a
+subprocess; the ratio is granrom(1 thread) / LAMMPS particle-steps/s.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from granrom.core.dem.simulation import Simulation
+from granrom.core.dem.snapshot import load_state, save_state
+from granrom.core.dem.state import Material, Walls
+
+MATERIAL = Material(density=2500.0, youngs_modulus=1e8, poisson_ratio=0.3, restitution=0.1, friction=0.5,
+                    rolling_friction=0.2)
+DT = 2e-4
+
+
+def box_side(n: int) -> float:
+    """Side (m) of the square box for n spheres (about 12 loose lattice layers)."""
+    return float(np.ceil(np.sqrt(n / 12.0))) * 0.33
+
+
+def box_walls(side: float) -> Walls:
+    w = Walls()
+    kw = dict(friction=MATERIAL.friction, rolling_friction=MATERIAL.rolling_friction)
+    w.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0), **kw)
+    w.add("x0", (0, 0, 0), (0, 1, 0), (0, 0, 1), **kw)
+    w.add("x1", (side, 0, 0), (0, 0, 1), (0, 1, 0), **kw)
+    w.add("y0", (0, 0, 0), (0, 0, 1), (1, 0, 0), **kw)
+    w.add("y1", (0, side, 0), (1, 0, 0), (0, 0, 1), **kw)
+    return w
+
+
+def settled_bed(n: int, cache: str, seed: int = 0, max_settle: float = 6.0, threads: int | None = None) -> str:
+    """Path of the cached settled state of n spheres (poured and settled when missing)."""
+    os.makedirs(cache, exist_ok=True)
+    path = os.path.join(cache, f"bed_{n}_seed{seed}.h5")
+    if os.path.exists(path):
+        return path
+    from granrom.core.dem.state import Particles
+
+    rng = np.random.default_rng(seed)
+    side = box_side(n)
+    k = int(round(side / 0.33))
+    layers = int(np.ceil(n / (k * k)))
+    g = np.stack(np.meshgrid(np.arange(k), np.arange(k), np.arange(layers), indexing="ij"), -1).reshape(-1, 3)[:n]
+    x = (g + 0.5) * 0.33 + rng.uniform(-0.01, 0.01, g.shape)
+    r = 0.5 * rng.uniform(0.1, 0.3, n)
+    p = Particles.from_arrays(x, r, MATERIAL.density)
+    sim = Simulation(p, MATERIAL, box_walls(side), dt=DT, threads=threads)
+    print(f"pouring and settling a bed of {n} spheres (cached in {path}) ...", file=sys.stderr, flush=True)
+    while sim.t < max_settle:
+        sim.run(0.25)
+        if np.linalg.norm(p.v[: p.n], axis=1).mean() < 1e-3:
+            break
+    save_state(sim, path, side=side, seed=seed)
+    return path
+
+
+def time_granrom(path: str, threads: int, steps: int) -> dict:
+    p, _, info = load_state(path)
+    sim = Simulation(p, MATERIAL, box_walls(float(info["side"])), dt=DT, threads=threads)
+    sim.step(50)
+    for k in sim.timers:
+        sim.timers[k] = 0.0
+    t0 = time.perf_counter()
+    sim.step(steps)
+    el = time.perf_counter() - t0
+    prof = {k: round(v / el, 3) for k, v in sim.timers.items()}
+    return {"engine": "granrom", "n": p.n, "threads": threads, "steps": steps, "seconds": el,
+            "particle_steps_per_s": p.n * steps / el, "contacts_per_particle": sim.contacts_per_particle(),
+            "neighbour_builds": sim.nlist.builds, "profile_fraction": prof}
+
+
+LAMMPS_INPUT = """\
+units si
+atom_style sphere
+atom_modify map array
+boundary f f f
+newton off
+comm_modify vel yes
+read_data {data}
+pair_style granular
+pair_coeff * * hertz/material {E} {e} {nu} tangential mindlin NULL 1.0 {mu} rolling sds {kr} {gr} {mur} damping coeff_restitution
+neighbor {skin} bin
+neigh_modify delay 0 every 1 check yes
+fix grav all gravity 9.81 vector 0 0 -1
+fix int all nve/sphere
+fix w1 all wall/gran granular hertz/material {E} {e} {nu} tangential mindlin NULL 1.0 {mu} rolling sds {kr} {gr} {mur} damping coeff_restitution zplane 0.0 NULL
+fix w2 all wall/gran granular hertz/material {E} {e} {nu} tangential mindlin NULL 1.0 {mu} rolling sds {kr} {gr} {mur} damping coeff_restitution xplane 0.0 {L}
+fix w3 all wall/gran granular hertz/material {E} {e} {nu} tangential mindlin NULL 1.0 {mu} rolling sds {kr} {gr} {mur} damping coeff_restitution yplane 0.0 {L}
+timestep {dt}
+thermo 0
+run 50
+run {steps}
+"""
+
+
+def _lammps_env() -> dict:
+    env = dict(os.environ)
+    lib = os.path.join(sys.prefix, "lib")
+    env["LD_LIBRARY_PATH"] = lib + (":" + env["LD_LIBRARY_PATH"] if env.get("LD_LIBRARY_PATH") else "")
+    env["OMP_NUM_THREADS"] = "1"
+    return env
+
+
+_LAMMPS_RUNNER = """
+import sys, time
+from lammps import lammps
+lmp = lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+lines = open(sys.argv[1]).read().splitlines()
+for ln in lines[:-1]:
+    lmp.command(ln)
+t0 = time.perf_counter()
+lmp.command(lines[-1])
+print("SECONDS", time.perf_counter() - t0)
+print("NATOMS", lmp.get_natoms())
+"""
+
+
+def time_lammps(path: str, steps: int) -> dict:
+    """Run the settled state in LAMMPS GRANULAR (1 rank) and time ``steps`` steps."""
+    p, _, info = load_state(path)
+    n = p.n
+    side = float(info["side"])
+    with tempfile.TemporaryDirectory() as tmp:
+        data = os.path.join(tmp, "bed.data")
+        lo = p.x[:n].min(0) - 1.0
+        hi = p.x[:n].max(0) + 1.0
+        lo = np.minimum(lo, [-0.5, -0.5, -0.5])
+        hi = np.maximum(hi, [side + 0.5, side + 0.5, 1.0])
+        with open(data, "w") as f:
+            f.write(f"granrom settled bed\n\n{n} atoms\n1 atom types\n\n")
+            f.write(f"{lo[0]} {hi[0]} xlo xhi\n{lo[1]} {hi[1]} ylo yhi\n{lo[2]} {hi[2]} zlo zhi\n\nAtoms # sphere\n\n")
+            for i in range(n):
+                f.write(f"{i + 1} 1 {2 * p.radius[i]:.17g} {MATERIAL.density:.17g} "
+                        f"{p.x[i, 0]:.17g} {p.x[i, 1]:.17g} {p.x[i, 2]:.17g}\n")
+            f.write("\nVelocities\n\n")
+            for i in range(n):
+                f.write(f"{i + 1} {p.v[i, 0]:.17g} {p.v[i, 1]:.17g} {p.v[i, 2]:.17g} "
+                        f"{p.w[i, 0]:.17g} {p.w[i, 1]:.17g} {p.w[i, 2]:.17g}\n")
+        # rolling stiffness ~ our k_r = k_t at a typical contact; damping from the same scale
+        kr = 8.0 * MATERIAL.G / (2 * (2 - MATERIAL.poisson_ratio)) * np.sqrt(0.05 * 1e-4)
+        inp = os.path.join(tmp, "in.bed")
+        with open(inp, "w") as f:
+            f.write(LAMMPS_INPUT.format(data=data, E=MATERIAL.youngs_modulus, e=MATERIAL.restitution,
+                                        nu=MATERIAL.poisson_ratio, mu=MATERIAL.friction, kr=kr, gr=0.0,
+                                        mur=MATERIAL.rolling_friction, skin=0.02, dt=DT, L=side, steps=steps))
+        runner = os.path.join(tmp, "run.py")
+        with open(runner, "w") as f:
+            f.write(_LAMMPS_RUNNER)
+        out = subprocess.run([sys.executable, runner, inp], capture_output=True, text=True, env=_lammps_env(),
+                             timeout=3600)
+    if out.returncode != 0:
+        raise RuntimeError(f"LAMMPS failed:\n{out.stderr[-3000:]}")
+    secs = float([ln for ln in out.stdout.splitlines() if ln.startswith("SECONDS")][0].split()[1])
+    return {"engine": "lammps", "n": n, "threads": 1, "steps": steps, "seconds": secs,
+            "particle_steps_per_s": n * steps / secs, "contacts_per_particle": None}
+
+
+def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
+        cache: str = ".cache/bench_dem") -> dict:
+    """All cases; returns {"cases": [...], "ratio_vs_lammps_1thread": float|None}."""
+    if steps < 1:
+        raise ValueError("steps must be >= 1")
+    cases = []
+    for n in ns:
+        path = settled_bed(n, cache)
+        for th in threads:
+            cases.append(time_granrom(path, th, steps))
+        if vs_lammps:
+            cases.append(time_lammps(path, steps))
+    ratio = None
+    if vs_lammps:
+        ratios = []
+        for n in ns:
+            g = [c for c in cases if c["engine"] == "granrom" and c["n"] == n and c["threads"] == 1]
+            lm = [c for c in cases if c["engine"] == "lammps" and c["n"] == n]
+            if g and lm:
+                ratios.append(g[0]["particle_steps_per_s"] / lm[0]["particle_steps_per_s"])
+        ratio = float(min(ratios)) if ratios else None
+    return {"cases": cases, "ratio_vs_lammps_1thread": ratio}
+
+
+def format_table(res: dict) -> str:
+    out = [f"{'engine':<8} {'n':>7} {'threads':>7} {'Mpart-steps/s':>14} {'contacts/part':>14}  profile"]
+    for c in res["cases"]:
+        cpp = "-" if c["contacts_per_particle"] is None else f"{c['contacts_per_particle']:.2f}"
+        prof = " ".join(f"{k}={v:.0%}" for k, v in c.get("profile_fraction", {}).items())
+        out.append(f"{c['engine']:<8} {c['n']:>7} {c['threads']:>7} {c['particle_steps_per_s'] / 1e6:>14.2f} "
+                   f"{cpp:>14}  {prof}")
+    if res.get("ratio_vs_lammps_1thread") is not None:
+        out.append(f"ratio granrom(1 thread) / LAMMPS: {res['ratio_vs_lammps_1thread']:.2f}")
+    return "\n".join(out)
