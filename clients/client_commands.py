@@ -88,7 +88,7 @@ def _sensor(args: argparse.Namespace) -> int:
                 cols = ColumnGrid.from_output(c.wait_for("surface", timeout=3.0))
                 how = "from the service's out/surface"
             except TimeoutError:
-                from granrom.core.scene import load_scene_spec
+                from granrom.core.scene.spec import load_scene_spec
 
                 cols = ColumnGrid.of(load_scene_spec(args.scene).grid())
                 how = f"the {args.scene} scene's default grid (the service published no surface)"

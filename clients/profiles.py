@@ -117,7 +117,7 @@ def pile_fill_discharge() -> Profile:
 
 def blade_standard(scale: float = 1.0) -> Profile:
     """The blade's standard trajectory (paper Fig. 13a) from the blade scene spec, piecewise constant."""
-    from granrom.core.scene import load_scene_spec
+    from granrom.core.scene.spec import load_scene_spec
 
     spec = load_scene_spec("blade", scale=scale)
     phases = spec.trajectory_phases()
