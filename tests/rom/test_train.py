@@ -1,0 +1,122 @@
+"""Training: split by run, the penalty sweep against sklearn, export of the best alpha."""
+import numpy as np
+import pytest
+from sklearn.linear_model import Ridge
+from sklearn.metrics import r2_score
+
+from granrom.core.rom.features import stack_inputs
+from granrom.core.rom.metrics import velocity_error
+from granrom.core.rom.train import (default_v0, make_pipeline, ridge_sweep, split_by_run, train_model,
+                                    velocity_errors)
+
+
+def test_split_by_run_has_no_shared_run():
+    run = np.repeat(np.arange(25), 7)
+    tr, te = split_by_run(run, test_size=0.2, seed=3)
+    assert set(run[tr]).isdisjoint(run[te])
+    assert len(tr) + len(te) == run.size and len(np.unique(run[te])) == 5
+    tr2, te2 = split_by_run(run, test_size=0.2, seed=3)
+    np.testing.assert_array_equal(te, te2)  # seeded
+    with pytest.raises(ValueError, match="at least 2 runs"):
+        split_by_run(np.zeros(5, int))
+
+
+@pytest.mark.parametrize("n", [200, 40])  # primal (n >= p) and dual (n < p) solves
+def test_sweep_equals_sklearn_ridge(n):
+    rng = np.random.default_rng(n)
+    p, t = 60, 5
+    X = ((rng.random((n, p)) < 0.5) * rng.random((n, 1))).astype(np.float32)
+    X[:, 7] = 0.0  # a never-occupied feature
+    Y = (X @ rng.normal(size=(p, t)) + 0.1 * rng.normal(size=(n, t))).astype(np.float32)
+    Y[:, 1] = 2.0  # a constant target
+    Xt = ((rng.random((30, p)) < 0.5) * rng.random((30, 1))).astype(np.float32)
+    Yt = (Xt @ rng.normal(size=(p, t))).astype(np.float32)
+    sw = ridge_sweep(X, Y, Xt, Yt, [1e-2, 1.0, 1e2])
+    assert sw.solver == ("primal" if n >= p else "dual")
+    for i, a in enumerate(sw.alphas):
+        r = Ridge(alpha=a).fit(X.astype(np.float64), Y.astype(np.float64))
+        assert sw.train_r2[i] == pytest.approx(r2_score(Y, r.predict(X), multioutput="variance_weighted"), abs=1e-6)
+        assert sw.test_r2[i] == pytest.approx(r2_score(Yt, r.predict(Xt), multioutput="variance_weighted"), abs=1e-5)
+        assert sw.test_r2_uniform[i] == pytest.approx(r2_score(Yt, r.predict(Xt)), abs=1e-5)
+    with pytest.raises(ValueError, match="alphas"):
+        ridge_sweep(X, Y, Xt, Yt, [0.0])
+
+
+def test_velocity_errors_match_metrics_module():
+    rng = np.random.default_rng(0)
+    nv = 12
+    U = rng.normal(size=(4, 3 * nv))
+    Up = U + 0.1 * rng.normal(size=U.shape)
+    occ = rng.random((4, nv)) < 0.6
+    occ[3] = False
+    e = velocity_errors(U, Up, occ, v0=0.5)
+    for i in range(3):
+        assert e[i] == pytest.approx(velocity_error(U[i].reshape(nv, 3), Up[i].reshape(nv, 3), 0.5, mask=occ[i]))
+    assert np.isnan(e[3])
+
+
+def test_default_v0_uses_controls_in_m_per_s():
+    v0, how = default_v0(["depth", "blade_velocity"], ["m", "m/s"], np.array([0.0, -0.2]), np.array([0.2, 1.4]))
+    assert v0 == pytest.approx(1.4) and "blade_velocity" in how
+    with pytest.raises(ValueError, match="v0"):
+        default_v0(["depth"], ["m"], np.array([0.0]), np.array([0.2]))
+
+
+def test_train_exports_best_alpha_and_matches_sklearn(synthetic_blade_samples):
+    s = synthetic_blade_samples
+    alphas = [1e-3, 1e-1, 10.0, 1e3]
+    res = train_model(s, "blade", alphas=alphas, seed=0, progress=False)
+    m = res.model
+    vs = res.velocity_sweep
+    # split by run: no run on both sides, recorded in the provenance
+    assert set(res.train_runs).isdisjoint(res.test_runs)
+    np.testing.assert_array_equal(m.provenance["test_runs"], res.test_runs)
+    # exported alpha is the one with the best test R^2, per head
+    assert m.velocity.alpha == alphas[int(np.argmax(vs.test_r2))]
+    assert m.force.alpha == alphas[int(np.argmax(res.force_sweep.test_r2))]
+    assert m.velocity.scores["test_r2"] == pytest.approx(vs.test_r2.max(), abs=1e-3)
+    # the exported coefficients are the fitted sklearn pipeline's
+    ridge = res.velocity_pipeline.named_steps["ridge"]
+    assert ridge.alpha == m.velocity.alpha
+    if m.velocity.coef is not None:
+        np.testing.assert_array_equal(m.velocity.coef, ridge.coef_.astype(np.float32))
+    # scores recomputed from the pipeline
+    tr = np.isin(s.run, res.train_runs)
+    te = ~tr
+    X = stack_inputs(s.P, s.J)
+    Y = s.U.reshape(len(s.P), -1)
+    assert m.velocity.scores["test_r2"] == pytest.approx(
+        r2_score(Y[te], res.velocity_pipeline.predict(X[te]), multioutput="variance_weighted"), abs=1e-6)
+    assert np.isfinite(vs.metrics["test_velocity_error"]).all()
+    # envelope from the training runs only
+    np.testing.assert_allclose(m.envelope.control_min, s.J[tr].min(axis=0))
+    np.testing.assert_allclose(m.envelope.control_max, s.J[tr].max(axis=0))
+    assert m.add_constant and m.force_names == ["fx", "fy", "fz"]
+    assert m.force.scores["test_r2_per_component"].shape == (3,)
+    # synthetic data is learnable: a sanity floor, not a target
+    assert m.velocity.scores["test_r2"] > 0.7 and m.force.scores["test_r2"] > 0.8
+
+
+def test_lowrank_within_tolerance(synthetic_pile_samples):
+    res = train_model(synthetic_pile_samples, "pile", alphas=[1e-3, 1e-1, 1.0], progress=False, form="both")
+    v = res.model.velocity
+    assert res.lowrank is not None and v.rank is not None
+    assert v.rank < min(v.coef.shape)
+    assert v.scores["lowrank_test_r2"] >= v.scores["test_r2"] - 0.005
+    # rank - 1 (if tried) misses the tolerance: the smallest passing rank was kept
+    prev = res.lowrank["tried"].get(v.rank - 1)
+    if prev is not None:
+        assert prev < v.scores["test_r2"] - 0.005
+
+
+def test_pipeline_and_bad_samples(synthetic_pile_samples):
+    pipe = make_pipeline(1, 1.0)
+    assert [n for n, _ in pipe.steps] == ["features", "ridge"]
+    s = synthetic_pile_samples
+    from dataclasses import replace
+
+    bad = replace(s, J=s.J[:, :0])
+    with pytest.raises(ValueError, match="J must be"):
+        train_model(bad, "pile", progress=False)
+    with pytest.raises(ValueError, match="form"):
+        train_model(s, "pile", progress=False, form="tiny")
