@@ -84,7 +84,6 @@ class Simulation:
         self._body_v_prev = self.bodies.velocity.copy()
         self._fbuf = self._tbuf = None
         self._ncontact = np.zeros(self.threads, dtype=np.int64)
-        self._out = np.zeros((0, 2))
         self.timers = {"neighbours": 0.0, "pairs": 0.0, "walls": 0.0, "integrate": 0.0, "operations": 0.0}
         self._update_radius_limits()
         if self._user_dt is None and not np.isfinite(self.dt):
@@ -156,8 +155,6 @@ class Simulation:
         from granrom.core.dem.kernels.neighbours import balance_chunks
 
         self._bounds = balance_chunks(nl.start, p.n, self.threads)
-        if self._out.shape[0] < cap:
-            self._out = np.zeros((cap, 2))
         self.timers["neighbours"] += time.perf_counter() - t0
 
     def _compute_forces(self) -> None:
@@ -213,9 +210,8 @@ class Simulation:
         n = p.n
         t0 = time.perf_counter()
         if n:
-            I.kick_drift(n, p.x, p.v, p.w, p.f, p.tq, p.mass, p.inertia, p.flags, dt, g0, g1, g2,
-                         self.nlist.x_build, self.move_reduced, self._out)
-            m_step, m_build = I.max_columns(self._out, n)
+            m_step, m_build = I.kick_drift(n, p.x, p.v, p.w, p.f, p.tq, p.mass, p.inertia, p.flags, dt,
+                                           g0, g1, g2, self.nlist.x_build, self.move_reduced)
         if b.count:
             b.position += b.velocity * dt
             self._place_body_walls()

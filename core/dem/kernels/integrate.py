@@ -16,10 +16,13 @@ REDUCED = 4
 
 
 @numba.njit(**JIT_PARALLEL)
-def kick_drift(n, x, v, w, f, tq, mass, inertia, flags, dt, g0, g1, g2, x_build, move_reduced, out):
-    """Half kick then drift. ``out`` (n, 2) receives per row the squared step displacement and the
-    squared displacement since the last neighbour build (both NaN-propagating), m^2."""
+def kick_drift(n, x, v, w, f, tq, mass, inertia, flags, dt, g0, g1, g2, x_build, move_reduced):
+    """Half kick then drift. Returns (max squared step displacement, max squared displacement since
+    the last neighbour build), m^2, both NaN when any row became non-finite."""
     h = 0.5 * dt
+    m0 = 0.0
+    m1 = 0.0
+    bad = 0
     for i in numba.prange(n):
         fl = flags[i]
         if (fl & NONDYN) == 0:
@@ -31,24 +34,29 @@ def kick_drift(n, x, v, w, f, tq, mass, inertia, flags, dt, g0, g1, g2, x_build,
             w[i, 0] += tq[i, 0] * ii
             w[i, 1] += tq[i, 1] * ii
             w[i, 2] += tq[i, 2] * ii
-        elif (fl & SLEEPING) != 0 or ((fl & REDUCED) != 0 and not move_reduced):
-            a = x[i, 0] - x_build[i, 0]
-            b = x[i, 1] - x_build[i, 1]
-            c = x[i, 2] - x_build[i, 2]
-            out[i, 0] = 0.0
-            out[i, 1] = a * a + b * b + c * c
-            continue
-        d0 = v[i, 0] * dt
-        d1 = v[i, 1] * dt
-        d2 = v[i, 2] * dt
-        x[i, 0] += d0
-        x[i, 1] += d1
-        x[i, 2] += d2
+        frozen = ((fl & NONDYN) != 0) and ((fl & SLEEPING) != 0 or ((fl & REDUCED) != 0 and not move_reduced))
+        d0 = 0.0
+        d1 = 0.0
+        d2 = 0.0
+        if not frozen:
+            d0 = v[i, 0] * dt
+            d1 = v[i, 1] * dt
+            d2 = v[i, 2] * dt
+            x[i, 0] += d0
+            x[i, 1] += d1
+            x[i, 2] += d2
         a = x[i, 0] - x_build[i, 0]
         b = x[i, 1] - x_build[i, 1]
         c = x[i, 2] - x_build[i, 2]
-        out[i, 0] = d0 * d0 + d1 * d1 + d2 * d2
-        out[i, 1] = a * a + b * b + c * c
+        s0 = d0 * d0 + d1 * d1 + d2 * d2
+        s1 = a * a + b * b + c * c
+        if not (s0 <= 1e300 and s1 <= 1e300):
+            bad += 1
+        m0 = max(m0, s0)
+        m1 = max(m1, s1)
+    if bad > 0:
+        return float("nan"), float("nan")
+    return m0, m1
 
 
 @numba.njit(**JIT_PARALLEL)
@@ -65,21 +73,3 @@ def kick(n, v, w, f, tq, mass, inertia, flags, dt, g0, g1, g2):
             w[i, 0] += tq[i, 0] * ii
             w[i, 1] += tq[i, 1] * ii
             w[i, 2] += tq[i, 2] * ii
-
-
-@numba.njit(**JIT_PARALLEL)
-def max_columns(out, n):
-    """Max over rows of out[:, 0] and out[:, 1] (NaN if any entry is NaN)."""
-    m0 = 0.0
-    m1 = 0.0
-    bad = 0
-    for i in numba.prange(n):
-        a = out[i, 0]
-        b = out[i, 1]
-        if not (a <= 1e300 and b <= 1e300):
-            bad += 1
-        m0 = max(m0, a)
-        m1 = max(m1, b)
-    if bad > 0:
-        return float("nan"), float("nan")
-    return m0, m1
