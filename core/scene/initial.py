@@ -1,9 +1,8 @@
 """Initial states: filled piles and settled blade beds, saved to files and cached.
 
-A state file (``.npz``) holds the live particle rows (x, v, w, radius, mass, inertia, ids,
-flags), ``next_id``, the time and a JSON ``extra`` dict (scene spec, seed, how it was made,
-bed surface height). Contact history is not stored: a settled state re-settles within a few
-steps after loading.
+State files are the engine's HDF5 state files (:func:`granrom.core.dem.snapshot.save_state`)
+with a JSON ``extra`` attribute (scene spec, seed, how it was made, bed surface height).
+Contact history is not stored: a settled state re-settles within a few steps after loading.
 
 Cached states live in ``$GRANROM_CACHE_DIR`` (default ``~/.cache/granrom/states``), named by a
 hash of the spec and the recipe, so tests and campaigns reuse them.
@@ -22,9 +21,6 @@ import numpy as np
 from granrom.core.dem.state import Particles
 from granrom.core.scene.spec import BladeSpec, PileSpec, spec_to_dict
 
-_FIELDS = ("x", "v", "w", "radius", "mass", "inertia", "ids", "flags")
-
-
 def cache_dir() -> Path:
     """Directory of cached initial states (created on demand)."""
     d = Path(os.environ.get("GRANROM_CACHE_DIR", Path.home() / ".cache" / "granrom")) / "states"
@@ -32,38 +28,31 @@ def cache_dir() -> Path:
     return d
 
 
-def save_state(path: str | Path, particles: Particles, t: float = 0.0, extra: dict[str, Any] | None = None) -> Path:
-    """Write the live particles, time (s) and ``extra`` to ``path`` (.npz), atomically."""
+def save_state(path: str | Path, sim, extra: dict[str, Any] | None = None) -> Path:
+    """Write ``sim``'s state with the engine's :func:`granrom.core.dem.snapshot.save_state`
+    (HDF5), plus ``extra`` as a JSON attribute; written to a temporary file, then renamed."""
+    from granrom.core.dem.snapshot import save_state as _save
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    n = particles.n
-    arrays = {k: getattr(particles, k)[:n] for k in _FIELDS}
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}.npz")
-    np.savez_compressed(tmp, next_id=np.int64(particles.next_id), t=np.float64(t),
-                        extra=np.frombuffer(json.dumps(extra or {}, sort_keys=True).encode(), dtype=np.uint8), **arrays)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    ex = extra or {}
+    _save(sim, tmp, scene=str(ex.get("scene", "")), extra=json.dumps(ex, sort_keys=True, default=str))
     os.replace(tmp, path)
     return path
 
 
 def load_state(path: str | Path) -> tuple[Particles, float, dict[str, Any]]:
-    """Read a state file: (particles, time s, extra dict)."""
+    """Read a state file (the engine's format): (particles, time s, extra dict)."""
+    from granrom.core.dem.snapshot import load_state as _load
+
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"state file {path} does not exist")
-    with np.load(path) as z:
-        missing = [k for k in _FIELDS if k not in z]
-        if missing:
-            raise ValueError(f"{path} is not a granrom state file (missing {missing})")
-        n = len(z["x"])
-        p = Particles.empty(max(n, 1024))
-        for k in _FIELDS:
-            getattr(p, k)[:n] = z[k]
-        p.n = n
-        p.next_id = int(z["next_id"])
-        p.version += 1
-        t = float(z["t"])
-        extra = json.loads(bytes(z["extra"]).decode() or "{}")
-    return p, t, extra
+    particles, _bodies, info = _load(path)
+    raw = info.get("extra", "{}")
+    extra = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw) or "{}")
+    return particles, float(info.get("t", 0.0)), extra
 
 
 def _key(spec, recipe: dict[str, Any]) -> str:
@@ -90,7 +79,7 @@ def bed_surface_height(particles: Particles, area: float | None = None) -> float
 
 
 # ------------------------------------------------------------------------------ blade bed
-def make_blade_bed(spec: BladeSpec, seed: int = 0, settle_time: float = 1.0, progress: bool = False) -> tuple[Particles, float]:
+def make_blade_bed(spec: BladeSpec, seed: int = 0, settle_time: float = 1.0, progress: bool = False):
     """A settled bed of thickness ~``spec.bed_thickness`` filling the bed box.
 
     A jittered simple-cubic lattice (taller than the target, as it compacts) collapses under
@@ -127,20 +116,19 @@ def make_blade_bed(spec: BladeSpec, seed: int = 0, settle_time: float = 1.0, pro
     sim.run(0.3 * settle_time, progress=progress)
     p.v[: p.n] = 0.0
     p.w[: p.n] = 0.0
-    return p, bed_surface_height(p, area=L * W)
+    return sim, bed_surface_height(p, area=L * W)
 
 
 def blade_bed(spec: BladeSpec, seed: int = 0, refresh: bool = False, progress: bool = False) -> tuple[Particles, float]:
     """The settled bed for ``spec`` (cached by spec and seed): (particles, surface height m)."""
     recipe = {"kind": "blade_bed", "seed": int(seed), "v": 1}
-    path = cache_dir() / f"blade-{_key(spec, recipe)}.npz"
-    if path.exists() and not refresh:
-        p, _, extra = load_state(path)
-        return p, float(extra["bed_surface"])
-    p, surface = make_blade_bed(spec, seed=seed, progress=progress)
-    save_state(path, p, 0.0, {"scene": "blade", "spec": spec_to_dict(spec), "seed": seed, "bed_surface": surface,
-                              "recipe": recipe})
-    return p, surface
+    path = cache_dir() / f"blade-{_key(spec, recipe)}.h5"
+    if not path.exists() or refresh:
+        sim, surface = make_blade_bed(spec, seed=seed, progress=progress)
+        save_state(path, sim, {"scene": "blade", "spec": spec_to_dict(spec), "seed": seed, "bed_surface": surface,
+                               "recipe": recipe})
+    p, _, extra = load_state(path)
+    return p, float(extra["bed_surface"])
 
 
 # ------------------------------------------------------------------------------ pile fill
@@ -187,11 +175,13 @@ def hopper_volume(spec: PileSpec) -> float:
 def pile_state(spec: PileSpec, seed: int = 0, refresh: bool = False, progress: bool = False, **recipe: Any) -> Path:
     """Path of a cached filled-and-settled pile state (built by :func:`fill_pile` with ``recipe``)."""
     rec = {"kind": "pile_fill", "seed": int(seed), "v": 1, **recipe}
-    path = cache_dir() / f"pile-{_key(spec, rec)}.npz"
+    path = cache_dir() / f"pile-{_key(spec, rec)}.h5"
     if path.exists() and not refresh:
         return path
     scene = fill_pile(spec, seed=seed, progress=progress, **recipe)
     p = scene.sim.particles
-    save_state(path, p, 0.0, {"scene": "pile", "spec": spec_to_dict(spec), "seed": seed, "recipe": rec,
-                              "mass": float(p.mass[: p.n].sum())})
+    save_state(path, scene.sim, {"scene": "pile", "spec": spec_to_dict(spec), "seed": seed, "recipe": rec,
+                                 "mass": float(p.mass[: p.n].sum()), "mass_inserted": scene.emitter.mass_inserted,
+                                 "count_inserted": scene.emitter.count_inserted, "count_out": scene.outlet.count_out,
+                                 "fill_end_t": float(scene.sim.t)})
     return path

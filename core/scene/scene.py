@@ -176,7 +176,7 @@ def _make_sim(spec: SceneSpec, particles, walls, bodies, impact_velocity: float)
     from granrom.core.dem.simulation import Simulation
 
     kw: dict[str, Any] = {"dt": spec.dt, "impact_velocity": float(impact_velocity),
-                          "min_radius": 0.5 * spec.sizes.d_min}
+                          "min_radius": 0.5 * spec.sizes.d_min, "threads": spec.threads}
     if spec.skin is not None:
         kw["skin"] = spec.skin
     return Simulation(particles, spec.material.to_material(), walls, bodies=bodies, gravity=(0.0, 0.0, -G), **kw)

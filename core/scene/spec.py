@@ -104,9 +104,11 @@ class PileSpec:
     outlet_velocity_max: float = 0.5
     outlet_every_steps: int = 5
     sink_depth_diameters: float = 1.0
-    # engine
+    # engine (threads: numba threads of the force loop; 1 by default, as 2 threads on a shared
+    # 2-core machine can be far slower than 1)
     dt: float | None = None
     skin: float | None = None
+    threads: int | None = 1
 
     # -- derived -------------------------------------------------------------------------
     @property
@@ -253,9 +255,11 @@ class BladeSpec:
     # controls
     blade_velocity_max: float = 1.5
     depth_max: float = 0.2
-    # engine
+    # engine (threads: numba threads of the force loop; 1 by default, as 2 threads on a shared
+    # 2-core machine can be far slower than 1)
     dt: float | None = None
     skin: float | None = None
+    threads: int | None = 1
 
     @property
     def sizes(self) -> SizeDistribution:
