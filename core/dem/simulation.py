@@ -241,7 +241,7 @@ class Simulation:
             b.reaction[:] = b.mass[:, None] * (acc - self.gravity) - b.contact_force
             self._body_v_prev = b.velocity.copy()
         if self.sleeping is not None and n:
-            self.sleeping.update(self)
+            self.sleeping.update(self, self.step_count + 1)
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` DEM steps; operations act after each step when their trigger fires."""
