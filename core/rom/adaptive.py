@@ -86,7 +86,7 @@ def _classify(rsim, dt: float) -> None:
     n = p.n
     org = rsim.grid_origin()
     zero = rsim.outside == "zero"
-    K.interpolate(p.x, n, org, rsim._h, rsim._shape, rsim._field, zero, rsim._u, rsim._inside)
+    K.interpolate(p.x, n, org, rsim._h, rsim._shape, rsim._field_lin, zero, rsim._u, rsim._inside)
     pol = rsim.policy
     nx, ny, nz = rsim.grid.shape
     occ3 = rsim._occ.reshape(nx, ny, nz)

@@ -7,8 +7,8 @@ Pure functions on arrays (no classes, no I/O); orchestration is in
 Conventions (see :mod:`granrom.core.grid`):
 
 - ``origin`` (3,) world lower corner of the grid, m; ``h`` (3,) voxel size, m;
-  ``shape`` (3,) int64 voxel counts; ``field`` (nx, ny, nz, 3) velocity at the voxel centres,
-  m/s (the flat (nv, 3) predictor output reshaped in C order).
+  ``shape`` (3,) int64 voxel counts; ``field`` (nv * 3,) velocity at the voxel centres, m/s:
+  the (nv, 3) predictor output raveled in C order (voxel-major, flat voxel order of GridSpec).
 - Trilinear interpolation is between voxel **centres**. Between the outermost centres and the
   grid faces (half a voxel) the value is clamped to the nearest centre (constant
   extrapolation), so a particle sees a continuous field everywhere in the box.
@@ -27,19 +27,15 @@ from granrom.core.jitflags import JIT, JIT_PARALLEL
 
 @numba.njit(**JIT)
 def _axis(xc: float, o: float, hh: float, m: int):
-    """Lower centre index and weight of the upper centre along one axis (clamped)."""
+    """Lower centre index along one axis and the weight of the next centre (clamped to the
+    outermost centres); the caller steps to the next centre only when ``i < m - 1``."""
     s = (xc - o) / hh - 0.5
-    if m == 1:
-        return 0, 0, 0.0
     if s <= 0.0:
-        return 0, 1, 0.0
-    top = m - 1.0
-    if s >= top:
-        return m - 2, m - 1, 1.0
-    i0 = int(np.floor(s))
-    if i0 > m - 2:
-        i0 = m - 2
-    return i0, i0 + 1, s - i0
+        return 0, 0.0
+    if s >= m - 1.0:
+        return m - 1, 0.0
+    i0 = int(s)
+    return i0, s - i0
 
 
 @numba.njit(**JIT)
@@ -54,36 +50,42 @@ def inside_box(px: float, py: float, pz: float, origin: np.ndarray, h: np.ndarra
 @numba.njit(**JIT)
 def interp_point(px: float, py: float, pz: float, origin: np.ndarray, h: np.ndarray, shape: np.ndarray,
                  field: np.ndarray, outside_zero: bool):
-    """Trilinear field value at one point: returns ``(ux, uy, uz, inside)`` (m/s, bool)."""
+    """Trilinear field value at one point: returns ``(ux, uy, uz, inside)`` (m/s, bool).
+
+    ``field`` is the flat (nv * 3,) C-order field (``(nx, ny, nz, 3)`` raveled)."""
     inside = inside_box(px, py, pz, origin, h, shape)
     if outside_zero and not inside:
         return 0.0, 0.0, 0.0, inside
-    i0, i1, fx = _axis(px, origin[0], h[0], shape[0])
-    j0, j1, fy = _axis(py, origin[1], h[1], shape[1])
-    k0, k1, fz = _axis(pz, origin[2], h[2], shape[2])
-    w000 = (1 - fx) * (1 - fy) * (1 - fz)
-    w100 = fx * (1 - fy) * (1 - fz)
-    w010 = (1 - fx) * fy * (1 - fz)
-    w110 = fx * fy * (1 - fz)
-    w001 = (1 - fx) * (1 - fy) * fz
-    w101 = fx * (1 - fy) * fz
-    w011 = (1 - fx) * fy * fz
-    w111 = fx * fy * fz
-    r0 = 0.0
-    r1 = 0.0
-    r2 = 0.0
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    i, fx = _axis(px, origin[0], h[0], nx)
+    j, fy = _axis(py, origin[1], h[1], ny)
+    k, fz = _axis(pz, origin[2], h[2], nz)
+    sy = nz * 3
+    sx = ny * sy
+    dx = sx if i < nx - 1 else 0
+    dy = sy if j < ny - 1 else 0
+    dz = 3 if k < nz - 1 else 0
+    b = i * sx + j * sy + k * 3
+    gx = 1.0 - fx
+    gy = 1.0 - fy
+    gz = 1.0 - fz
+    out0 = 0.0
+    out1 = 0.0
+    out2 = 0.0
     for c in range(3):
-        val = (field[i0, j0, k0, c] * w000 + field[i1, j0, k0, c] * w100
-               + field[i0, j1, k0, c] * w010 + field[i1, j1, k0, c] * w110
-               + field[i0, j0, k1, c] * w001 + field[i1, j0, k1, c] * w101
-               + field[i0, j1, k1, c] * w011 + field[i1, j1, k1, c] * w111)
+        q = b + c
+        v00 = field[q] * gx + field[q + dx] * fx
+        v10 = field[q + dy] * gx + field[q + dx + dy] * fx
+        v01 = field[q + dz] * gx + field[q + dx + dz] * fx
+        v11 = field[q + dy + dz] * gx + field[q + dx + dy + dz] * fx
+        val = (v00 * gy + v10 * fy) * gz + (v01 * gy + v11 * fy) * fz
         if c == 0:
-            r0 = val
+            out0 = val
         elif c == 1:
-            r1 = val
+            out1 = val
         else:
-            r2 = val
-    return r0, r1, r2, inside
+            out2 = val
+    return out0, out1, out2, inside
 
 
 @numba.njit(**JIT_PARALLEL)
@@ -109,14 +111,17 @@ def project_walls_point(ox: float, oy: float, oz: float, nx_: float, ny_: float,
     One-sided walls keep the sphere centre at least ``r`` on the +normal side where it lies
     over the wall's rectangle (infinite planes: everywhere) and at least ``r`` from the
     rectangle's edges and corners beside it; two-sided plates keep the centre at
-    least ``r`` from the rectangle, on the side it came from. Two passes handle corners between
-    walls. Returns the corrected position ``(x, y, z)``.
+    least ``r`` from the rectangle, on the side it came from. A second pass (only when the first
+    moved the point) handles corners between walls. Returns the corrected position ``(x, y, z)``.
     """
     xn0 = nx_
     xn1 = ny_
     xn2 = nz_
     nw = wp.shape[0]
-    for _ in range(2):
+    for _pass in range(2):
+        x_in0 = xn0
+        x_in1 = xn1
+        x_in2 = xn2
         for w in range(nw):
             p0 = wp[w, 0] + wvel[w, 0] * tshift
             p1 = wp[w, 1] + wvel[w, 1] * tshift
@@ -187,6 +192,8 @@ def project_walls_point(ox: float, oy: float, oz: float, nx_: float, ny_: float,
             xn0 += s * e0
             xn1 += s * e1
             xn2 += s * e2
+        if xn0 == x_in0 and xn1 == x_in1 and xn2 == x_in2:
+            break  # nothing moved: no second pass needed
     return xn0, xn1, xn2
 
 

@@ -225,6 +225,7 @@ class ReducedSimulation:
         self._hmin = float(self._h.min())
         self._field = np.zeros((nx, ny, nz, 3))
         self._field_flat = self._field.reshape(nv, 3)
+        self._field_lin = self._field.reshape(-1)
         self._occ = np.zeros(nv, dtype=bool)
         self._force = None
         self._extrapolating = False
@@ -409,7 +410,7 @@ class ReducedSimulation:
             origin = origin - g * dt
             wp = wp - wvel * dt
         t0 = time.perf_counter()
-        K.advect(p.x, p.v, p.radius, self._mask, p.n, origin, self._h, self._shape, self._field,
+        K.advect(p.x, p.v, p.radius, self._mask, p.n, origin, self._h, self._shape, self._field_lin,
                  self.outside == "zero", float(dt), int(n_sub), g,
                  np.ascontiguousarray(wp), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, wvel)
         self.stats.t_advect += time.perf_counter() - t0
@@ -417,7 +418,7 @@ class ReducedSimulation:
     def _refresh_b_velocity(self) -> None:
         """Reduced rows (``_mask``) get the field velocity at their current position."""
         p = self.particles
-        K.interpolate(p.x, p.n, self.grid_origin(), self._h, self._shape, self._field, self.outside == "zero",
+        K.interpolate(p.x, p.n, self.grid_origin(), self._h, self._shape, self._field_lin, self.outside == "zero",
                       self._u, self._inside)
         K.copy_masked(p.v, self._u, self._mask, p.n)
 

@@ -26,7 +26,7 @@ def test_trilinear_exact_for_linear_field_and_clamped_outside():
     g = GridSpec((0, 0, 0), (4.0, 1.5, 10.0), (4, 3, 5))
     A = np.array([[0.1, 0.2, 0.3], [0.0, -0.5, 0.1], [0.2, 0.1, -0.3]])
     c = g.centres()
-    f = (c @ A.T).reshape(4, 3, 5, 3)
+    f = (c @ A.T).reshape(-1)
     rng = np.random.default_rng(0)
     x = rng.uniform(c.min(0), c.max(0), (200, 3))
     u = np.zeros((200, 3))
