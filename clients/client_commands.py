@@ -82,11 +82,11 @@ def _sensor(args: argparse.Namespace) -> int:
 
     try:
         conn = config.from_args(args)
-        with GranromClient(conn, keys=("surface",)) as c:
+        with GranromClient(conn, keys=("density",)) as c:
             c.wait_alive()
             try:
-                cols = ColumnGrid.from_output(c.wait_for("surface", timeout=3.0))
-                how = "from the service's out/surface"
+                cols = ColumnGrid.from_output(c.wait_for("density", timeout=3.0))
+                how = "from the service's out/density"
             except TimeoutError:
                 from granrom.core.scene.spec import load_scene_spec
 

@@ -8,7 +8,7 @@ Sources of surfaces (each a function ``t (s) -> (nx, ny) heights, m``, on a colu
   the highest particle (``granrom.core.cg.particle_surface_height``), frames played at their
   recorded times.
 
-The map's cells are the service grid's columns (origin and spacing from its ``out/surface``
+The map's cells are the service grid's columns (origin and spacing from its ``out/density``
 output, or from the scene's default grid if the service publishes nothing yet), so the service
 samples every column exactly.
 """
@@ -47,13 +47,14 @@ class ColumnGrid:
 
     @classmethod
     def from_output(cls, out) -> "ColumnGrid":
-        """From a received ``surface`` (nx, ny) or ``density`` (nx, ny, nz) output."""
+        """From a received ``density`` (nx, ny, nz) or ``velocity`` (nx, ny, nz, 3) output."""
         shp = np.asarray(out.data).shape
         o, s = tuple(out.origin), tuple(out.spacing)
         if min(s) <= 0:
             raise ValueError(f"output {out.key} carries no grid spacing ({s})")
-        nz = shp[2] if len(shp) >= 3 else None
-        z1 = o[2] + (nz * s[2] if nz else 0.0)
+        if len(shp) < 3:
+            raise ValueError(f"output {out.key} of shape {shp} has no vertical extent; use density or velocity")
+        z1 = o[2] + shp[2] * s[2]
         return cls((int(shp[0]), int(shp[1])), o, s, o[2], z1)
 
 

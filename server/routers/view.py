@@ -1,0 +1,84 @@
+"""Live view: ``GET /view`` (a self-contained HTML page) and ``WS /view/ws`` (frames as JSON).
+
+The WebSocket sends one frame every ``1/hz`` s (default 20 Hz, ``?hz=`` from 1 to 60) read from
+the loop's latest outputs (``Loop.last_outputs``; a reference read, the loop thread is never
+waited on)::
+
+    {"tick", "sim_time", "scene", "mode", "lockstep", "paused", "extrapolating",
+     "grid": {"nx", "nz", "x0", "z0", "dx", "dz"},          # x-z slice at the middle y, m
+     "surface": [nx] m (mean over y),
+     "u": [[nz] * nx], "w": [[nz] * nx] m/s (x and z velocity in the slice),
+     "occ": [[nz] * nx] 0/1,
+     "force": [fx, fy, fz] N or null}
+
+Frames repeat the last state when the loop does not tick (lockstep, paused); ``tick`` says so.
+Read-only: no token is needed (the page shows what the service publishes on zenoh anyway).
+"""
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import numpy as np
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi.responses import HTMLResponse
+
+router = APIRouter(tags=["view"])
+
+PAGE = Path(__file__).resolve().parent.parent / "static" / "view.html"
+
+
+def frame_of(svc) -> dict:
+    """The JSON frame for the current state of ``svc``'s loop (see module docstring)."""
+    loop = getattr(svc, "loop", None)
+    st = {"tick": 0, "sim_time": 0.0, "scene": svc.settings.scene, "mode": getattr(svc, "mode", None),
+          "lockstep": bool(svc.settings.lockstep), "paused": False, "extrapolating": False}
+    if loop is None:
+        return {**st, "grid": None}
+    st.update(tick=int(loop.tick), sim_time=float(loop.sim_time), paused=bool(loop.paused),
+              extrapolating=bool(loop.extrapolating))
+    out = loop.last_outputs
+    rt = loop.runtime
+    if out is None or rt is None:
+        return {**st, "grid": None}
+    g = rt.grid
+    nx, ny, nz = g.shape
+    vs = g.voxel_size
+    o = np.asarray(out.grid_origin, dtype=np.float64)
+    jy = ny // 2
+    vel = np.asarray(out.velocity).reshape(nx, ny, nz, 3)[:, jy, :, :]
+    occ = np.asarray(out.occupancy).reshape(nx, ny, nz)[:, jy, :]
+    surf = np.asarray(out.surface, dtype=np.float64).reshape(nx, -1).mean(axis=1)
+    force = None if out.blade_force is None else [float(x) for x in np.asarray(out.blade_force)[:3]]
+    r = lambda a: np.round(a.astype(np.float64), 4).tolist()  # noqa: E731
+    return {**st, "grid": {"nx": nx, "nz": nz, "x0": float(o[0]), "z0": float(o[2]), "dx": float(vs[0]),
+                           "dz": float(vs[2])},
+            "surface": r(surf), "u": r(vel[:, :, 0]), "w": r(vel[:, :, 2]), "occ": occ.astype(int).tolist(),
+            "force": force}
+
+
+@router.get("/view", response_class=HTMLResponse, summary="live view of the loop (surface, velocity, force)")
+def view() -> HTMLResponse:
+    return HTMLResponse(PAGE.read_text(encoding="utf-8"))
+
+
+@router.websocket("/view/ws")
+async def view_ws(ws: WebSocket, hz: float = 20.0) -> None:
+    await ws.accept()
+    period = 1.0 / min(60.0, max(1.0, float(hz)))
+    svc = ws.app.state.service
+    loop = asyncio.get_running_loop()
+    nxt = loop.time()
+    try:
+        while True:
+            await ws.send_json(frame_of(svc))
+            nxt += period
+            delay = nxt - loop.time()
+            if delay < 0:
+                nxt = loop.time()
+                delay = 0
+            await asyncio.sleep(delay)
+    except WebSocketDisconnect:
+        return
+    except Exception:  # the peer went away mid-send (ConnectionClosed/RuntimeError by server flavour)
+        return
