@@ -89,7 +89,11 @@ def _handler(args: argparse.Namespace) -> int:
 
     from granrom.core import __version__
 
+    import os
+
+    load0 = os.getloadavg()[0]
     cases = run_bench(args.n, args.repeats, args.gaussian_repeats, args.seed)
+    load1 = os.getloadavg()[0]
     print(f"{'grid':<14} {'method':<22} {'n':>8} {'ms/call':>9} {'min':>8}")
     for c in cases:
         print(f"{c['grid']:<14} {c['method']:<22} {c['n_particles']:>8} "
@@ -97,11 +101,16 @@ def _handler(args: argparse.Namespace) -> int:
     pile = next(c for c in cases if c["grid"].startswith("pile") and c["method"] == "heaviside")
     ok = pile["ms_per_call"] < TARGET_MS
     print(f"target: Heaviside, pile grid, {args.n} particles < {TARGET_MS} ms per call: "
-          f"{pile['ms_per_call']:.3f} ms -> {'met' if ok else 'NOT met'}")
+          f"median {pile['ms_per_call']:.3f} ms (min {pile['ms_min']:.3f}) -> {'met' if ok else 'NOT met'}")
+    ncpu = os.cpu_count() or 1
+    if max(load0, load1) > 0.75 * ncpu:
+        print(f"note: load average {load0:.1f} -> {load1:.1f} on {ncpu} cores: the machine is busy, "
+              "medians are inflated; 'min' is the least-disturbed call")
     if args.json:
         meta = {"granrom_version": __version__, "numba": numba.__version__,
                 "python": platform.python_version(), "machine": platform.machine(),
-                "threads": 1, "target_ms": TARGET_MS, "target_met": ok}
+                "threads": 1, "target_ms": TARGET_MS, "target_met": ok,
+                "loadavg_before": load0, "loadavg_after": load1, "cpu_count": os.cpu_count()}
         with open(args.json, "w") as fh:
             json.dump({"cases": cases, "meta": meta}, fh, indent=2)
         print(f"wrote {args.json}")
