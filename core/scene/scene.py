@@ -179,6 +179,10 @@ def _make_sim(spec: SceneSpec, particles, walls, bodies, impact_velocity: float)
                           "min_radius": 0.5 * spec.sizes.d_min, "threads": spec.threads}
     if spec.skin is not None:
         kw["skin"] = spec.skin
+    if spec.sleeping:
+        from granrom.core.dem.sleeping import SleepPolicy
+
+        kw["sleeping"] = SleepPolicy()
     return Simulation(particles, spec.material.to_material(), walls, bodies=bodies, gravity=(0.0, 0.0, -G), **kw)
 
 

@@ -109,6 +109,7 @@ class PileSpec:
     dt: float | None = None
     skin: float | None = None
     threads: int | None = 1
+    sleeping: bool = False
 
     # -- derived -------------------------------------------------------------------------
     @property
@@ -260,6 +261,8 @@ class BladeSpec:
     dt: float | None = None
     skin: float | None = None
     threads: int | None = 1
+    # particles at rest far from the blade sleep (the engine's SleepPolicy)
+    sleeping: bool = True
 
     @property
     def sizes(self) -> SizeDistribution:
