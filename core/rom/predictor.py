@@ -1,22 +1,26 @@
 """Runtime predictor of the ridge model: U = b0 + B vec[H(P) J'^T] (paper eq. 19), no sklearn.
 
-The features are binary in the occupancy, so only occupied voxels contribute: for the occupied
-voxel set O,
+The features are binary in the occupancy, so only occupied voxels contribute. Writing the
+coefficient columns of voxel i and control entry k as B_ik (t,), and O for the occupied set,
 
-    y = b0 + sum_{i in O} sum_k J'_k B[:, i nj' + k]
+    y = b0 + sum_k J'_k S_k,     S_k = sum_{i in O} B_ik          (S: (nj', t))
 
-which reads |O| * nj' columns of B (stored transposed, so each is a contiguous row) instead
-of the whole matrix. With the truncated low-rank form B ~ L R (L (t, r), R (r, p)) the cost
-drops to |O| nj' r + t r multiply-adds:
+S depends on the occupancy only. The predictor keeps S from its previous call and updates it
+with the columns of the voxels whose occupancy flipped (+B_ik for newly occupied, -B_ik for
+emptied voxels); in a time-stepping loop only a few voxels flip per step, so a prediction costs
+|flipped| nj' t + nj' t multiply-adds instead of |O| nj' t. S is rebuilt from scratch when more
+voxels flipped than are occupied, and every ``refresh_every`` incremental updates (float64
+accumulation; the drift is far below float32 rounding).
 
-    z = sum_{i in O} sum_k J'_k R[:, i nj' + k]     (r,)
-    y = b0_r + L z                                   (t,)
+With the truncated low-rank form B ~ L R (L (t, r), R (r, p)) the same is done in the r-space:
+S_k = sum_{i in O} R_ik (r,), z = sum_k J'_k S_k, y = b0_r + L z (t r multiply-adds).
 
 Kernels are numba ``nogil`` functions (callable from the service loop thread without the GIL);
 with ``NUMBA_DISABLE_JIT=1`` an equivalent numpy path is used. Outputs are float64.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numba
@@ -30,67 +34,67 @@ __all__ = ["Prediction", "Predictor"]
 
 # ------------------------------------------------------------------------------------- kernels
 @numba.njit(**JIT)
-def gather_full(coef_t: np.ndarray, intercept: np.ndarray, voxels: np.ndarray, jp: np.ndarray,
-                out: np.ndarray) -> None:
-    """out (t,) = intercept (t,) + sum over voxels (m,) and k of jp[k] * coef_t[v * nc + k, :].
+def accumulate_columns(basis_t: np.ndarray, voxels: np.ndarray, signs: np.ndarray, S: np.ndarray) -> None:
+    """S[k, :] += signs[a] * basis_t[voxels[a] * nc + k, :] for every a and k (nc = S.shape[0]).
 
-    coef_t: (p, t) float32, the transposed coefficient matrix; jp: (nc,) float64.
+    basis_t: (p, w) float32 (transposed coefficients, w = t, or the low-rank R^T, w = r);
+    voxels: (m,) int64; signs: (m,) float64 (+1 / -1); S: (nc, w) float64, updated in place.
     """
-    nc = jp.shape[0]
-    t = out.shape[0]
-    for j in range(t):
-        out[j] = intercept[j]
+    nc = S.shape[0]
+    w = S.shape[1]
     for a in range(voxels.shape[0]):
         base = voxels[a] * nc
+        sg = signs[a]
         for k in range(nc):
-            w = jp[k]
-            if w == 0.0:
-                continue
-            row = coef_t[base + k]
-            for j in range(t):
-                out[j] += w * row[j]
+            row = basis_t[base + k]
+            Sk = S[k]
+            for j in range(w):
+                Sk[j] += sg * row[j]
 
 
 @numba.njit(**JIT)
-def gather_lowrank(right_t: np.ndarray, left: np.ndarray, intercept: np.ndarray, voxels: np.ndarray,
-                   jp: np.ndarray, z: np.ndarray, out: np.ndarray) -> None:
-    """out (t,) = intercept + left (t, r) @ z, z (r,) = sum_{v, k} jp[k] * right_t[v * nc + k, :].
+def combine_full(S: np.ndarray, jp: np.ndarray, intercept: np.ndarray, out: np.ndarray) -> None:
+    """out (t,) = intercept (t,) + sum_k jp[k] S[k] with S (nc, t)."""
+    for j in range(out.shape[0]):
+        out[j] = intercept[j]
+    for k in range(S.shape[0]):
+        w = jp[k]
+        Sk = S[k]
+        for j in range(out.shape[0]):
+            out[j] += w * Sk[j]
 
-    right_t: (p, r) float32; left: (t, r) float32; z: (r,) float64 scratch.
-    """
-    nc = jp.shape[0]
+
+@numba.njit(**JIT)
+def combine_lowrank(S: np.ndarray, jp: np.ndarray, left: np.ndarray, intercept: np.ndarray, z: np.ndarray,
+                    out: np.ndarray) -> None:
+    """z (r,) = sum_k jp[k] S[k]; out (t,) = intercept + left (t, r) @ z."""
     r = z.shape[0]
     for q in range(r):
         z[q] = 0.0
-    for a in range(voxels.shape[0]):
-        base = voxels[a] * nc
-        for k in range(nc):
-            w = jp[k]
-            if w == 0.0:
-                continue
-            row = right_t[base + k]
-            for q in range(r):
-                z[q] += w * row[q]
+    for k in range(S.shape[0]):
+        w = jp[k]
+        for q in range(r):
+            z[q] += w * S[k, q]
     for j in range(out.shape[0]):
-        s = intercept[j]
+        acc = intercept[j]
         lj = left[j]
         for q in range(r):
-            s += lj[q] * z[q]
-        out[j] = s
+            acc += lj[q] * z[q]
+        out[j] = acc
 
 
-def _gather_full_numpy(coef_t, intercept, voxels, jp, out):
-    nc = jp.shape[0]
-    rows = (voxels[:, None] * nc + np.arange(nc)[None, :]).reshape(-1)
-    w = np.tile(jp, voxels.shape[0])
-    out[:] = intercept + w @ coef_t[rows].astype(np.float64) if rows.size else intercept
+def _accumulate_numpy(basis_t, voxels, signs, S):
+    nc, w = S.shape
+    if voxels.size:
+        S += np.einsum("a,akw->kw", signs, basis_t.reshape(-1, nc, w)[voxels].astype(np.float64))
 
 
-def _gather_lowrank_numpy(right_t, left, intercept, voxels, jp, z, out):
-    nc = jp.shape[0]
-    rows = (voxels[:, None] * nc + np.arange(nc)[None, :]).reshape(-1)
-    w = np.tile(jp, voxels.shape[0])
-    z[:] = w @ right_t[rows].astype(np.float64) if rows.size else 0.0
+def _combine_full_numpy(S, jp, intercept, out):
+    out[:] = intercept + jp @ S
+
+
+def _combine_lowrank_numpy(S, jp, left, intercept, z, out):
+    z[:] = jp @ S
     out[:] = intercept + left.astype(np.float64) @ z
 
 
@@ -116,28 +120,33 @@ class Prediction:
 
 
 class _Head:
-    """Arrays of one head laid out for the kernels."""
+    """One head's arrays laid out for the kernels, and its occupancy sums S (nc, w)."""
 
-    def __init__(self, head, form: str) -> None:
+    def __init__(self, head, form: str, nc: int) -> None:
         self.form = form
         if form == "full":
-            self.coef_t = np.ascontiguousarray(np.asarray(head.coef, dtype=np.float32).T)
+            self.basis_t = np.ascontiguousarray(np.asarray(head.coef, dtype=np.float32).T)
             self.intercept = np.ascontiguousarray(head.intercept, dtype=np.float64)
+            self.left = None
         else:
-            self.right_t = np.ascontiguousarray(np.asarray(head.lowrank_right, dtype=np.float32).T)
+            self.basis_t = np.ascontiguousarray(np.asarray(head.lowrank_right, dtype=np.float32).T)
             self.left = np.ascontiguousarray(head.lowrank_left, dtype=np.float32)
             self.intercept = np.ascontiguousarray(head.lowrank_intercept, dtype=np.float64)
         self.t = int(self.intercept.shape[0])
+        self.S = np.zeros((nc, self.basis_t.shape[1]), dtype=np.float64)
+        self.z = np.zeros(self.basis_t.shape[1], dtype=np.float64)
 
-    def __call__(self, voxels: np.ndarray, jp: np.ndarray) -> np.ndarray:
+    def update(self, voxels: np.ndarray, signs: np.ndarray) -> None:
+        (_accumulate_numpy if numba.config.DISABLE_JIT else accumulate_columns)(self.basis_t, voxels, signs, self.S)
+
+    def output(self, jp: np.ndarray) -> np.ndarray:
         out = np.empty(self.t, dtype=np.float64)
         jit_off = numba.config.DISABLE_JIT
-        if self.form == "full":
-            (_gather_full_numpy if jit_off else gather_full)(self.coef_t, self.intercept, voxels, jp, out)
+        if self.left is None:
+            (_combine_full_numpy if jit_off else combine_full)(self.S, jp, self.intercept, out)
         else:
-            z = np.empty(self.left.shape[1], dtype=np.float64)
-            (_gather_lowrank_numpy if jit_off else gather_lowrank)(self.right_t, self.left, self.intercept,
-                                                                   voxels, jp, z, out)
+            (_combine_lowrank_numpy if jit_off else combine_lowrank)(self.S, jp, self.left, self.intercept,
+                                                                     self.z, out)
         return out
 
 
@@ -146,19 +155,24 @@ class Predictor:
 
     Args:
         model: from :func:`granrom.core.rom.modelfile.load_model`.
-        form: ``"auto"`` (the low-rank form when the file has one, else full), ``"full"`` (exactly
-            the exported sklearn pipeline, to float32 rounding) or ``"lowrank"``.
+        form: ``"auto"`` (full coefficients when the file has them, else the low-rank form),
+            ``"full"`` (the exported sklearn pipeline, to float32 rounding of the coefficients)
+            or ``"lowrank"`` (the truncated SVD stored in the file).
+        incremental: update the cached occupancy sums with the voxels that flipped since the
+            previous call (exact; see the module docstring). False: rebuild them every call.
+        refresh_every: rebuild from scratch after this many incremental updates.
 
-    The force head always uses its full coefficients (nf is small). Instances are immutable after
-    construction and safe to call from several threads.
+    The force head always uses its full coefficients (nf is small). Calls are serialised by a
+    lock, so one instance may be shared between threads (one per thread is faster).
     """
 
-    def __init__(self, model: RomModel, form: str = "auto") -> None:
+    def __init__(self, model: RomModel, form: str = "auto", incremental: bool = True,
+                 refresh_every: int = 1000) -> None:
         if form not in ("auto", "full", "lowrank"):
             raise ValueError(f"form must be 'auto', 'full' or 'lowrank', got {form!r}")
         v = model.velocity
         if form == "auto":
-            form = "lowrank" if v.lowrank_left is not None else "full"
+            form = "full" if v.coef is not None else "lowrank"
         if form == "lowrank" and v.lowrank_left is None:
             raise ValueError("the model has no low-rank velocity coefficients (form='lowrank')")
         if form == "full" and v.coef is None:
@@ -168,20 +182,31 @@ class Predictor:
         self.grid = model.grid
         self.n_voxels = model.n_voxels
         self.control_names = tuple(model.control_names)
+        self.incremental = bool(incremental)
+        self.refresh_every = int(refresh_every)
         self._nc = model.n_columns_per_voxel
-        self._velocity = _Head(v, form)
+        self._heads = [_Head(v, form, self._nc)]
         f = model.force
-        self._force = None
+        self._has_force = f is not None
         if f is not None:
-            self._force = _Head(f, "full" if f.coef is not None else "lowrank")
+            self._heads.append(_Head(f, "full" if f.coef is not None else "lowrank", self._nc))
         self._cmin = np.asarray(model.envelope.control_min, dtype=np.float64)
         self._cmax = np.asarray(model.envelope.control_max, dtype=np.float64)
         self._unseen = np.asarray(model.envelope.occupancy_frequency) <= 0.0
         self._threshold = float(model.occupancy_threshold)
+        self._lock = threading.Lock()
+        self._last: np.ndarray | None = None
+        self._updates = 0
+        self.stats = {"cold": 0, "incremental": 0, "flipped": 0}
 
     @property
     def has_force(self) -> bool:
-        return self._force is not None
+        return self._has_force
+
+    def reset(self) -> None:
+        """Forget the cached occupancy (the next call rebuilds the sums)."""
+        with self._lock:
+            self._last = None
 
     @property
     def rank(self) -> int | None:
@@ -215,16 +240,42 @@ class Predictor:
         if occ.dtype != np.bool_:
             occ = occ != 0
         c = self._controls(controls)
-        voxels = np.flatnonzero(occ).astype(np.int64)
         jp = np.empty(self._nc, dtype=np.float64)
         jp[:c.shape[0]] = c
         if self._nc > c.shape[0]:
             jp[-1] = 1.0
-        vel = self._velocity(voxels, jp).reshape(self.n_voxels, 3)
-        force = self._force(voxels, jp) if self._force is not None else None
+        with self._lock:
+            last = self._last
+            changed = None
+            if self.incremental and last is not None and self._updates < self.refresh_every:
+                changed = np.flatnonzero(occ != last)
+                if changed.size >= np.count_nonzero(occ):
+                    changed = None
+            if changed is None:  # rebuild from the occupied voxels
+                voxels = np.flatnonzero(occ).astype(np.int64)
+                signs = np.ones(voxels.size)
+                for h in self._heads:
+                    h.S[:] = 0.0
+                self._updates = 0
+                self.stats["cold"] += 1
+            else:
+                voxels = changed.astype(np.int64)
+                signs = np.where(occ[changed], 1.0, -1.0)
+                self._updates += 1
+                self.stats["incremental"] += 1
+                self.stats["flipped"] += int(voxels.size)
+            outs = []
+            for h in self._heads:
+                if voxels.size:
+                    h.update(voxels, signs)
+                outs.append(h.output(jp))
+            self._last = occ.copy()
+        vel = outs[0].reshape(self.n_voxels, 3)
+        force = outs[1] if self._has_force else None
+        occupied = np.flatnonzero(occ)
         outside = tuple(n for n, x, lo, hi in zip(self.control_names, c, self._cmin, self._cmax)
                         if x < lo or x > hi)
-        unseen = int(np.count_nonzero(self._unseen[voxels])) if voxels.size else 0
+        unseen = int(np.count_nonzero(self._unseen[occupied])) if occupied.size else 0
         return Prediction(velocity=vel, force=force, extrapolating=bool(outside) or unseen > 0,
                           outside_controls=outside, unseen_voxels=unseen)
 
@@ -233,16 +284,20 @@ class Predictor:
         return self.predict(np.asarray(P).reshape(-1) > self._threshold, controls)
 
     def warmup(self) -> None:
-        """Compile the kernels (call before a real-time loop starts)."""
+        """Compile the kernels and run both paths (call before a real-time loop starts)."""
         mid = np.where(np.isfinite(self._cmin + self._cmax), 0.5 * (self._cmin + self._cmax), 0.0)
         occ = np.zeros(self.n_voxels, dtype=bool)
         occ[: max(1, self.n_voxels // 2)] = True
         self.predict(occ, mid)
+        occ[0] = False
+        self.predict(occ, mid)
+        self.reset()
 
-    def flops_per_predict(self, n_occupied: int) -> int:
-        """Multiply-adds x 2 for one prediction with ``n_occupied`` voxels (for benchmarks)."""
+    def flops_per_predict(self, n_voxels_summed: int) -> int:
+        """Floating-point operations of one velocity prediction that sums ``n_voxels_summed``
+        voxels' columns (all occupied voxels when cold, the flipped ones when incremental)."""
         t = 3 * self.n_voxels
         if self.form == "full":
-            return int(2 * n_occupied * self._nc * t)
+            return int(2 * (n_voxels_summed + 1) * self._nc * t)
         r = self.rank or 0
-        return int(2 * (n_occupied * self._nc * r + t * r))
+        return int(2 * ((n_voxels_summed + 1) * self._nc * r + t * r))

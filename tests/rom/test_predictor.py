@@ -39,8 +39,8 @@ def test_full_form_equals_sklearn_pipeline(trained, synthetic_blade_samples):
 def test_lowrank_form_close_to_full(trained, synthetic_blade_samples):
     _, model = trained
     s = synthetic_blade_samples
-    full, lr = Predictor(model, form="full"), Predictor(model)
-    assert lr.form == "lowrank" and lr.rank == model.velocity.rank
+    full, lr = Predictor(model), Predictor(model, form="lowrank")
+    assert full.form == "full" and lr.form == "lowrank" and lr.rank == model.velocity.rank
     # the low-rank kernel equals its own matrix form
     L, R, b = model.velocity.lowrank_left, model.velocity.lowrank_right, model.velocity.lowrank_intercept
     occ, j = s.P[5] > 0, s.J[5]
@@ -113,3 +113,48 @@ def test_predictor_does_not_import_sklearn():
             "print(any(m == 'sklearn' or m.startswith('sklearn.') for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("form", ["full", "lowrank"])
+def test_incremental_updates_equal_cold_predictions(trained, form):
+    _, model = trained
+    rng = np.random.default_rng(5)
+    inc = Predictor(model, form=form, refresh_every=50)
+    cold = Predictor(model, form=form, incremental=False)
+    occ = rng.random(model.n_voxels) < 0.5
+    for step in range(120):
+        flip = rng.choice(model.n_voxels, size=int(rng.integers(0, 4)), replace=False)
+        occ[flip] = ~occ[flip]
+        j = [rng.uniform(0.0, 1.5)]
+        a, b = inc.predict(occ, j), cold.predict(occ, j)
+        assert _rel(a.velocity, b.velocity) < 1e-9 and _rel(a.force, b.force) < 1e-9
+    assert inc.stats["incremental"] > 100 and inc.stats["cold"] >= 2  # refreshed every 50
+    assert cold.stats["incremental"] == 0
+    # the caller's array may be changed in place between calls
+    occ[:] = False
+    np.testing.assert_allclose(inc.predict(occ, [0.3]).velocity, cold.predict(occ, [0.3]).velocity, rtol=1e-12)
+
+
+def test_numpy_fallback_equals_kernels():
+    from granrom.core.rom import predictor as pm
+
+    rng = np.random.default_rng(0)
+    nv, nc, w = 9, 2, 7
+    basis = rng.normal(size=(nv * nc, w)).astype(np.float32)
+    vox = np.array([0, 4, 8], np.int64)
+    sg = np.array([1.0, -1.0, 1.0])
+    S1, S2 = np.zeros((nc, w)), np.zeros((nc, w))
+    pm.accumulate_columns(basis, vox, sg, S1)
+    pm._accumulate_numpy(basis, vox, sg, S2)
+    np.testing.assert_allclose(S1, S2, rtol=1e-12)
+    jp, b = np.array([0.5, 1.0]), rng.normal(size=w)
+    o1, o2 = np.empty(w), np.empty(w)
+    pm.combine_full(S1, jp, b, o1)
+    pm._combine_full_numpy(S1, jp, b, o2)
+    np.testing.assert_allclose(o1, o2, rtol=1e-12)
+    L = rng.normal(size=(5, w)).astype(np.float32)
+    b5 = rng.normal(size=5)
+    o1, o2 = np.empty(5), np.empty(5)
+    pm.combine_lowrank(S1, jp, L, b5, np.empty(w), o1)
+    pm._combine_lowrank_numpy(S1, jp, L, b5, np.empty(w), o2)
+    np.testing.assert_allclose(o1, o2, rtol=1e-10)

@@ -1,10 +1,15 @@
-"""Training: split by run, the penalty sweep against sklearn, export of the best alpha."""
+"""Training: split by run, the penalty sweep against sklearn, export of the best alpha, `granrom train`."""
+import json
+
 import numpy as np
 import pytest
 from sklearn.linear_model import Ridge
 from sklearn.metrics import r2_score
 
+from granrom.core.cli import main
 from granrom.core.rom.features import stack_inputs
+from granrom.core.rom.modelfile import load_model
+from granrom.core.rom.predictor import Predictor
 from granrom.core.rom.metrics import velocity_error
 from granrom.core.rom.train import (default_v0, make_pipeline, ridge_sweep, split_by_run, train_model,
                                     velocity_errors)
@@ -120,3 +125,33 @@ def test_pipeline_and_bad_samples(synthetic_pile_samples):
         train_model(bad, "pile", progress=False)
     with pytest.raises(ValueError, match="form"):
         train_model(s, "pile", progress=False, form="tiny")
+
+def test_train_command_writes_model_and_report(synthetic_blade_samples, tmp_path, capsys):
+    dataset = pytest.importorskip("granrom.core.dataset")
+    s = synthetic_blade_samples
+    ss = dataset.SampleSet(grid=s.grid, control_names=s.control_names, control_units=s.control_units,
+                           force_names=s.force_names, force_units=s.force_units, P=s.P, U=s.U, T=s.T, J=s.J,
+                           F=s.F, run=s.run, t=s.t, attrs={"scale": 0.5, "seed": 7,
+                                                           "scene_spec": json.dumps({"scene": "blade"})})
+    data = dataset.write_samples(tmp_path / "samples.h5", ss)
+    out = tmp_path / "models" / "blade-test.h5"
+    rc = main(["train", "blade", "--data", str(data), "--out", str(out), "--alphas", "0.01,1,100",
+               "--report", str(tmp_path / "report"), "--no-progress"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "test R^2" in text and "force" in text
+    m = load_model(out, expect_scene="blade")
+    assert m.provenance["scale"] == 0.5 and m.provenance["dataset_seed"] == "7"
+    assert m.provenance["dataset_hash"] == dataset.dataset_hash(data)
+    assert m.velocity.alpha in (0.01, 1.0, 100.0)
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "exported" in md and "Force model" in md
+    png = (tmp_path / "report" / "sweep.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    out1 = Predictor(m).predict(s.P[0] > 0, s.J[0])
+    assert np.isfinite(out1.velocity).all() and out1.force.shape == (3,)
+
+
+def test_train_command_bad_data(tmp_path, capsys):
+    rc = main(["train", "pile", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "m.h5")])
+    assert rc == 2 and "no dataset" in capsys.readouterr().err
