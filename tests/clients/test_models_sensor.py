@@ -17,42 +17,62 @@ from granrom.core import wire
 from .conftest import GRANROM, TOKEN, run_cli
 
 
-def test_models_cli_round_trip(pile_realtime, models):
+@pytest.fixture
+def cli(capsys, monkeypatch):
+    """`granrom ARGS` in-process (the same parser and handlers as the console script, without the
+    interpreter start-up): returns an object with returncode, stdout, stderr."""
+    from types import SimpleNamespace
+
+    from granrom.core.cli import main
+
+    def run(*args, env=None):
+        for k in ("GRANROM_TOKEN", "GRANROM_URL"):
+            monkeypatch.delenv(k, raising=False)
+        for k, v in (env or {}).items():
+            monkeypatch.setenv(k, v)
+        capsys.readouterr()
+        rc = main(list(args))
+        out = capsys.readouterr()
+        return SimpleNamespace(returncode=rc, stdout=out.out, stderr=out.err)
+    return run
+
+
+def test_models_cli_round_trip(pile_realtime, models, cli):
     url = ["--url", pile_realtime.url]
-    r = run_cli("models", "list", *url)
+    r = run_cli("models", "list", *url)                         # the console script itself
     assert r.returncode == 0, r.stderr
     assert "*" in r.stdout and "pile" in r.stdout           # the active model is starred
     # upload needs the token: the server's reason is shown, exit 1
-    r = run_cli("models", "upload", str(models["pile2"]), "--name", "pile", "--version", "b", *url)
+    r = cli("models", "upload", str(models["pile2"]), "--name", "pile", "--version", "b", *url)
     assert r.returncode == 1 and "Authorization: Bearer" in r.stderr
-    r = run_cli("models", "upload", str(models["pile2"]), "--name", "pile", "--version", "b", *url,
+    r = cli("models", "upload", str(models["pile2"]), "--name", "pile", "--version", "b", *url,
                 "--token", "wrong")
     assert r.returncode == 1 and "wrong token" in r.stderr
     env = {"GRANROM_TOKEN": TOKEN, "GRANROM_URL": pile_realtime.url}
-    r = run_cli("models", "upload", str(models["pile2"]), "--name", "pile", "--version", "b", env=env)
+    r = cli("models", "upload", str(models["pile2"]), "--name", "pile", "--version", "b", env=env)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["id"] == "pile/b"
-    r = run_cli("models", "upload", str(models["pile2"]), "--name", "pile", "--version", "b", env=env)
+    r = cli("models", "upload", str(models["pile2"]), "--name", "pile", "--version", "b", env=env)
     assert r.returncode == 1 and "HTTP 409" in r.stderr
-    r = run_cli("models", "show", "pile/b", env=env)
+    r = cli("models", "show", "pile/b", env=env)
     assert r.returncode == 0 and json.loads(r.stdout)["sha256"]
-    r = run_cli("models", "activate", "pile/b", env=env)
+    r = cli("models", "activate", "pile/b", env=env)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["active_from_tick"] >= 1
-    r = run_cli("models", "list", "--json", env=env)
+    r = cli("models", "list", "--json", env=env)
     active = [e["id"] for e in json.loads(r.stdout) if e["active"]]
     assert active == ["pile/b"]
-    r = run_cli("models", "delete", "pile/b", env=env)
+    r = cli("models", "delete", "pile/b", env=env)
     assert r.returncode == 1 and "HTTP 409" in r.stderr     # the active model cannot be deleted
-    other = [e["id"] for e in json.loads(run_cli("models", "list", "--json", env=env).stdout) if not e["active"]]
+    other = [e["id"] for e in json.loads(cli("models", "list", "--json", env=env).stdout) if not e["active"]]
     assert other
-    r = run_cli("models", "activate", other[0], env=env)
+    r = cli("models", "activate", other[0], env=env)
     assert r.returncode == 0
-    r = run_cli("models", "delete", "pile/b", env=env)
+    r = cli("models", "delete", "pile/b", env=env)
     assert r.returncode == 0 and "pile/b" in r.stdout
-    r = run_cli("models", "show", "pile/b", env=env)
+    r = cli("models", "show", "pile/b", env=env)
     assert r.returncode == 1 and "HTTP 404" in r.stderr
-    r = run_cli("models", "show", "no-slash", env=env)
+    r = cli("models", "show", "no-slash", env=env)
     assert r.returncode == 1 and "NAME/VERSION" in r.stderr
 
 
