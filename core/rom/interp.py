@@ -401,3 +401,17 @@ def surface_height(x: np.ndarray, radius: np.ndarray, mask: np.ndarray, n: int, 
         top = x[a, 2] + radius[a]
         if top > out[i, j]:
             out[i, j] = top
+
+
+@numba.njit(**JIT_PARALLEL)
+def mark_reduced(flags: np.ndarray, n: int, outlet_bit: int, reduced_bit: int, mask: np.ndarray) -> None:
+    """Fully reduced, no engine: every live row not in the outlet gets ``reduced_bit`` and
+    ``mask = 1``; outlet rows lose ``reduced_bit`` and get ``mask = 0``."""
+    for a in numba.prange(n):
+        fl = int(flags[a])
+        if fl & outlet_bit:
+            flags[a] = np.uint8(fl & ~reduced_bit)
+            mask[a] = 0
+        else:
+            flags[a] = np.uint8(fl | reduced_bit)
+            mask[a] = 1

@@ -424,9 +424,7 @@ class ReducedSimulation:
 
     def _step_no_engine(self, dt: float) -> None:
         p = self.particles
-        n = p.n
-        fl = p.flags[:n]
-        self._mask[:n] = (fl & OUTLET) == 0
+        K.mark_reduced(p.flags, p.n, int(OUTLET), int(REDUCED), self._mask)
         self._advect_masked(dt)
         if self.outlet is not None:
             self._outlet_step(dt)
@@ -437,9 +435,6 @@ class ReducedSimulation:
             if att.any():
                 w.point[att] = w.local_point[att] + self.bodies.position[w.body[att]]
         self.t += dt
-        fl = p.flags[: p.n]
-        fl |= REDUCED
-        fl[(fl & OUTLET) != 0] &= np.uint8(~REDUCED & 0xFF)
 
     def _outlet_step(self, dt: float) -> None:
         """Move the outlet's particles with their velocity, then let the outlet act."""
