@@ -77,3 +77,21 @@ def test_reduction_and_speed():
     assert s.speedup == pytest.approx(271 / 13)
     assert s.t_res_over_t_real == pytest.approx(271 / 70)
     assert s.summary()["speedup"] == pytest.approx(20.846, rel=1e-3)
+
+
+def test_experiment_table_and_json(tmp_path):
+    import json
+
+    from granrom.core.rom.experiments import ExperimentResult, table, write_json
+
+    r = ExperimentResult(name="pile-discharge", mode="reduced", t_real=70.0, t_res=271.0, t_red=13.0,
+                         reduction=0.0, error=0.1, error_measure="exit-time MAD / mean exit time", n_particles=1700)
+    assert r.speedup == pytest.approx(271 / 13) and r.accuracy == pytest.approx(0.9)
+    txt = table([r])
+    assert "pile-discharge" in txt and "90.0%" in txt
+    doc = json.loads(write_json(tmp_path / "o.json", [r]).read_text())
+    row = doc["experiments"][0]
+    for k in ("name", "mode", "t_res_over_t_real", "t_red_over_t_real", "speedup", "reduction", "accuracy",
+              "error_measure"):
+        assert k in row
+    assert row["t_red_over_t_real"] == pytest.approx(13 / 70)
