@@ -323,12 +323,13 @@ def _predict_chunked(pipe, X: np.ndarray) -> np.ndarray:
 
 
 def truncate_coefficients(coef: np.ndarray, intercept: np.ndarray, x_mean: np.ndarray, X_test: np.ndarray,
-                          Y_test: np.ndarray, target_r2: float, tol: float = 0.005, seed: int = 0
-                          ) -> dict[str, Any] | None:
+                          Y_test: np.ndarray, target_r2: float, tol: float = 0.005, seed: int = 0,
+                          rank_bound: int | None = None) -> dict[str, Any] | None:
     """Smallest-rank truncated SVD of ``coef`` (t, p) whose test R^2 >= ``target_r2 - tol``.
 
     The leading singular triplets come from sklearn's ``randomized_svd`` (k = 64, doubled while
-    no rank up to k passes), which is much faster than a full LAPACK SVD of a 9000 x 3000 matrix.
+    no rank up to k passes), which is much faster than a full LAPACK SVD of a 9000 x 3000 matrix
+    (minutes on two cores).
     Ranks are tried on a geometric ladder, then bisected between the last failing and the first
     passing rung.
 
@@ -336,6 +337,7 @@ def truncate_coefficients(coef: np.ndarray, intercept: np.ndarray, x_mean: np.nd
         coef: (t, p) float32 full coefficients; intercept: (t,) full intercept.
         x_mean: (p,) training feature mean (the truncated intercept keeps the mean prediction).
         X_test: (m, p) test features; Y_test: (m, t) test targets.
+        rank_bound: known upper bound of rank(coef) (a ridge fit on n samples has rank < n).
 
     Returns a dict with ``left`` (t, r) = U_r S_r, ``right`` (r, p) = V_r^T (float32),
     ``intercept`` (t,), ``rank``, ``test_r2``, ``tried`` {rank: test R^2}, or None when no rank
@@ -350,7 +352,7 @@ def truncate_coefficients(coef: np.ndarray, intercept: np.ndarray, x_mean: np.nd
         return None
     Bs = np.asarray(coef[np.ix_(rows, cols)], dtype=np.float32)
     y_mean = intercept + coef.astype(np.float64) @ x_mean
-    r_max = min(rows.size, cols.size, int(t * p / (t + p)))
+    r_max = min(rows.size, cols.size, int(t * p / (t + p)), rank_bound or t)
     if r_max < 1:
         return None
     yt = Y_test.astype(np.float64)
@@ -360,15 +362,8 @@ def truncate_coefficients(coef: np.ndarray, intercept: np.ndarray, x_mean: np.nd
     goal = target_r2 - tol
     k = min(64, r_max)
     while True:
-        if k >= min(Bs.shape) // 2:  # near full rank: the exact SVD is as cheap
-            import scipy.linalg
-
-            U, S, Vt = scipy.linalg.svd(Bs, full_matrices=False, check_finite=False)
-            k = min(r_max, S.size)
-            U, S, Vt = U[:, :k], S[:k], Vt[:k]
-        else:
-            U, S, Vt = randomized_svd(Bs, n_components=k, n_oversamples=max(10, k // 4), n_iter=4,
-                                      random_state=seed)
+        U, S, Vt = randomized_svd(Bs, n_components=k, n_oversamples=max(10, k // 4), n_iter=4,
+                                  random_state=seed)
         M = Xc @ Vt.T.astype(np.float32)                      # (m, k)
         US = (U * S).astype(np.float32)                        # (t', k)
         tried.clear()
@@ -582,7 +577,8 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
     if lowrank_tol is not None and form != "full":
         t1 = time.perf_counter()
         x_mean = Xf_tr.mean(axis=0, dtype=np.float64)
-        lowrank = truncate_coefficients(coef, intercept, x_mean, Xf_te, Y_te, v_scores["test_r2"], lowrank_tol)
+        lowrank = truncate_coefficients(coef, intercept, x_mean, Xf_te, Y_te, v_scores["test_r2"], lowrank_tol,
+                                        seed=seed, rank_bound=max(1, tr.size - 1))
         timings["lowrank_s"] = time.perf_counter() - t1
         if lowrank is not None:
             pred_lr = lowrank["intercept"] + (Xf_te.astype(np.float64) @ lowrank["right"].T.astype(np.float64)) \
