@@ -2,7 +2,7 @@
 
 A campaign is a list of :class:`RunSpec` (one DEM run each) grouped in *phases* (the pile first
 builds its initial states, then discharges them). Each run writes exactly one file
-``<out>/runs/<run_id>.h5`` atomically (a temporary name, then ``os.replace``), so a file that
+``<out>/runs/<run_id>.h5`` (samples) or ``<out>/states/<run_id>.h5`` (initial states) atomically (a temporary name, then ``os.replace``), so a file that
 exists is complete. The coordinator keeps ``<out>/manifest.json`` (also replaced atomically after
 every finished run) with each run's parameters, status (``done`` / ``failed``), wall time, error
 and the sha256 of its file.
@@ -34,6 +34,10 @@ from typing import Any, Callable, Iterable
 
 MANIFEST = "manifest.json"
 RUNS_DIR = "runs"
+STATES_DIR = "states"
+"""Folder of run files that are not samples (initial states), so ``runs/`` reads as one dataset."""
+
+FOLDER_OF_KIND = {"pile-initial": STATES_DIR}
 
 RUN_KINDS: dict[str, str] = {
     # kind -> "module:function"; function(spec: RunSpec, out_path: Path, workdir: Path) -> dict
@@ -133,6 +137,11 @@ def temp_path_for(path: Path) -> Path:
 
 # --- the worker side ---------------------------------------------------------------------------
 
+def run_file(out_dir: str | os.PathLike, spec: "RunSpec") -> Path:
+    """The file a run writes: ``<out>/<runs|states>/<run_id>.h5``."""
+    return Path(out_dir) / FOLDER_OF_KIND.get(spec.kind, RUNS_DIR) / f"{spec.run_id}.h5"
+
+
 def _resolve(kind: str) -> Callable[..., dict]:
     mod, _, fn = RUN_KINDS.get(kind, kind).partition(":")
     return getattr(importlib.import_module(mod), fn)
@@ -146,7 +155,7 @@ def execute_run(spec_dict: dict, out_dir: str) -> dict:
     """
     spec = RunSpec.from_dict(spec_dict)
     out = Path(out_dir)
-    final = out / RUNS_DIR / f"{spec.run_id}.h5"
+    final = run_file(out, spec)
     tmp = temp_path_for(final)
     t0 = time.perf_counter()
     try:
@@ -179,7 +188,8 @@ class Campaign:
 
     def __init__(self, out_dir: str | os.PathLike, specs: Iterable[RunSpec], meta: dict | None = None) -> None:
         self.out = Path(out_dir)
-        (self.out / RUNS_DIR).mkdir(parents=True, exist_ok=True)
+        for d in {RUNS_DIR, *FOLDER_OF_KIND.values()}:
+            (self.out / d).mkdir(parents=True, exist_ok=True)
         self.meta: dict = dict(meta or {})
         self.records: dict[str, RunRecord] = {}
         self._load()
@@ -198,7 +208,7 @@ class Campaign:
         return self.out / MANIFEST
 
     def run_path(self, run_id: str) -> Path:
-        return self.out / RUNS_DIR / f"{run_id}.h5"
+        return run_file(self.out, self.records[run_id].spec)
 
     def _load(self) -> None:
         if not self.manifest_path.exists():

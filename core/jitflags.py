@@ -18,7 +18,7 @@ import os
 
 _FASTMATH = os.environ.get("GRANROM_FASTMATH", "0") == "1"
 
-JIT: dict = dict(nopython=True, nogil=True, cache=True, fastmath=_FASTMATH, error_model="numpy")
+JIT: dict = dict(nogil=True, cache=True, fastmath=_FASTMATH, error_model="numpy")
 """Options for serial kernels."""
 
 JIT_PARALLEL: dict = dict(JIT, parallel=True)

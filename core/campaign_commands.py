@@ -1,0 +1,46 @@
+"""``granrom campaign SCENE --runs N --out DIR [--workers W] [--scheduler ADDR] [--profile P]``."""
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def _configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scene", choices=["pile", "blade"])
+    p.add_argument("--out", required=True, help="campaign folder (resumes if it exists)")
+    p.add_argument("--profile", default="standard", help="quick | standard (see docs/campaign.md)")
+    p.add_argument("--runs", type=int, default=None, help="number of discharge/push runs (profile default)")
+    p.add_argument("--initial", type=int, default=None, help="pile: number of initial states")
+    p.add_argument("--scale", type=float, default=None, help="scene scale (profile default)")
+    p.add_argument("--duration", type=float, default=None, help="seconds per run (profile default)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
+    p.add_argument("--scheduler", default=None, help="dask.distributed scheduler, e.g. tcp://host:8786")
+    p.add_argument("--plan-only", action="store_true", help="write the manifest and print the plan, run nothing")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from granrom.core.campaign import Campaign
+    from granrom.core.campaign_plans import plan, profile, profile_dict
+
+    over = {"runs": args.runs, "scale": args.scale, "duration": args.duration}
+    if args.scene == "pile":
+        over["n_initial"] = args.initial
+    prof = profile(args.scene, args.profile, **over)
+    specs = plan(args.scene, prof, seed=args.seed)
+    camp = Campaign(args.out, specs, meta={"scene": args.scene, "profile": args.profile,
+                                           "settings": profile_dict(prof), "seed": args.seed})
+    todo = camp.todo()
+    print(f"campaign {args.scene} ({args.profile}): {len(specs)} runs planned, {len(todo)} to do, in {args.out}")
+    if args.plan_only:
+        print(json.dumps(camp.summary()))
+        return 0
+    summary = camp.run(workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
+    print(json.dumps(summary))
+    return 0 if summary["failed"] == 0 else 1
+
+
+def register(tree) -> None:
+    tree.add("campaign", help="run a resumable training-data campaign of resolved DEM runs",
+             configure=_configure, handler=_run)

@@ -1,0 +1,122 @@
+"""Campaign plans: which runs a pile or blade campaign makes, per profile.
+
+As in the paper (section 5):
+
+- pile: phase 0 builds ``n_initial`` initial states by filling the empty hopper with different
+  emitter paths, mass rates and outlet velocities (so the surface profiles vary); phase 1 runs
+  ``runs`` constant-outflow discharges (no inflow) whose (initial state, outlet velocity) pairs
+  come from a Latin hypercube over [0, n_initial) x [0, j_max] (scipy.stats.qmc); the first
+  transient is discarded and 1 s samples are taken from the rest.
+- blade: ``runs`` pushes at constant velocity in [0, 1.5] m/s and cutting depth in [0, 0.2] m
+  (Latin hypercube), plus ``above_fraction`` of the runs with the blade moving above the bed (no
+  material in the grid) so the model learns the blade's weight; 1/6 s samples.
+
+Profiles (``quick`` for tests, seconds; ``standard`` sized for about 90 minutes per scene on two
+cores — see docs/campaign.md for the measured counts) set the scale, run counts and durations.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+from granrom.core.campaign import RunSpec, latin_hypercube
+
+
+@dataclass(frozen=True)
+class PileProfile:
+    scale: float
+    n_initial: int
+    runs: int
+    duration: float          # s of discharge per run (after the transient)
+    transient: float = 2.0   # s discarded after opening the outlet
+    sample_time: float = 1.0  # s per sample (paper: 1 s)
+    snapshot_dt: float = 0.1  # s between snapshots inside a sample
+    j_max: float = 0.5       # m/s, training range of the outlet velocity
+    fill_fraction: tuple[float, float] = (0.35, 0.8)  # of the hopper volume
+    settle_time: float = 1.5
+
+
+@dataclass(frozen=True)
+class BladeProfile:
+    scale: float
+    runs: int
+    duration: float          # s of pushing per run (after the transient)
+    transient: float = 0.25
+    sample_time: float = 1.0 / 6.0
+    snapshot_dt: float = 1.0 / 60.0
+    v_max: float = 1.5
+    depth_max: float = 0.2
+    above_fraction: float = 0.1
+    above_height: float = 0.3   # m above the bed surface for the empty-grid runs
+
+
+PROFILES: dict[str, dict[str, object]] = {
+    "quick": {
+        "pile": PileProfile(scale=0.2, n_initial=2, runs=3, duration=1.0, transient=0.3, settle_time=0.3,
+                            sample_time=0.5, fill_fraction=(0.04, 0.06)),
+        "blade": BladeProfile(scale=0.4, runs=3, duration=0.34, transient=0.05),
+    },
+    "standard": {
+        "pile": PileProfile(scale=0.35, n_initial=12, runs=60, duration=20.0),
+        "blade": BladeProfile(scale=0.5, runs=60, duration=2.0),
+    },
+}
+
+
+def profile(scene: str, name: str, **overrides) -> PileProfile | BladeProfile:
+    """The named profile of ``scene`` with ``overrides`` (field=value) applied."""
+    if name not in PROFILES:
+        raise ValueError(f"unknown profile {name!r}; known: {sorted(PROFILES)}")
+    if scene not in PROFILES[name]:
+        raise ValueError(f"unknown scene {scene!r}; known: {sorted(PROFILES[name])}")
+    prof = PROFILES[name][scene]
+    return replace(prof, **{k: v for k, v in overrides.items() if v is not None})
+
+
+def plan_pile(prof: PileProfile, seed: int = 0) -> list[RunSpec]:
+    """Initial-state runs (phase 0) and discharge runs (phase 1) of a pile campaign."""
+    base = {"scene": "pile", "scale": prof.scale}
+    specs: list[RunSpec] = []
+    lhs = latin_hypercube(prof.n_initial, [prof.fill_fraction, (0.3, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0)],
+                          seed=seed)
+    for i, (fill, rate, a, b, open_frac) in enumerate(lhs):
+        # emitter path: from a to b across the plateau (fractions of its x range); a third of the
+        # states fill with the outlet partly open, which tilts and hollows the profile
+        j_fill = 0.0 if open_frac < 0.66 else 0.25 * prof.j_max * (open_frac - 0.66) / 0.34
+        specs.append(RunSpec(run_id=f"init-{i:03d}", kind="pile-initial", phase=0, seed=seed * 1000 + i,
+                             params={**base, "fill_fraction": fill, "rate_fraction": rate,
+                                     "emitter_path": [a, 0.5 * (a + b), b], "fill_outlet_velocity": j_fill,
+                                     "settle_time": prof.settle_time}))
+    pts = latin_hypercube(prof.runs, [(0.0, float(prof.n_initial)), (0.0, prof.j_max)], seed=seed + 7)
+    for k, (u, j) in enumerate(pts):
+        init = min(int(u), prof.n_initial - 1)
+        specs.append(RunSpec(run_id=f"discharge-{k:04d}", kind="pile-discharge", phase=1, seed=seed * 1000 + 500 + k,
+                             params={**base, "initial": f"init-{init:03d}", "outlet_velocity": j,
+                                     "duration": prof.duration, "transient": prof.transient,
+                                     "sample_time": prof.sample_time, "snapshot_dt": prof.snapshot_dt,
+                                     "run_index": k}))
+    return specs
+
+
+def plan_blade(prof: BladeProfile, seed: int = 0) -> list[RunSpec]:
+    """Push runs (phase 0) of a blade campaign, including blade-above-the-bed runs."""
+    base = {"scene": "blade", "scale": prof.scale, "bed_seed": seed}
+    n_above = int(round(prof.above_fraction * prof.runs)) if prof.runs > 2 else 0
+    n_push = prof.runs - n_above
+    specs: list[RunSpec] = []
+    pts = latin_hypercube(n_push, [(0.0, prof.v_max), (0.0, prof.depth_max)], seed=seed)
+    above = latin_hypercube(n_above, [(0.0, prof.v_max), (0.0, 1.0)], seed=seed + 1)
+    rows = [(v, d) for v, d in pts] + [(v, -prof.above_height * (0.5 + 0.5 * u)) for v, u in above]
+    for k, (v, d) in enumerate(rows):
+        specs.append(RunSpec(run_id=f"push-{k:04d}", kind="blade-push", phase=0, seed=seed * 1000 + k,
+                             params={**base, "blade_velocity": v, "depth": d, "duration": prof.duration,
+                                     "transient": prof.transient, "sample_time": prof.sample_time,
+                                     "snapshot_dt": prof.snapshot_dt, "run_index": k}))
+    return specs
+
+
+def plan(scene: str, prof, seed: int = 0) -> list[RunSpec]:
+    return plan_pile(prof, seed) if scene == "pile" else plan_blade(prof, seed)
+
+
+def profile_dict(prof) -> dict:
+    return asdict(prof)

@@ -1,0 +1,27 @@
+"""A quick pile campaign end to end: initial states, discharges, samples readable as one dataset."""
+import json
+
+import numpy as np
+
+from granrom.core.campaign import Campaign
+from granrom.core.campaign_plans import plan, profile
+from granrom.core.dataset import read_samples
+
+
+def test_quick_pile_campaign(tmp_path):
+    prof = profile("pile", "quick", runs=2, n_initial=1)
+    specs = plan("pile", prof, seed=3)
+    assert [s.phase for s in specs] == [0, 1, 1]
+    summary = Campaign(tmp_path, specs, meta={"scene": "pile"}).run(workers=1, progress=False)
+    assert summary["done"] == 3, json.loads((tmp_path / "manifest.json").read_text())
+    ss = read_samples(tmp_path / "runs")  # the state file of phase 0 is skipped, samples are read
+    assert len(ss) >= 2
+    assert ss.control_names == ["outlet_velocity"] or list(ss.control_names) == ["outlet_velocity"]
+    nv = ss.grid.n_voxels
+    assert ss.P.shape == (len(ss), nv) and ss.U.shape == (len(ss), nv, 3)
+    assert np.all(np.isfinite(ss.U)) and ss.P.sum() > 0
+    # each discharge keeps its own run index and its constant control
+    assert len(set(ss.run.tolist())) == 2
+    for r in set(ss.run.tolist()):
+        j = ss.J[ss.run == r, 0]
+        assert np.allclose(j, j[0]) and 0.0 <= j[0] <= prof.j_max
