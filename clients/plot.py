@@ -39,6 +39,8 @@ def _draw(fig, rec: dict, i: int) -> None:
     X, Z = np.meshgrid(xc, zc, indexing="ij")
     if "density" in out and i < len(out["density"]["data"]):
         rho = out["density"]["data"][i][:, jy, :]
+        if (rho > 0).any():  # arrows only where there is material
+            u, w, speed = (np.where(rho > 0, a, np.nan) for a in (u, w, speed))
         ax.pcolormesh(o[0] + np.arange(len(xc) + 1) * s[0], o[2] + np.arange(len(zc) + 1) * s[2], rho.T,
                       cmap="Greys", shading="flat", alpha=0.5)
     q = ax.quiver(X, Z, u, w, speed, cmap="viridis", angles="xy")
