@@ -17,6 +17,9 @@ remember B positions; run ``ceil(dt / engine.dt)`` engine steps (A moves, B move
 spheres with the field velocity, so contacts A-B see them moving); put B back and advect them
 with the field over the same time (sub-stepped, walls projected). If the engine reorders or
 removes rows during its steps (spatial sorting, outlet), B positions are matched back by id.
+When no particle is resolved (everything in B or the outlet) the engine's contact steps are
+skipped: bodies, outlet particles and the clock advance kinematically and the engine's
+operations act once (``ReducedSimulation.skip_engine_when_all_reduced``, default True).
 
 Blade force in adaptive mode: :attr:`ReducedSimulation.force` is the force model's prediction
 only. The contact force of the resolved particles on the blade is in the engine's
@@ -125,6 +128,28 @@ def _restore_b_positions(rsim, version_before: int, n_before: int) -> None:
     p.x[:n][b] = rsim._x_save[order[pos[b]]]
 
 
+def _advance_without_contacts(sim, n_dem: int, dt_eff: float) -> None:
+    """No resolved particle: nothing for the engine to integrate. Advance what it would move
+    kinematically (outlet particles with their velocity, bodies and their walls), its clock, and
+    let its operations act once (driver, emitter, outlet) -- instead of ``n_dem`` contact steps."""
+    p = sim.particles
+    n = p.n
+    outlet = (p.flags[:n] & OUTLET) != 0
+    if outlet.any():
+        p.x[:n][outlet] += p.v[:n][outlet] * dt_eff
+    b, w = sim.bodies, sim.walls
+    if b.count:
+        b.position += b.velocity * dt_eff
+        att = w.body >= 0
+        if att.any():
+            w.point[att] = b.position[w.body[att]] + w.local_point[att]
+        b.contact_force[:] = 0.0
+    sim.t += dt_eff
+    sim.step_count += n_dem
+    for op in list(sim.operations):
+        op.act(sim)
+
+
 def engine_step(rsim, dt: float) -> None:
     """One reduced step of ``dt`` s with the engine (see module doc). Called by
     :meth:`ReducedSimulation.step`; ``rsim.t`` follows the engine's time."""
@@ -140,7 +165,11 @@ def engine_step(rsim, dt: float) -> None:
     rsim._ids_save[:n] = p.ids[:n]
     version, n_before = p.version, n
     t0 = time.perf_counter()
-    sim.step(n_dem)
+    if rsim.skip_engine_when_all_reduced and not np.any((p.flags[:n] & (REDUCED | OUTLET)) == 0):
+        _advance_without_contacts(sim, n_dem, dt_eff)
+        rsim.stats.engine_skipped += 1
+    else:
+        sim.step(n_dem)
     rsim.stats.t_engine += time.perf_counter() - t0
     rsim._ensure_capacity_keep()
     _restore_b_positions(rsim, version, n_before)

@@ -121,6 +121,7 @@ class StepStats:
     t_advect: float = 0.0
     t_engine: float = 0.0
     t_classify: float = 0.0
+    engine_skipped: int = 0
     n_resolved_samples: list = field(default_factory=list)
     n_total_samples: list = field(default_factory=list)
 
@@ -200,6 +201,7 @@ class ReducedSimulation:
         self.eps, self.v0 = float(eps), float(v0)
         self.control_tolerance = float(control_tolerance)
         self.static_at_zero_control = bool(static_at_zero_control)
+        self.skip_engine_when_all_reduced = True
         self.t = float(t0 if t0 is not None else (engine.t if engine is not None else 0.0))
         self._exit_times: dict[int, float] = {}
         self.stats = StepStats()
