@@ -246,7 +246,8 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     sim2 = red_scene.sim
     pol = AdaptivePolicy(eps=eps, v0=1.0, surface_depth=surface_depth)
     rs = ReducedSimulation(sim2.particles, pred, grid, mode="adaptive", engine=sim2, policy=pol,
-                           predict_period=dt_red, on_controls=red_scene.set_controls, v0=v0)
+                           predict_period=dt_red, on_controls=red_scene.set_controls, v0=v0,
+                           record_counts=True)
     timer = _Timer()
     eh, ts = [], []
     k = 0
@@ -254,7 +255,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     while sim2.t - t0 < duration - 1e-9:
         tt = sim2.t - t0
         names = pred.control_names
-        c = sched(tt)
+        c = sched(np.floor(tt / sample_dt + 1e-9) * sample_dt)  # the resolved run's control values
         timer(rs.step, dt_red, {**c, **{n: c.get(n, 0.0) for n in names}})
         while k < len(h_res) and sim2.t - t0 >= (k + 1) * sample_dt - 1e-9:
             p = sim2.particles
@@ -470,3 +471,58 @@ def step_throughput(model_path: str | Path, counts=(100_000, 1_000_000), steps: 
 
 def result_dict(r: ExperimentResult) -> dict:
     return asdict(r)
+
+
+# -- a quick model from a few resolved discharges (when no campaign model exists) ------
+
+def quick_pile_model(out: str | Path, scale: float = 0.25, js=(0.1, 0.2, 0.3, 0.4, 0.5), duration: float = 6.0,
+                     sample_dt: float = 1.0, snapshots_per_sample: int = 5, skip: float = 1.0, seed: int = 0,
+                     state: str | Path | None = None, alphas=(0.1, 1.0, 10.0, 100.0)) -> Path:
+    """Train a small pile model from resolved discharges of the experiment's initial state, one
+    per outlet velocity in ``js``, sampled as in the paper (1 s averages of snapshots, the first
+    ``skip`` s dropped). Much less data than a campaign, and the validation state is the training
+    state: an optimistic model, for benchmarking the machinery when no campaign model exists."""
+    from granrom.core.rom.modelfile import save_model
+    from granrom.core.rom.train import ArraySamples, train_model
+    from granrom.core.scene.initial import pile_state
+    from granrom.core.scene.scene import build_scene
+    from granrom.core.scene.spec import load_scene_spec
+
+    spec = load_scene_spec("pile", scale=scale)
+    state = state or pile_state(spec, seed=seed)
+    P, U, T, J, run, tt = [], [], [], [], [], []
+    grid = None
+    for r, j in enumerate(js):
+        sc = build_scene(spec, seed=seed, state=state)
+        grid = sc.grid
+        sc.set_controls({"outlet_velocity": float(j)})
+        sim = sc.sim
+        t0 = sim.t
+        while sim.t - t0 < duration - 1e-9:
+            m_acc = p_acc = t_acc = None
+            for _ in range(snapshots_per_sample):
+                sim.run(sample_dt / snapshots_per_sample)
+                f = _cg(sim.particles, grid)
+                m_acc = f.mass_density.copy() if m_acc is None else m_acc + f.mass_density
+                p_acc = f.momentum_density.copy() if p_acc is None else p_acc + f.momentum_density
+                t_acc = f.temperature * f.mass_density if t_acc is None else t_acc + f.temperature * f.mass_density
+            if sim.t - t0 <= skip + 1e-9:
+                continue
+            rho = m_acc / snapshots_per_sample
+            with np.errstate(invalid="ignore", divide="ignore"):
+                u = np.where(m_acc[:, None] > 0, p_acc / np.maximum(m_acc[:, None], 1e-300), 0.0)
+                tmp = np.where(m_acc > 0, t_acc / np.maximum(m_acc, 1e-300), 0.0)
+            P.append(rho)
+            U.append(u)
+            T.append(tmp)
+            J.append([j])
+            run.append(r)
+            tt.append(sim.t - t0)
+    samples = ArraySamples(grid=grid, control_names=["outlet_velocity"], control_units=["m/s"], force_names=[],
+                           force_units=[], P=np.asarray(P, np.float32), U=np.asarray(U, np.float32),
+                           T=np.asarray(T, np.float32), J=np.asarray(J, np.float32),
+                           F=np.zeros((len(P), 0), np.float32), run=np.asarray(run, np.int32),
+                           t=np.asarray(tt, np.float32), attrs={"scale": scale})
+    res = train_model(samples, "pile", alphas=alphas, seed=seed, progress=False,
+                      extra_provenance={"quick_pile_model": f"{len(js)} discharges of {duration} s at scale {scale}"})
+    return save_model(out, res.model)

@@ -112,7 +112,8 @@ class ReducedFields:
 
 @dataclass
 class StepStats:
-    """Bookkeeping of a run (wall times in seconds)."""
+    """Bookkeeping of a run (wall times in seconds). ``n_*_samples`` (per step N_A and N) are
+    kept only with ``ReducedSimulation(record_counts=True)`` (they grow with the run)."""
 
     steps: int = 0
     predictions: int = 0
@@ -122,6 +123,8 @@ class StepStats:
     t_engine: float = 0.0
     t_classify: float = 0.0
     engine_skipped: int = 0
+    ratio_sum: float = 0.0
+    ratio_count: int = 0
     n_resolved_samples: list = field(default_factory=list)
     n_total_samples: list = field(default_factory=list)
 
@@ -155,6 +158,9 @@ class ReducedSimulation:
             still) the field is zero instead of the model's intercept ``b0`` (eq. 19 gives
             ``U = b0`` at J = 0, a fitting residual of order 1e-2 m/s that would make a closed
             pile creep); the force is still predicted (the blade's weight).
+        record_counts: keep N_A and N of every step in ``stats`` (for plots; grows with the run).
+
+    ``height_map`` given to :meth:`step` is used at the predictions (the predictor period).
     """
 
     def __init__(self, particles: Particles, predictor, grid: GridSpec, mode: str = "reduced", *,
@@ -163,7 +169,7 @@ class ReducedSimulation:
                  outlet=None, outlet_control: str | None = "outlet_velocity", occupancy_threshold: float = 0.0,
                  on_controls: Callable[[dict], None] | None = None, eps: float = 0.01, v0: float = 1.0,
                  control_tolerance: float = 1e-9, policy=None, t0: float | None = None,
-                 static_at_zero_control: bool = True) -> None:
+                 static_at_zero_control: bool = True, record_counts: bool = False) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode == "adaptive" and engine is None:
@@ -202,6 +208,7 @@ class ReducedSimulation:
         self.control_tolerance = float(control_tolerance)
         self.static_at_zero_control = bool(static_at_zero_control)
         self.skip_engine_when_all_reduced = True
+        self.record_counts = bool(record_counts)
         self.t = float(t0 if t0 is not None else (engine.t if engine is not None else 0.0))
         self._exit_times: dict[int, float] = {}
         self.stats = StepStats()
@@ -390,9 +397,15 @@ class ReducedSimulation:
             from granrom.core.rom.adaptive import engine_step
 
             engine_step(self, dt)
-        self.stats.steps += 1
-        self.stats.n_resolved_samples.append(self.n_resolved)
-        self.stats.n_total_samples.append(self.particles.n)
+        st = self.stats
+        st.steps += 1
+        na, nt = self.n_resolved, self.particles.n
+        if nt:
+            st.ratio_sum += na / nt
+            st.ratio_count += 1
+        if self.record_counts:
+            st.n_resolved_samples.append(na)
+            st.n_total_samples.append(nt)
         return self.fields()
 
     def _advect_masked(self, dt: float, rewind: bool = False) -> None:
@@ -504,8 +517,5 @@ class ReducedSimulation:
 
     def reduction_factor(self) -> float:
         """R = mean N_A / N over the steps so far."""
-        from granrom.core.rom.metrics import reduction_factor
-
-        if not self.stats.steps:
-            return 0.0
-        return reduction_factor(np.asarray(self.stats.n_resolved_samples), np.asarray(self.stats.n_total_samples))
+        st = self.stats
+        return st.ratio_sum / st.ratio_count if st.ratio_count else 0.0
