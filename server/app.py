@@ -14,7 +14,7 @@ from granrom.server.settings import Settings
 
 def create_app(settings: Settings | None = None, service: Service | None = None) -> FastAPI:
     """Build the app. ``service`` may be given (already configured, not started) for tests."""
-    from granrom.server.routers import health, metrics, models, scene, status
+    from granrom.server.routers import health, metrics, models, scene, status, view
 
     svc = service or Service(settings or Settings())
 
@@ -31,7 +31,7 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
                               "scene control. Real-time data flows over zenoh (docs/wire.md).",
                   lifespan=lifespan)
     app.state.service = svc
-    for r in (health, models, status, metrics, scene):
+    for r in (health, models, status, metrics, scene, view):
         app.include_router(r.router)
 
     @app.middleware("http")
