@@ -16,6 +16,9 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--synthetic", action="store_true",
                    help="no trained model: use synthetic models on the scene grids (checks the machinery; "
                         "the accuracy is meaningless)")
+    p.add_argument("--quick-model", action="store_true",
+                   help="no pile model: train one from a few resolved discharges of the experiment's initial "
+                        "state (optimistic: validation state = training state)")
     p.add_argument("--pile-scale", type=float, default=0.25, help="pile scene scale (default 0.25)")
     p.add_argument("--blade-scale", type=float, default=0.5, help="blade scene scale (default 0.5)")
     p.add_argument("--discharge-time", type=float, default=30.0, help="pile discharge duration, s")
@@ -46,9 +49,11 @@ def _handler(args: argparse.Namespace) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="granrom-bench-rom-"))
     pile_model, blade_model = args.pile_model, args.blade_model
     needs_pile = any(e.startswith("pile") for e in args.experiments) or args.throughput
+    if needs_pile and pile_model is None and args.quick_model:
+        pile_model = X.quick_pile_model(tmp / "pile-quick.h5", scale=args.pile_scale, seed=args.seed)
     if needs_pile and pile_model is None:
         if not args.synthetic:
-            raise ValueError("give --pile-model (trained for the pile at --pile-scale) or --synthetic")
+            raise ValueError("give --pile-model (trained for the pile at --pile-scale), --quick-model or --synthetic")
         pile_model = X.synthetic_model_for("pile", load_scene_spec("pile", scale=args.pile_scale).grid(),
                                            tmp / "pile-synthetic.h5", seed=args.seed)
     if "blade" in args.experiments and blade_model is None:
