@@ -40,6 +40,8 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
                    help="velocity coefficients stored: auto = both if the full matrix <= 20 MiB, else low-rank only")
     p.add_argument("--lowrank-tol", type=float, default=0.005,
                    help="low-rank form: max test R^2 loss vs the full model (negative: no low-rank form)")
+    p.add_argument("--max-rank", type=int, default=None,
+                   help="cap on the low-rank rank (file size ~ 4 r (3 nv + p) bytes)")
     p.add_argument("--no-force", action="store_true", help="do not train the force model")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -69,7 +71,7 @@ def _train(args: argparse.Namespace) -> int:
     res = train_model(samples, args.scene, alphas=args.alphas or DEFAULT_ALPHAS, test_size=args.test_size,
                       seed=args.seed, add_constant=add_constant, occupancy_threshold=threshold, v0=args.v0,
                       lowrank_tol=None if args.lowrank_tol < 0 else args.lowrank_tol, form=args.form,
-                      train_force=not args.no_force, progress=not args.no_progress, extra_provenance=extra)
+                      max_rank=args.max_rank, train_force=not args.no_force, progress=not args.no_progress, extra_provenance=extra)
     out = save_model(args.out, res.model)
     m = res.model
     v = m.velocity.scores

@@ -324,7 +324,7 @@ def _predict_chunked(pipe, X: np.ndarray) -> np.ndarray:
 
 def truncate_coefficients(coef: np.ndarray, intercept: np.ndarray, x_mean: np.ndarray, X_test: np.ndarray,
                           Y_test: np.ndarray, target_r2: float, tol: float = 0.005, seed: int = 0,
-                          rank_bound: int | None = None) -> dict[str, Any] | None:
+                          rank_bound: int | None = None, max_rank: int | None = None) -> dict[str, Any] | None:
     """Smallest-rank truncated SVD of ``coef`` (t, p) whose test R^2 >= ``target_r2 - tol``.
 
     The leading singular triplets come from sklearn's ``randomized_svd`` (k = 64, doubled while
@@ -338,6 +338,8 @@ def truncate_coefficients(coef: np.ndarray, intercept: np.ndarray, x_mean: np.nd
         x_mean: (p,) training feature mean (the truncated intercept keeps the mean prediction).
         X_test: (m, p) test features; Y_test: (m, t) test targets.
         rank_bound: known upper bound of rank(coef) (a ridge fit on n samples has rank < n).
+        max_rank: cap on the rank (e.g. to keep a compact file small); when the tolerance is not
+            reached within the cap, the capped rank is returned with ``within_tol=False``.
 
     Returns a dict with ``left`` (t, r) = U_r S_r, ``right`` (r, p) = V_r^T (float32),
     ``intercept`` (t,), ``rank``, ``test_r2``, ``tried`` {rank: test R^2}, or None when no rank
@@ -353,6 +355,9 @@ def truncate_coefficients(coef: np.ndarray, intercept: np.ndarray, x_mean: np.nd
     Bs = np.asarray(coef[np.ix_(rows, cols)], dtype=np.float32)
     y_mean = intercept + coef.astype(np.float64) @ x_mean
     r_max = min(rows.size, cols.size, int(t * p / (t + p)), rank_bound or t)
+    capped = max_rank is not None and max_rank < r_max
+    if capped:
+        r_max = max(1, int(max_rank))
     if r_max < 1:
         return None
     yt = Y_test.astype(np.float64)
@@ -386,8 +391,11 @@ def truncate_coefficients(coef: np.ndarray, intercept: np.ndarray, x_mean: np.nd
         if hi is not None or k >= r_max:
             break
         k = min(2 * k, r_max)
+    within = hi is not None
     if hi is None:
-        return None
+        if not capped:
+            return None
+        hi = lo = r_max
     while hi - lo > 1:
         mid = (lo + hi) // 2
         if score(mid) >= goal:
@@ -400,7 +408,7 @@ def truncate_coefficients(coef: np.ndarray, intercept: np.ndarray, x_mean: np.nd
     right = np.zeros((r, p), np.float32)
     right[:, cols] = Vt[:r]
     lr_intercept = y_mean - left.astype(np.float64) @ (right.astype(np.float64) @ x_mean)
-    return dict(left=left, right=right, intercept=lr_intercept, rank=r, test_r2=tried[r],
+    return dict(left=left, right=right, intercept=lr_intercept, rank=r, test_r2=score(r), within_tol=within,
                 tried={int(a): float(b) for a, b in sorted(tried.items())})
 
 
@@ -482,7 +490,8 @@ class TrainResult:
 def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS, test_size: float = 0.2,
                 seed: int = 0, add_constant: bool | None = None, occupancy_threshold: float = 0.0,
                 v0: float | None = None, lowrank_tol: float | None = 0.005, form: str = "auto",
-                max_full_bytes: int = 20 * 2**20, train_force: bool = True, progress: bool = True,
+                max_full_bytes: int = 20 * 2**20, max_rank: int | None = None, train_force: bool = True,
+                progress: bool = True,
                 extra_provenance: dict | None = None) -> TrainResult:
     """Train the velocity (and force) ridge models of a SampleSet-like dataset.
 
@@ -499,6 +508,8 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
         form: what the file stores for velocity: ``"full"``, ``"lowrank"``, ``"both"``, or
             ``"auto"`` (both when the full float32 matrix is at most ``max_full_bytes``, else
             low-rank only; full when there is no useful low-rank form).
+        max_rank: cap on the low-rank rank (file size 4 r (3 nv + p) bytes); if the tolerance
+            needs more, the capped form is kept and the R^2 loss is noted.
         train_force: train the force head when the dataset has forces.
         extra_provenance: merged into the model's provenance.
     """
@@ -578,7 +589,10 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
         t1 = time.perf_counter()
         x_mean = Xf_tr.mean(axis=0, dtype=np.float64)
         lowrank = truncate_coefficients(coef, intercept, x_mean, Xf_te, Y_te, v_scores["test_r2"], lowrank_tol,
-                                        seed=seed, rank_bound=max(1, tr.size - 1))
+                                        seed=seed, rank_bound=max(1, tr.size - 1), max_rank=max_rank)
+        if lowrank is not None and not lowrank["within_tol"]:
+            notes.append(f"rank capped at {lowrank['rank']} (max_rank): low-rank test R^2 {lowrank['test_r2']:.4f} "
+                         f"is more than {lowrank_tol} below the full model's {v_scores['test_r2']:.4f}")
         timings["lowrank_s"] = time.perf_counter() - t1
         if lowrank is not None:
             pred_lr = lowrank["intercept"] + (Xf_te.astype(np.float64) @ lowrank["right"].T.astype(np.float64)) \

@@ -155,3 +155,11 @@ def test_train_command_writes_model_and_report(synthetic_blade_samples, tmp_path
 def test_train_command_bad_data(tmp_path, capsys):
     rc = main(["train", "pile", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "m.h5")])
     assert rc == 2 and "no dataset" in capsys.readouterr().err
+
+
+def test_max_rank_caps_the_lowrank_form(synthetic_pile_samples):
+    res = train_model(synthetic_pile_samples, "pile", alphas=[1e-3, 1e-1], progress=False, form="both", max_rank=2)
+    v = res.model.velocity
+    assert v.rank == 2 and not res.lowrank["within_tol"]
+    assert any("capped" in n for n in res.notes)
+    assert v.scores["lowrank_test_r2"] < v.scores["test_r2"] - 0.005
