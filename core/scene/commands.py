@@ -88,7 +88,8 @@ def run_simulate(args: argparse.Namespace) -> dict:
     n0 = sim.particles.n
     m0 = scene.particle_mass_in_domain() if spec.scene == "pile" else None
     t_start, steps0 = sim.t, sim.step_count
-    chunk = min(0.05, args.duration)
+    total = max(1, int(round(args.duration / sim.dt)))
+    chunk = max(1, int(round(min(0.05, args.duration) / sim.dt)))
     particle_steps = 0
     forces = []
     mass_log = []
@@ -97,20 +98,21 @@ def run_simulate(args: argparse.Namespace) -> dict:
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=round(args.duration, 6), unit="s sim", desc=f"simulate {spec.scene}")
-    while sim.t - t_start < args.duration - 1e-9:
-        step = min(chunk, args.duration - (sim.t - t_start))
-        k0 = sim.step_count
+        bar = tqdm(total=total, unit="step", desc=f"simulate {spec.scene}")
+    done = 0
+    while done < total:
+        k = min(chunk, total - done)
         n_before = sim.particles.n
-        sim.run(step)
-        particle_steps += (sim.step_count - k0) * 0.5 * (n_before + sim.particles.n)
+        sim.step(k)
+        done += k
+        particle_steps += k * 0.5 * (n_before + sim.particles.n)
         if spec.scene == "blade":
             forces.append((sim.t, *scene.forces().tolist(), scene.depth))
         else:
             mass_log.append((sim.t, scene.particle_mass_in_domain()))
         if bar is not None:
-            bar.update(round(step, 6))
-            bar.set_postfix(n=sim.particles.n, refresh=False)
+            bar.update(k)
+            bar.set_postfix(n=sim.particles.n, t=f"{sim.t - t_start:.2f}s", refresh=False)
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - wall0

@@ -228,17 +228,21 @@ def build_blade(spec: BladeSpec, seed: int = 0, particles=None, bed_surface: flo
         bed_surface = bed_surface_height(particles)
     edge = np.array([spec.start_x, 0.0, bed_surface + spec.start_height])
     bodies, walls = blade_bodies_and_walls(spec, edge)
+    profile = None
+    if trajectory == "standard":
+        profile = PiecewiseVelocity(spec.trajectory_phases(), t0=float(t0))
+        vx, vz = profile.velocity(float(t0))
+        bodies.velocity[0] = (vx, 0.0, vz)  # before the engine starts: no spurious first-step acceleration
+    elif trajectory is not None:
+        raise ValueError(f"trajectory must be 'standard' or None, got {trajectory!r}")
     sim = _make_sim(spec, particles, walls, bodies, impact_velocity=max(2.0, 1.5 * spec.blade_velocity_max))
     if t0:
         sim.t = float(t0)
     units, values, ranges = _controls(spec)
     driver = None
-    if trajectory == "standard":
-        driver = VelocityDriver(PiecewiseVelocity(spec.trajectory_phases(), t0=float(sim.t)), body=0)
-        driver.act(sim)
+    if profile is not None:
+        driver = VelocityDriver(profile, body=0)
         sim.add_operation(driver)
-    elif trajectory is not None:
-        raise ValueError(f"trajectory must be 'standard' or None, got {trajectory!r}")
     return BladeScene(spec=spec, sim=sim, grid=spec.grid(), control_names=spec.control_names, control_units=units,
                       controls=values, control_ranges=ranges, force_names=("blade_fx", "blade_fy", "blade_fz"),
                       force_units=("N", "N", "N"), seed=seed, body=0, bed_surface=float(bed_surface), driver=driver)

@@ -149,3 +149,22 @@ def test_blade_push_resistance_grows_with_depth(blade_spec, bed):
         fx[depth] = f[0]
     assert fx[0.05] > 0
     assert fx[0.15] > 1.5 * fx[0.05], fx
+
+
+def test_simulate_blade_standard_trajectory(blade_spec, bed, tmp_path):
+    from granrom.core.dem.snapshot import read_snapshots
+    from granrom.core.scene.commands import run_simulate
+
+    spec_file = tmp_path / "blade.json"
+    spec_file.write_text(spec_to_json(blade_spec))
+    args = argparse.Namespace(scene="blade", spec=str(spec_file), scale=None, duration=0.3, out=str(tmp_path / "b.h5"),
+                              snapshot_every=0.1, seed=0, control=[], initial=None, depth=None, json=None,
+                              no_progress=True)
+    s = run_simulate(args)
+    f = s["force"]
+    # lowering at 0.25 m/s from 0.1 m above the surface: no contact in the first 0.3 s
+    assert np.allclose(f["fz"], blade_spec.blade_mass * 9.81, rtol=1e-6)
+    assert np.allclose(f["depth"][-1], -0.1 + 0.25 * 0.3, atol=2e-3)
+    snaps = list(read_snapshots(tmp_path / "b.h5"))
+    assert len(snaps) in (3, 4)
+    assert snaps[-1].controls["blade_velocity"] == 1.0 and snaps[-1].controls["blade_vertical_velocity"] == -0.25
