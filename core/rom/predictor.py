@@ -13,7 +13,8 @@ voxels flipped than are occupied, and every ``refresh_every`` incremental update
 accumulation; the drift is far below float32 rounding).
 
 With the truncated low-rank form B ~ L R (L (t, r), R (r, p)) the same is done in the r-space:
-S_k = sum_{i in O} R_ik (r,), z = sum_k J'_k S_k, y = b0_r + L z (t r multiply-adds).
+S_k = sum_{i in O} R_ik (r,), z = sum_k J'_k S_k, y = b0_r + L z (t r multiply-adds, which
+dominate a steady-state low-rank prediction).
 
 Kernels are numba ``nogil`` functions (callable from the service loop thread without the GIL);
 with ``NUMBA_DISABLE_JIT=1`` an equivalent numpy path is used. Outputs are float64.
@@ -65,9 +66,12 @@ def combine_full(S: np.ndarray, jp: np.ndarray, intercept: np.ndarray, out: np.n
 
 
 @numba.njit(**JIT)
-def combine_lowrank(S: np.ndarray, jp: np.ndarray, left: np.ndarray, intercept: np.ndarray, z: np.ndarray,
+def combine_lowrank(S: np.ndarray, jp: np.ndarray, left_t: np.ndarray, intercept: np.ndarray, z: np.ndarray,
                     out: np.ndarray) -> None:
-    """z (r,) = sum_k jp[k] S[k]; out (t,) = intercept + left (t, r) @ z."""
+    """z (r,) = sum_k jp[k] S[k]; out (t,) = intercept + left_t.T @ z, left_t (r, t) = L^T.
+
+    Written as r axpy passes over contiguous rows of L^T (vectorises without fastmath).
+    """
     r = z.shape[0]
     for q in range(r):
         z[q] = 0.0
@@ -76,11 +80,12 @@ def combine_lowrank(S: np.ndarray, jp: np.ndarray, left: np.ndarray, intercept: 
         for q in range(r):
             z[q] += w * S[k, q]
     for j in range(out.shape[0]):
-        acc = intercept[j]
-        lj = left[j]
-        for q in range(r):
-            acc += lj[q] * z[q]
-        out[j] = acc
+        out[j] = intercept[j]
+    for q in range(r):
+        zq = z[q]
+        row = left_t[q]
+        for j in range(out.shape[0]):
+            out[j] += zq * row[j]
 
 
 def _accumulate_numpy(basis_t, voxels, signs, S):
@@ -93,9 +98,9 @@ def _combine_full_numpy(S, jp, intercept, out):
     out[:] = intercept + jp @ S
 
 
-def _combine_lowrank_numpy(S, jp, left, intercept, z, out):
+def _combine_lowrank_numpy(S, jp, left_t, intercept, z, out):
     z[:] = jp @ S
-    out[:] = intercept + left.astype(np.float64) @ z
+    out[:] = intercept + z @ left_t.astype(np.float64)
 
 
 # ---------------------------------------------------------------------------------- orchestration
@@ -130,7 +135,7 @@ class _Head:
             self.left = None
         else:
             self.basis_t = np.ascontiguousarray(np.asarray(head.lowrank_right, dtype=np.float32).T)
-            self.left = np.ascontiguousarray(head.lowrank_left, dtype=np.float32)
+            self.left = np.ascontiguousarray(np.asarray(head.lowrank_left, dtype=np.float32).T)  # (r, t)
             self.intercept = np.ascontiguousarray(head.lowrank_intercept, dtype=np.float64)
         self.t = int(self.intercept.shape[0])
         self.S = np.zeros((nc, self.basis_t.shape[1]), dtype=np.float64)

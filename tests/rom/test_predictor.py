@@ -152,7 +152,7 @@ def test_numpy_fallback_equals_kernels():
     pm.combine_full(S1, jp, b, o1)
     pm._combine_full_numpy(S1, jp, b, o2)
     np.testing.assert_allclose(o1, o2, rtol=1e-12)
-    L = rng.normal(size=(5, w)).astype(np.float32)
+    L = rng.normal(size=(w, 5)).astype(np.float32)  # L^T (r, t)
     b5 = rng.normal(size=5)
     o1, o2 = np.empty(5), np.empty(5)
     pm.combine_lowrank(S1, jp, L, b5, np.empty(w), o1)
