@@ -88,6 +88,16 @@ class Scene:
     def run(self, duration: float, progress: bool = False) -> None:
         self.sim.run(duration, progress=progress)
 
+    def save_state(self, path: str | Path, **extra: Any) -> Path:
+        """Write the current state (engine HDF5 state file) with the spec, seed and ``extra``;
+        ``build_scene(spec, state=path)`` starts from it."""
+        from granrom.core.scene.initial import save_state
+
+        info = {"scene": self.name, "spec": self.spec_dict(), "seed": self.seed, **extra}
+        if isinstance(self, BladeScene):
+            info.setdefault("bed_surface", self.bed_surface)
+        return save_state(path, self.sim, info)
+
 
 @dataclass
 class PileScene(Scene):
@@ -249,7 +259,8 @@ def build_blade(spec: BladeSpec, seed: int = 0, particles=None, bed_surface: flo
 
 
 def build_scene(spec: SceneSpec, seed: int = 0, state: str | Path | None = None, **kwargs: Any) -> Scene:
-    """Build ``spec``'s scene. ``state``: a saved state file (see :mod:`initial`) to start from."""
+    """Build ``spec``'s scene. ``state``: a saved state file (see :mod:`initial`) to continue
+    from (its particles and clock; bodies and walls come from the spec)."""
     particles = None
     t0 = 0.0
     if state is not None:
@@ -259,7 +270,8 @@ def build_scene(spec: SceneSpec, seed: int = 0, state: str | Path | None = None,
         if isinstance(spec, BladeSpec):
             kwargs.setdefault("bed_surface", extra.get("bed_surface"))
     if isinstance(spec, PileSpec):
-        return build_pile(spec, seed=seed, particles=particles, t0=0.0)
+        return build_pile(spec, seed=seed, particles=particles, t0=t0)
     if isinstance(spec, BladeSpec):
+        kwargs.setdefault("t0", t0)
         return build_blade(spec, seed=seed, particles=particles, **kwargs)
     raise ValueError(f"not a scene spec: {type(spec).__name__}")

@@ -168,3 +168,15 @@ def test_simulate_blade_standard_trajectory(blade_spec, bed, tmp_path):
     snaps = list(read_snapshots(tmp_path / "b.h5"))
     assert len(snaps) in (3, 4)
     assert snaps[-1].controls["blade_velocity"] == 1.0 and snaps[-1].controls["blade_vertical_velocity"] == -0.25
+
+
+def test_scene_state_round_trip(blade_spec, bed, tmp_path):
+    p, surface = bed
+    scene = build_blade(blade_spec, particles=p, bed_surface=surface, trajectory=None)
+    scene.sim.step(5)
+    path = scene.save_state(tmp_path / "s.h5", note="x")
+    again = build_scene(blade_spec, state=path, trajectory=None)
+    q = again.sim.particles
+    assert q.n == scene.sim.particles.n and again.bed_surface == pytest.approx(surface)
+    assert np.array_equal(np.sort(q.ids[: q.n]), np.sort(scene.sim.particles.ids[: q.n]))
+    assert again.sim.t == pytest.approx(scene.sim.t)
