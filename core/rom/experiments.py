@@ -428,7 +428,9 @@ def plot(results: list[ExperimentResult], out_dir: str | Path) -> list[Path]:
 def step_throughput(model_path: str | Path, counts=(100_000, 1_000_000), steps: int = 30, dt: float = 1 / 60,
                     j: float = 0.3, seed: int = 0) -> list[dict[str, float]]:
     """ms per fully reduced 60 Hz step for ``counts`` particles in the pile hopper at scale 1
-    (random positions, walls, predictor every 0.17 s). The model must be on the pile grid."""
+    (random positions, walls, predictor every 0.17 s). The model must be on the pile grid.
+    ``cpu_ms_per_step`` is the process CPU time (all threads): on a shared, loaded machine the
+    wall time mostly measures the scheduler; with one thread the CPU time is the cost."""
     from granrom.core.dem.state import Particles
     from granrom.core.rom.reduced import ReducedSimulation
     from granrom.core.scene.geometry import inside_hopper, pile_walls
@@ -457,11 +459,16 @@ def step_throughput(model_path: str | Path, counts=(100_000, 1_000_000), steps: 
         rs.step(dt, {"outlet_velocity": j})  # warm-up
         rs.stats.__init__()
         t0 = time.perf_counter()
+        c0 = time.process_time()
         for _ in range(steps):
             rs.step(dt, {"outlet_velocity": j})
         el = (time.perf_counter() - t0) / steps
+        cpu = (time.process_time() - c0) / steps
         st = rs.stats
-        rows.append({"n": int(n), "ms_per_step": 1e3 * el,
+        import numba
+
+        rows.append({"n": int(n), "ms_per_step": 1e3 * el, "cpu_ms_per_step": 1e3 * cpu,
+                     "threads": int(numba.get_num_threads()),
                      "advect_ms_per_step": 1e3 * st.t_advect / max(st.steps, 1),
                      "cg_ms_per_prediction": 1e3 * st.t_cg / max(st.predictions, 1),
                      "predict_ms_per_prediction": 1e3 * st.t_predict / max(st.predictions, 1),
