@@ -133,6 +133,29 @@ def _hopper_floor(spec, grid) -> np.ndarray:
 
 # -- pile discharge (fully reduced) -----------------------------------------------------
 
+_RESOLVED_CACHE: dict = {}
+
+
+def _pile_discharge_resolved(res_scene, pred, grid, spec, controls, j, v0, duration, sample_dt):
+    """The resolved discharge: wall time, exit times (id -> s) and E_v, E_v weighted, E_T series."""
+    timer = _Timer()
+    res_scene.set_controls(controls)
+    t_start = res_scene.sim.t
+    ts, ev, ev_w, et = [], [], [], []
+    rho0 = 0.6 * spec.material.density
+    while res_scene.sim.t - t_start < duration - 1e-9:
+        timer(res_scene.sim.run, sample_dt)
+        f = _cg(res_scene.sim.particles, grid)
+        out = pred.predict(f.occupancy, [j])
+        mask = f.mass_density > 0
+        ts.append(res_scene.sim.t - t_start)
+        ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=mask))
+        ev_w.append(M.velocity_error(f.velocity, out.velocity, v0, rho=f.mass_density, rho0=rho0))
+        et.append(M.temperature_error(f.temperature, v0, mask=mask))
+    res_exit = {i: t - t_start for i, t in res_scene.exit_times.items()}
+    return timer.total, res_exit, ts, ev, ev_w, et
+
+
 def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, duration: float = 30.0,
                    dt_red: float = 0.17, cfl: float = 0.3, sample_dt: float = 1.0, seed: int = 0,
                    state: str | Path | None = None, progress: bool = False) -> ExperimentResult:
@@ -152,23 +175,12 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
     controls = {"outlet_velocity": float(j)}
     v0 = float(getattr(pred.model, "v0", 0.0) or j or 1.0)
     n0 = res_scene.sim.particles.n
-    # resolved
-    timer = _Timer()
-    res_scene.set_controls(controls)
-    t_start = res_scene.sim.t
-    ts, ev, ev_w, et = [], [], [], []
-    rho0 = 0.6 * spec.material.density
-    while res_scene.sim.t - t_start < duration - 1e-9:
-        timer(res_scene.sim.run, sample_dt)
-        f = _cg(res_scene.sim.particles, grid)
-        out = pred.predict(f.occupancy, [j])
-        mask = f.mass_density > 0
-        ts.append(res_scene.sim.t - t_start)
-        ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=mask))
-        ev_w.append(M.velocity_error(f.velocity, out.velocity, v0, rho=f.mass_density, rho0=rho0))
-        et.append(M.temperature_error(f.temperature, v0, mask=mask))
-    t_res = timer.total
-    res_exit = {i: t - t_start for i, t in res_scene.exit_times.items()}
+    # resolved (cached per process: a sweep over reduced settings reuses one resolved run)
+    key = ("pile-discharge", scale, j, duration, sample_dt, seed, str(state), str(model_path))
+    if key not in _RESOLVED_CACHE:
+        _RESOLVED_CACHE[key] = _pile_discharge_resolved(res_scene, pred, grid, spec, controls, j, v0, duration,
+                                                        sample_dt)
+    t_res, res_exit, ts, ev, ev_w, et = _RESOLVED_CACHE[key]
     # reduced, same controls
     sim2 = red_scene.sim
     rs = ReducedSimulation(sim2.particles, pred, grid, walls=sim2.walls, outlet=red_scene.outlet,
