@@ -33,6 +33,7 @@ class PileProfile:
     j_max: float = 0.5       # m/s, training range of the outlet velocity
     fill_fraction: tuple[float, float] = (0.35, 0.8)  # of the hopper volume
     settle_time: float = 1.5
+    dt: float | None = 1.5e-4  # s; None = the engine's automatic (conservative) step
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,7 @@ class BladeProfile:
     depth_max: float = 0.2
     above_fraction: float = 0.1
     above_height: float = 0.3   # m above the bed surface for the empty-grid runs
+    dt: float | None = 1.5e-4  # s; None = the engine's automatic (conservative) step
 
 
 PROFILES: dict[str, dict[str, object]] = {
@@ -56,8 +58,8 @@ PROFILES: dict[str, dict[str, object]] = {
         "blade": BladeProfile(scale=0.4, runs=3, duration=0.34, transient=0.05),
     },
     "standard": {
-        "pile": PileProfile(scale=0.35, n_initial=12, runs=60, duration=20.0),
-        "blade": BladeProfile(scale=0.5, runs=60, duration=2.0),
+        "pile": PileProfile(scale=0.25, n_initial=8, runs=40, duration=10.0),
+        "blade": BladeProfile(scale=0.25, runs=40, duration=2.0),
     },
 }
 
@@ -72,9 +74,13 @@ def profile(scene: str, name: str, **overrides) -> PileProfile | BladeProfile:
     return replace(prof, **{k: v for k, v in overrides.items() if v is not None})
 
 
+def _overrides(prof) -> dict:
+    return {} if prof.dt is None else {"dt": float(prof.dt)}
+
+
 def plan_pile(prof: PileProfile, seed: int = 0) -> list[RunSpec]:
     """Initial-state runs (phase 0) and discharge runs (phase 1) of a pile campaign."""
-    base = {"scene": "pile", "scale": prof.scale}
+    base = {"scene": "pile", "scale": prof.scale, "overrides": _overrides(prof)}
     specs: list[RunSpec] = []
     lhs = latin_hypercube(prof.n_initial, [prof.fill_fraction, (0.3, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0)],
                           seed=seed)
@@ -99,7 +105,7 @@ def plan_pile(prof: PileProfile, seed: int = 0) -> list[RunSpec]:
 
 def plan_blade(prof: BladeProfile, seed: int = 0) -> list[RunSpec]:
     """Push runs (phase 0) of a blade campaign, including blade-above-the-bed runs."""
-    base = {"scene": "blade", "scale": prof.scale, "bed_seed": seed}
+    base = {"scene": "blade", "scale": prof.scale, "bed_seed": seed, "overrides": _overrides(prof)}
     n_above = int(round(prof.above_fraction * prof.runs)) if prof.runs > 2 else 0
     n_push = prof.runs - n_above
     specs: list[RunSpec] = []
