@@ -16,7 +16,7 @@ cores — see docs/campaign.md for the measured counts) set the scale, run count
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 
 from granrom.core.campaign import RunSpec, latin_hypercube
 
@@ -49,13 +49,15 @@ class BladeProfile:
     above_fraction: float = 0.1
     above_height: float = 0.3   # m above the bed surface for the empty-grid runs
     dt: float | None = 1.5e-4  # s; None = the engine's automatic (conservative) step
+    scene_overrides: dict = field(default_factory=dict)  # BladeSpec fields, e.g. a thinner bed
 
 
 PROFILES: dict[str, dict[str, object]] = {
     "quick": {
         "pile": PileProfile(scale=0.2, n_initial=2, runs=3, duration=1.0, transient=0.3, settle_time=0.3,
                             sample_time=0.5, fill_fraction=(0.04, 0.06)),
-        "blade": BladeProfile(scale=0.4, runs=3, duration=0.34, transient=0.05),
+        "blade": BladeProfile(scale=0.25, runs=3, duration=0.34, transient=0.05,
+                              scene_overrides={"bed_thickness": 0.3, "bed_front_margin": 0.6}),
     },
     "standard": {
         "pile": PileProfile(scale=0.25, n_initial=8, runs=40, duration=10.0),
@@ -75,7 +77,10 @@ def profile(scene: str, name: str, **overrides) -> PileProfile | BladeProfile:
 
 
 def _overrides(prof) -> dict:
-    return {} if prof.dt is None else {"dt": float(prof.dt)}
+    out = dict(getattr(prof, "scene_overrides", {}) or {})
+    if prof.dt is not None:
+        out["dt"] = float(prof.dt)
+    return out
 
 
 def plan_pile(prof: PileProfile, seed: int = 0) -> list[RunSpec]:

@@ -1,0 +1,33 @@
+"""A quick blade campaign: pushes at LHS (velocity, depth) plus a run above the bed."""
+import numpy as np
+
+from granrom.core.campaign import Campaign
+from granrom.core.campaign_plans import plan, profile
+from granrom.core.dataset import read_samples
+
+
+def test_plan_blade_has_above_bed_runs():
+    prof = profile("blade", "standard")
+    specs = plan("blade", prof, seed=0)
+    depths = np.array([s.params["depth"] for s in specs])
+    v = np.array([s.params["blade_velocity"] for s in specs])
+    assert len(specs) == prof.runs
+    assert np.sum(depths < 0) == round(prof.above_fraction * prof.runs)  # blade above the bed
+    assert depths.max() <= prof.depth_max and v.min() >= 0 and v.max() <= prof.v_max
+
+
+def test_quick_blade_campaign(tmp_path):
+    prof = profile("blade", "quick", runs=2)
+    specs = plan("blade", prof, seed=1)
+    summary = Campaign(tmp_path, specs).run(workers=1, progress=False)
+    assert summary["done"] == 2, summary
+    ss = read_samples(tmp_path / "runs")
+    assert list(ss.force_names) == ["blade_fx", "blade_fy", "blade_fz"]
+    assert ss.grid.body == "blade" and ss.grid.shape[0] == 8 and ss.grid.shape[2] == 8
+    assert len(ss) >= 2 and np.all(np.isfinite(ss.F)) and np.all(np.isfinite(ss.U))
+    # the constant control of each run is its blade velocity
+    for r in set(ss.run.tolist()):
+        j = ss.J[ss.run == r, 0]
+        assert np.allclose(j, j[0])
+    # the blade's weight is in the vertical reaction (it holds the blade up)
+    assert np.all(ss.F[:, 2] > 0)
