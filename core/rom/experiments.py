@@ -251,7 +251,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         timer(sim.run, sample_dt)
         t += sample_dt
         p = sim.particles
-        h_res.append(particle_surface_height(p.x[: p.n], p.radius[: p.n], grid))
+        h_res.append(np.maximum(particle_surface_height(p.x[: p.n], p.radius[: p.n], grid), h0))
     t_res = timer.total
     n_res = sim.particles.n
     # adaptive
@@ -271,7 +271,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         timer(rs.step, dt_red, {**c, **{n: c.get(n, 0.0) for n in names}})
         while k < len(h_res) and sim2.t - t0 >= (k + 1) * sample_dt - 1e-9:
             p = sim2.particles
-            hr = particle_surface_height(p.x[: p.n], p.radius[: p.n], grid)
+            hr = np.maximum(particle_surface_height(p.x[: p.n], p.radius[: p.n], grid), h0)  # empty: floor
             e = M.surface_height_error(h_res[k], hr, cell, h0=h0)
             ts.append((k + 1) * sample_dt)
             eh.append(e)
