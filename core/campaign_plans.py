@@ -61,7 +61,7 @@ PROFILES: dict[str, dict[str, object]] = {
     },
     "standard": {
         "pile": PileProfile(scale=0.25, n_initial=8, runs=40, duration=10.0),
-        "blade": BladeProfile(scale=0.25, runs=40, duration=2.0),
+        "blade": BladeProfile(scale=0.25, runs=200, duration=2.0),
     },
 }
 
