@@ -14,7 +14,9 @@ import numpy as np
 
 from granrom.core.dem import contact_law
 from granrom.core.dem.kernels import contacts as C
+from granrom.core.dem.kernels import fused as F
 from granrom.core.dem.kernels import integrate as I
+from granrom.core.dem.kernels import neighbours as K
 from granrom.core.dem.neighbour_list import NeighbourList
 from granrom.core.dem.state import KinematicBodies, Material, Particles, Walls
 from granrom.core.dem.timestep import UnstableTimeStepError, stable_dt
@@ -82,9 +84,12 @@ class Simulation:
         self._n_pair_contacts = 0
         self._n_wall_contacts = 0
         self._body_v_prev = self.bodies.velocity.copy()
-        self._fbuf = self._tbuf = None
-        self._ncontact = np.zeros(self.threads, dtype=np.int64)
-        self.timers = {"neighbours": 0.0, "pairs": 0.0, "walls": 0.0, "integrate": 0.0, "operations": 0.0}
+        th = self.threads
+        self._hbuf_f = self._hbuf_t = np.zeros((th, 0, 3))
+        self._body_fbuf = self._body_tbuf = np.zeros((th, 0, 3))
+        self._ncontact = np.zeros(th, dtype=np.int64)
+        self._wcount = np.zeros(th, dtype=np.int64)
+        self.timers = {"neighbours": 0.0, "pairs": 0.0, "walls_kick": 0.0, "integrate": 0.0, "operations": 0.0}
         self._update_radius_limits()
         if self._user_dt is None and not np.isfinite(self.dt):
             raise ValueError("dt=None needs particles or min_radius to set the automatic time step")
@@ -147,45 +152,53 @@ class Simulation:
         if (self.sort_every and nl.builds and nl.builds % self.sort_every == 0 and nl.version == p.version
                 and nl.n == p.n and p.n > 1):
             p.permute(np.argsort(nl.cell_of, kind="stable"))
-        nl.build(p, self.walls, self.bodies.position, self._depth())
-        cap = p.capacity
-        if self.threads > 1 and (self._fbuf is None or self._fbuf.shape[1] != cap):
-            self._fbuf = np.zeros((self.threads, cap, 3))
-            self._tbuf = np.zeros((self.threads, cap, 3))
-        from granrom.core.dem.kernels.neighbours import balance_chunks
-
-        self._bounds = balance_chunks(nl.start, p.n, self.threads)
+        self._depth_now = self._depth()
+        nl.build(p, self.walls, self.bodies.position, self._depth_now)
+        th, cap, n = self.threads, p.capacity, p.n
+        # pair chunks (one per thread, balanced by pairs + rows) and the rows each chunk's partners
+        # reach beyond its own (its halo, summed into f by the fused finish pass)
+        self._bounds = K.balance_chunks(nl.start, n, th)
+        self._halo_hi = K.chunk_halos(nl.start, nl.nbr, self._bounds)
+        # chunks of the finish pass (halos + walls + kick), balanced by rows + wall candidates
+        self._row_bounds = K.balance_chunks(4 * nl.wstart, n, th)
+        if self._hbuf_f.shape[1] != (cap if th > 1 else 0):
+            self._hbuf_f = np.zeros((th, cap if th > 1 else 0, 3))
+            self._hbuf_t = np.zeros_like(self._hbuf_f)
         self.timers["neighbours"] += time.perf_counter() - t0
 
-    def _compute_forces(self) -> None:
+    def _compute_forces(self, kick: bool = False) -> None:
+        """Contact forces into ``particles.f``/``tq`` (and the body reactions); with ``kick`` the
+        second half kick of the step is applied in the same pass."""
         p, nl, prm = self.particles, self.nlist, self.params
-        n = p.n
         t0 = time.perf_counter()
-        if self.threads > 1:
-            fb, tb = self._fbuf, self._tbuf
-        else:
-            fb, tb = p.f[np.newaxis], p.tq[np.newaxis]
         C.pair_forces(p.x, p.v, p.w, p.radius, p.mass, p.flags, nl.start, nl.nbr, nl.hist_t, nl.hist_r,
-                      self._bounds, fb, tb, self._ncontact, prm.e_star, prm.g_star, prm.damp,
-                      prm.tangential_damping, prm.rolling_stiffness, prm.friction, prm.rolling_friction, self.dt)
-        if self.threads > 1:
-            C.reduce_buffers(fb, tb, n, p.f, p.tq)
-        self._n_pair_contacts = int(self._ncontact.sum())
+                      self._bounds, self._halo_hi, p.f, p.tq, self._hbuf_f, self._hbuf_t, self._ncontact,
+                      prm.e_star, prm.g_star, prm.damp, prm.tangential_damping, prm.rolling_stiffness,
+                      prm.friction, prm.rolling_friction, self.dt)
         t1 = time.perf_counter()
         self.timers["pairs"] += t1 - t0
         w, b = self.walls, self.bodies
-        if w.count:
-            self._n_wall_contacts = C.wall_forces(
-                p.x, p.v, p.w, p.radius, p.mass, p.flags, n, nl.wstart, nl.widx, nl.whist_t, nl.whist_r,
-                w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, self._depth(),
-                w.friction, w.rolling_friction, w.body, b.position, b.velocity, p.f, p.tq,
-                b.contact_force, b.contact_torque, prm.e_star, prm.g_star, prm.damp,
-                prm.tangential_damping, prm.rolling_stiffness, self.dt)
-        else:
-            self._n_wall_contacts = 0
-            b.contact_force[:] = 0.0
-            b.contact_torque[:] = 0.0
-        self.timers["walls"] += time.perf_counter() - t1
+        if self._body_fbuf.shape[1] != b.count:
+            self._body_fbuf = np.zeros((self.threads, b.count, 3))
+            self._body_tbuf = np.zeros((self.threads, b.count, 3))
+        g0, g1, g2 = self.gravity
+        F.finish_step(self._row_bounds, self._bounds, self._halo_hi, self._hbuf_f, self._hbuf_t, p.x, p.v, p.w,
+                      p.radius, p.mass, p.inertia, p.flags, nl.wstart, nl.widx, nl.whist_t, nl.whist_r, w.point,
+                      w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, self._depth_now, w.friction,
+                      w.rolling_friction, w.body, b.position, b.velocity, p.f, p.tq, self._body_fbuf,
+                      self._body_tbuf, self._wcount, prm.e_star, prm.g_star, prm.damp, prm.tangential_damping,
+                      prm.rolling_stiffness, self.dt, g0, g1, g2, kick)
+        self._n_pair_contacts = int(self._ncontact.sum())
+        self._n_wall_contacts = int(self._wcount.sum())
+        if b.count:
+            self._body_fbuf.sum(axis=0, out=b.contact_force)
+            self._body_tbuf.sum(axis=0, out=b.contact_torque)
+        self.timers["walls_kick"] += time.perf_counter() - t1
+
+    def invalidate(self) -> None:
+        """Mark neighbour lists and forces stale (call after changing particle or wall arrays in
+        place); they are rebuilt before the next step."""
+        self._forces_ok = False
 
     def _prepare(self) -> None:
         """After construction or any add/remove/reorder: limits, lists and forces are fresh."""
@@ -229,10 +242,7 @@ class Simulation:
             d_build = np.sqrt(m_build)
             if 2.0 * d_build > skin or d_build + self.nlist.body_displacement(b.position) > skin:
                 self._rebuild()
-            self._compute_forces()
-            t0 = time.perf_counter()
-            I.kick(n, p.v, p.w, p.f, p.tq, p.mass, p.inertia, p.flags, dt, g0, g1, g2)
-            self.timers["integrate"] += time.perf_counter() - t0
+            self._compute_forces(kick=True)
         else:
             b.contact_force[:] = 0.0
             b.contact_torque[:] = 0.0

@@ -1,7 +1,9 @@
 """Fused Hertz-Mindlin + rolling (spring-dashpot-slider) contact kernels.
 
-One kernel for particle pairs (half list, per-chunk force buffers, race-free ``prange``) and one
-for particle-wall contacts. The law is described in :mod:`granrom.core.dem.contact_law`.
+One kernel for particle pairs (half list, chunks of rows with per-chunk halo buffers, race-free
+``prange``) and one per-row routine for particle-wall contacts (inlined in
+:func:`granrom.core.dem.kernels.fused.finish_step`). The law is described in
+:mod:`granrom.core.dem.contact_law`.
 Sign conventions: for a pair (i, j) the normal ``n`` points from j to i; the tangential and
 rolling histories are the accumulated displacements of i relative to j in the current tangent
 plane (m); rows are "dynamic" when ``flags & NONDYN == 0``.
@@ -20,7 +22,7 @@ NONDYN = np.uint8(1 | 2 | 4 | 8)
 """KINEMATIC | SLEEPING | REDUCED | OUTLET: rows that are not accelerated by forces."""
 
 
-@numba.njit(**JIT)
+@numba.njit(inline="always", **JIT)
 def _rotate_history(h0, h1, h2, n0, n1, n2):
     """Project a history vector into the plane normal to n, keeping its length."""
     mag2 = h0 * h0 + h1 * h1 + h2 * h2
@@ -37,7 +39,7 @@ def _rotate_history(h0, h1, h2, n0, n1, n2):
     return 0.0, 0.0, 0.0
 
 
-@numba.njit(**JIT)
+@numba.njit(inline="always", **JIT)
 def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hist, hrol, k,
                 e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt):
     """Force on the first body (3 values) and the tangential/rolling forces (for torques).
@@ -114,29 +116,39 @@ def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, h
 
 
 @numba.njit(**JIT_PARALLEL)
-def pair_forces(x, v, w, radius, mass, flags, start, nbr, hist, hrol, bounds, fbuf, tbuf, ncontact,
-                e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt):
-    """Accumulate pair contact forces/torques into per-chunk buffers.
+def pair_forces(x, v, w, radius, mass, flags, start, nbr, hist, hrol, bounds, halo_hi, f, tq, hbuf_f, hbuf_t,
+                ncontact, e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt):
+    """Pair contact forces/torques: rows of chunk c go to f/tq, its halo rows to hbuf_f/hbuf_t[c].
+
+    Chunk c (one per thread) owns rows ``bounds[c]:bounds[c+1]``; its half-list partners j > i
+    that lie beyond its own rows (``bounds[c+1] <= j < halo_hi[c]``) are written to the chunk's
+    halo buffer instead of ``f``, so no two chunks write the same element (race-free). Only the
+    owned rows of f/tq and the halo range of each buffer are zeroed here; :func:`finish_step`
+    adds the halos to f/tq.
 
     Args:
         x, v, w: (cap, 3) positions m, velocities m/s, angular velocities rad/s.
         radius, mass: (cap,) m, kg. flags: (cap,) uint8.
         start, nbr: half pair list (CSR). hist, hrol: (npairs, 3) tangential / rolling history, m.
-        bounds: (nchunks+1,) row ranges, one per chunk (one chunk = one thread's work).
-        fbuf, tbuf: (nchunks, cap, 3) force N / torque N m buffers (zeroed here).
+        bounds: (nchunks+1,) row ranges of the chunks. halo_hi: (nchunks,) end of each halo.
+        f, tq: (cap, 3) contact force N / torque N m (owned rows overwritten).
+        hbuf_f, hbuf_t: (nchunks, cap, 3) halo buffers (only ``bounds[c+1]:halo_hi[c]`` used).
         ncontact: (nchunks,) int64, number of touching pairs found by each chunk.
     """
     nchunks = bounds.shape[0] - 1
     for c in numba.prange(nchunks):
-        fb = fbuf[c]
-        tb = tbuf[c]
-        n = bounds[nchunks]
-        for i in range(n):
+        lo = bounds[c]
+        hi = bounds[c + 1]
+        for i in range(lo, hi):
             for d in range(3):
-                fb[i, d] = 0.0
-                tb[i, d] = 0.0
+                f[i, d] = 0.0
+                tq[i, d] = 0.0
+        for i in range(hi, halo_hi[c]):
+            for d in range(3):
+                hbuf_f[c, i, d] = 0.0
+                hbuf_t[c, i, d] = 0.0
         cnt = 0
-        for i in range(bounds[c], bounds[c + 1]):
+        for i in range(lo, hi):
             xi0 = x[i, 0]
             xi1 = x[i, 1]
             xi2 = x[i, 2]
@@ -205,109 +217,96 @@ def pair_forces(x, v, w, radius, mass, flags, start, nbr, hist, hrol, bounds, fb
                 ti0 -= ri * c0 + q0
                 ti1 -= ri * c1 + q1
                 ti2 -= ri * c2 + q2
-                fb[j, 0] -= f0
-                fb[j, 1] -= f1
-                fb[j, 2] -= f2
-                tb[j, 0] += q0 - rj * c0
-                tb[j, 1] += q1 - rj * c1
-                tb[j, 2] += q2 - rj * c2
-            fb[i, 0] += fi0
-            fb[i, 1] += fi1
-            fb[i, 2] += fi2
-            tb[i, 0] += ti0
-            tb[i, 1] += ti1
-            tb[i, 2] += ti2
+                if j < hi:
+                    f[j, 0] -= f0
+                    f[j, 1] -= f1
+                    f[j, 2] -= f2
+                    tq[j, 0] += q0 - rj * c0
+                    tq[j, 1] += q1 - rj * c1
+                    tq[j, 2] += q2 - rj * c2
+                else:
+                    hbuf_f[c, j, 0] -= f0
+                    hbuf_f[c, j, 1] -= f1
+                    hbuf_f[c, j, 2] -= f2
+                    hbuf_t[c, j, 0] += q0 - rj * c0
+                    hbuf_t[c, j, 1] += q1 - rj * c1
+                    hbuf_t[c, j, 2] += q2 - rj * c2
+            f[i, 0] += fi0
+            f[i, 1] += fi1
+            f[i, 2] += fi2
+            tq[i, 0] += ti0
+            tq[i, 1] += ti1
+            tq[i, 2] += ti2
         ncontact[c] = cnt
 
 
-@numba.njit(**JIT_PARALLEL)
-def reduce_buffers(fbuf, tbuf, n, f, tq):
-    """f[:n] = sum over chunks of fbuf, same for torques (skipped when fbuf is f itself)."""
-    nchunks = fbuf.shape[0]
-    for i in numba.prange(n):
-        for d in range(3):
-            a = 0.0
-            b = 0.0
-            for c in range(nchunks):
-                a += fbuf[c, i, d]
-                b += tbuf[c, i, d]
-            f[i, d] = a
-            tq[i, d] = b
+@numba.njit(inline="always", **JIT)
+def row_wall_forces(i, x, v, w, radius, mass, flags, wstart, widx, hist, hrol, geom, depth, wall_mu, wall_mu_r,
+                    wall_body, body_pos, body_vel, f, tq, body_force, body_torque, law, dt):
+    """Add the wall contacts of row i to f[i], tq[i] (N, N m) and their reactions to body_force /
+    body_torque (B, 3; torque about ``body_pos``). Returns the number of touching walls.
 
-
-@numba.njit(**JIT)
-def wall_forces(x, v, w, radius, mass, flags, n, wstart, widx, hist, hrol, point, normal, axis_u, axis_v,
-                half_u, half_v, one_sided, depth, wall_mu, wall_mu_r, wall_body, body_pos, body_vel,
-                f, tq, body_force, body_torque, e_star, g_star, damp, tdamp, kroll, dt):
-    """Add particle-wall contact forces to f, tq (N, N m) and their reactions to the bodies.
+    ``geom`` = (point, normal, axis_u, axis_v, half_u, half_v, one_sided) wall arrays, ``law`` =
+    (e_star, g_star, damp, tdamp, kroll) (tuples keep the call under CPython's 30-argument limit
+    above which numba cannot inline it).
 
     Walls move with their body's velocity ``body_vel[wall_body[w]]`` (static when -1); the wall is
-    treated as the particle's material with ``R* = r`` and ``m* = m``. body_force/body_torque
-    (B, 3) are zeroed here; the torque is about ``body_pos``. Returns the number of contacts.
+    treated as the particle's material with ``R* = r`` and ``m* = m``. Only the candidates
+    ``widx[wstart[i]:wstart[i+1]]`` (found at the neighbour build) are tested.
     """
-    for b in range(body_force.shape[0]):
-        for d in range(3):
-            body_force[b, d] = 0.0
-            body_torque[b, d] = 0.0
+    point, normal, axis_u, axis_v, half_u, half_v, one_sided = geom
+    e_star, g_star, damp, tdamp, kroll = law
     cnt = 0
-    for i in range(n):
-        if wstart[i] == wstart[i + 1]:
+    ri = radius[i]
+    dyn = (flags[i] & NONDYN) == 0
+    for k in range(wstart[i], wstart[i + 1]):
+        wl = widx[k]
+        gap, n0, n1, n2, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], ri, wl, point, normal, axis_u, axis_v,
+                                        half_u, half_v, one_sided, depth)
+        if not dyn or not hit or gap >= 0.0:
+            for d in range(3):
+                hist[k, d] = 0.0
+                hrol[k, d] = 0.0
             continue
-        if (flags[i] & NONDYN) != 0:
-            for k in range(wstart[i], wstart[i + 1]):
-                for d in range(3):
-                    hist[k, d] = 0.0
-                    hrol[k, d] = 0.0
-            continue
-        ri = radius[i]
-        for k in range(wstart[i], wstart[i + 1]):
-            wl = widx[k]
-            gap, n0, n1, n2, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], ri, wl, point, normal, axis_u, axis_v,
-                                            half_u, half_v, one_sided, depth)
-            if not hit or gap >= 0.0:
-                for d in range(3):
-                    hist[k, d] = 0.0
-                    hrol[k, d] = 0.0
-                continue
-            cnt += 1
-            b = wall_body[wl]
-            wv0 = 0.0
-            wv1 = 0.0
-            wv2 = 0.0
-            if b >= 0:
-                wv0 = body_vel[b, 0]
-                wv1 = body_vel[b, 1]
-                wv2 = body_vel[b, 2]
-            s0 = ri * w[i, 0]
-            s1 = ri * w[i, 1]
-            s2 = ri * w[i, 2]
-            vr0 = v[i, 0] - wv0 - (s1 * n2 - s2 * n1)
-            vr1 = v[i, 1] - wv1 - (s2 * n0 - s0 * n2)
-            vr2 = v[i, 2] - wv2 - (s0 * n1 - s1 * n0)
-            f0, f1, f2, ft0, ft1, ft2, fr0, fr1, fr2, _fn = contact_law(
-                -gap, n0, n1, n2, vr0, vr1, vr2, w[i, 0], w[i, 1], w[i, 2], ri, mass[i], hist, hrol, k,
-                e_star, g_star, damp, tdamp, kroll, wall_mu[wl], wall_mu_r[wl], dt)
-            c0 = n1 * ft2 - n2 * ft1
-            c1 = n2 * ft0 - n0 * ft2
-            c2 = n0 * ft1 - n1 * ft0
-            q0 = ri * (n1 * fr2 - n2 * fr1)
-            q1 = ri * (n2 * fr0 - n0 * fr2)
-            q2 = ri * (n0 * fr1 - n1 * fr0)
-            f[i, 0] += f0
-            f[i, 1] += f1
-            f[i, 2] += f2
-            tq[i, 0] -= ri * c0 + q0
-            tq[i, 1] -= ri * c1 + q1
-            tq[i, 2] -= ri * c2 + q2
-            if b >= 0:
-                # contact point and the torque of -F about the body's reference point
-                p0 = x[i, 0] - ri * n0 - body_pos[b, 0]
-                p1 = x[i, 1] - ri * n1 - body_pos[b, 1]
-                p2 = x[i, 2] - ri * n2 - body_pos[b, 2]
-                body_force[b, 0] -= f0
-                body_force[b, 1] -= f1
-                body_force[b, 2] -= f2
-                body_torque[b, 0] -= p1 * f2 - p2 * f1
-                body_torque[b, 1] -= p2 * f0 - p0 * f2
-                body_torque[b, 2] -= p0 * f1 - p1 * f0
+        cnt += 1
+        b = wall_body[wl]
+        wv0 = 0.0
+        wv1 = 0.0
+        wv2 = 0.0
+        if b >= 0:
+            wv0 = body_vel[b, 0]
+            wv1 = body_vel[b, 1]
+            wv2 = body_vel[b, 2]
+        s0 = ri * w[i, 0]
+        s1 = ri * w[i, 1]
+        s2 = ri * w[i, 2]
+        vr0 = v[i, 0] - wv0 - (s1 * n2 - s2 * n1)
+        vr1 = v[i, 1] - wv1 - (s2 * n0 - s0 * n2)
+        vr2 = v[i, 2] - wv2 - (s0 * n1 - s1 * n0)
+        f0, f1, f2, ft0, ft1, ft2, fr0, fr1, fr2, _fn = contact_law(
+            -gap, n0, n1, n2, vr0, vr1, vr2, w[i, 0], w[i, 1], w[i, 2], ri, mass[i], hist, hrol, k,
+            e_star, g_star, damp, tdamp, kroll, wall_mu[wl], wall_mu_r[wl], dt)
+        c0 = n1 * ft2 - n2 * ft1
+        c1 = n2 * ft0 - n0 * ft2
+        c2 = n0 * ft1 - n1 * ft0
+        q0 = ri * (n1 * fr2 - n2 * fr1)
+        q1 = ri * (n2 * fr0 - n0 * fr2)
+        q2 = ri * (n0 * fr1 - n1 * fr0)
+        f[i, 0] += f0
+        f[i, 1] += f1
+        f[i, 2] += f2
+        tq[i, 0] -= ri * c0 + q0
+        tq[i, 1] -= ri * c1 + q1
+        tq[i, 2] -= ri * c2 + q2
+        if b >= 0:
+            # contact point and the torque of -F about the body's reference point
+            p0 = x[i, 0] - ri * n0 - body_pos[b, 0]
+            p1 = x[i, 1] - ri * n1 - body_pos[b, 1]
+            p2 = x[i, 2] - ri * n2 - body_pos[b, 2]
+            body_force[b, 0] -= f0
+            body_force[b, 1] -= f1
+            body_force[b, 2] -= f2
+            body_torque[b, 0] -= p1 * f2 - p2 * f1
+            body_torque[b, 1] -= p2 * f0 - p0 * f2
+            body_torque[b, 2] -= p0 * f1 - p1 * f0
     return cnt

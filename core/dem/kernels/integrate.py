@@ -2,7 +2,8 @@
 
 Dynamic rows (``flags & NONDYN == 0``) are kicked by ``f/m + g`` and ``tq/I``; kinematic, reduced
 and outlet rows keep their prescribed v, w and drift with v (reduced rows only when
-``move_reduced``); sleeping rows stay put.
+``move_reduced``); sleeping rows stay put. The second half kick is fused into
+:func:`granrom.core.dem.kernels.fused.finish_step`.
 """
 from __future__ import annotations
 
@@ -57,19 +58,3 @@ def kick_drift(n, x, v, w, f, tq, mass, inertia, flags, dt, g0, g1, g2, x_build,
     if bad > 0:
         return float("nan"), float("nan")
     return m0, m1
-
-
-@numba.njit(**JIT_PARALLEL)
-def kick(n, v, w, f, tq, mass, inertia, flags, dt, g0, g1, g2):
-    """Second half kick of dynamic rows with the new forces."""
-    h = 0.5 * dt
-    for i in numba.prange(n):
-        if (flags[i] & NONDYN) == 0:
-            im = h / mass[i]
-            ii = h / inertia[i]
-            v[i, 0] += f[i, 0] * im + g0 * h
-            v[i, 1] += f[i, 1] * im + g1 * h
-            v[i, 2] += f[i, 2] * im + g2 * h
-            w[i, 0] += tq[i, 0] * ii
-            w[i, 1] += tq[i, 1] * ii
-            w[i, 2] += tq[i, 2] * ii

@@ -123,7 +123,7 @@ def build_pairs(x: np.ndarray, radius: np.ndarray, n: int, skin: float, cell: fl
     return start, nbr, cell_of
 
 
-@numba.njit(**JIT)
+@numba.njit(inline="always", **JIT)
 def wall_gap(px, py, pz, r, w, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth):
     """Gap (m) between sphere surface and wall w, the unit contact normal (toward the sphere).
 
@@ -266,3 +266,22 @@ def balance_chunks(start, n, nchunks):
         c += 1
     b[nchunks] = n
     return b
+
+
+@numba.njit(**JIT)
+def chunk_halos(start, nbr, bounds):
+    """End (exclusive) of the rows each chunk's half-list partners reach, (nchunks,) int64.
+
+    Chunk c owns rows ``bounds[c]:bounds[c+1]``; its partners j > i may lie beyond them, up to
+    ``halo_hi[c] - 1`` (>= ``bounds[c+1]``): those rows are its halo.
+    """
+    nchunks = bounds.shape[0] - 1
+    hh = np.empty(nchunks, dtype=np.int64)
+    for c in range(nchunks):
+        m = bounds[c + 1]
+        for i in range(bounds[c], bounds[c + 1]):
+            for k in range(start[i], start[i + 1]):
+                if nbr[k] + 1 > m:
+                    m = nbr[k] + 1
+        hh[c] = m
+    return hh
