@@ -277,11 +277,17 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
             eh.append(e)
             k += 1
     t_red = timer.total
-    finite = [e for e in eh if np.isfinite(e)]
+    # E_h is relative to the material volume: it diverges as the hopper empties (paper: "increases
+    # towards the end when there is less remaining material"); the accuracy uses the samples with
+    # at least 20 % of the largest resolved volume
+    vol = np.array([float(np.sum(h - h0)) for h in h_res[: len(eh)]])
+    keep = (vol >= 0.2 * vol.max()) if vol.size and vol.max() > 0 else np.zeros(len(eh), bool)
+    finite = [e for e, k in zip(eh, keep) if k and np.isfinite(e)]
     err = float(np.mean(finite)) if finite else 1.0
     return ExperimentResult(
         name="pile-fill", mode="adaptive", t_real=duration, t_res=t_res, t_red=t_red,
-        reduction=rs.reduction_factor(), error=err, error_measure="mean relative E_h (eq. 13)",
+        reduction=rs.reduction_factor(), error=err,
+        error_measure="mean relative E_h (eq. 13) while >= 20% of the peak volume",
         n_particles=n_res,
         settings={"scale": scale, "dt_red": dt_red, "eps": eps, "surface_depth": surface_depth, "seed": seed,
                   "model": str(model_path)},
