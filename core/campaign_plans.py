@@ -32,6 +32,7 @@ class PileProfile:
     snapshot_dt: float = 0.1  # s between snapshots inside a sample
     j_max: float = 0.5       # m/s, training range of the outlet velocity
     fill_fraction: tuple[float, float] = (0.35, 0.8)  # of the hopper volume
+    rate_fraction: tuple[float, float] = (0.3, 1.0)   # of the emitter's maximum mass rate
     settle_time: float = 1.5
     dt: float | None = 1.5e-4  # s; None = the engine's automatic (conservative) step
 
@@ -60,7 +61,8 @@ PROFILES: dict[str, dict[str, object]] = {
                               scene_overrides={"bed_thickness": 0.3, "bed_front_margin": 0.6}),
     },
     "standard": {
-        "pile": PileProfile(scale=0.25, n_initial=8, runs=40, duration=10.0),
+        "pile": PileProfile(scale=0.25, n_initial=6, runs=30, duration=8.0, transient=1.5,
+                            fill_fraction=(0.3, 0.65), rate_fraction=(0.8, 1.0)),
         "blade": BladeProfile(scale=0.25, runs=200, duration=2.0),
     },
 }
@@ -87,7 +89,7 @@ def plan_pile(prof: PileProfile, seed: int = 0) -> list[RunSpec]:
     """Initial-state runs (phase 0) and discharge runs (phase 1) of a pile campaign."""
     base = {"scene": "pile", "scale": prof.scale, "overrides": _overrides(prof)}
     specs: list[RunSpec] = []
-    lhs = latin_hypercube(prof.n_initial, [prof.fill_fraction, (0.3, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0)],
+    lhs = latin_hypercube(prof.n_initial, [prof.fill_fraction, prof.rate_fraction, (0.0, 1.0), (0.0, 1.0), (0.0, 1.0)],
                           seed=seed)
     for i, (fill, rate, a, b, open_frac) in enumerate(lhs):
         # emitter path: from a to b across the plateau (fractions of its x range); a third of the
