@@ -16,6 +16,7 @@ _MODULES = (
     "granrom.core.cg_commands",
     "granrom.core.campaign_commands",
     "granrom.core.rom.commands",
+    "granrom.core.rom.bench_commands",
 )
 
 
