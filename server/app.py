@@ -2,14 +2,63 @@
 (registry, zenoh session, loop thread). One uvicorn worker per service (the loop lives in it)."""
 from __future__ import annotations
 
+import json
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, HTTPException, Request
 from fastapi.responses import JSONResponse
 
 from granrom.server.registry import Conflict, NotFound, RegistryError, TooLarge
 from granrom.server.service import Service, ServiceError
 from granrom.server.settings import Settings
+
+
+class BodyLimit:
+    """ASGI middleware: stop reading a request body once it exceeds ``limit()`` bytes (413).
+
+    The Content-Length check above refuses a declared oversized body up front; this one covers
+    chunked uploads without a length, which the multipart parser would otherwise spool to disk in
+    full before the registry's own byte count sees them.
+    """
+
+    def __init__(self, app, limit) -> None:
+        self.app = app
+        self.limit = limit
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http" or scope.get("method") not in ("POST", "PUT", "PATCH"):
+            return await self.app(scope, receive, send)
+        limit = int(self.limit())
+        seen = 0
+        over = False
+        replaced = False
+
+        async def counted():
+            nonlocal seen, over
+            msg = await receive()
+            if msg.get("type") == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > limit:
+                    over = True
+                    raise HTTPException(413, f"request body exceeds the upload limit of {limit} bytes")
+            return msg
+
+        async def sending(msg):
+            # the form parser turns our exception into a 400; answer 413 instead
+            nonlocal replaced
+            if over and msg["type"] == "http.response.start" and not replaced:
+                replaced = True
+                body = json.dumps({"detail": f"request body exceeds the upload limit of {limit} bytes"}).encode()
+                await send({"type": "http.response.start", "status": 413,
+                            "headers": [(b"content-type", b"application/json"),
+                                        (b"content-length", str(len(body)).encode()), (b"connection", b"close")]})
+                await send({"type": "http.response.body", "body": body})
+                return
+            if replaced:
+                return
+            await send(msg)
+
+        return await self.app(scope, counted, sending)
 
 
 def create_app(settings: Settings | None = None, service: Service | None = None) -> FastAPI:
@@ -44,6 +93,8 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
             return JSONResponse({"detail": f"request of {n} bytes exceeds the upload limit of "
                                            f"{svc.settings.max_upload_bytes} bytes"}, status_code=413)
         return await call_next(request)
+
+    app.add_middleware(BodyLimit, limit=lambda: svc.settings.max_upload_bytes + 64 * 1024)
 
     @app.exception_handler(TooLarge)
     async def _too_large(request: Request, exc: TooLarge):

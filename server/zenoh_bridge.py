@@ -22,6 +22,10 @@ INPUT_RINGS = {"in/control": 8, "in/height_map": 2}
 """Ring sizes per input key: each key has its own ring, so a flood on one key (or on unknown
 keys) cannot push another key's latest value out."""
 OTHER_RING = 4
+MAX_MESSAGE_BYTES = wire.MAX_PAYLOAD_BYTES + (1 << 20)
+"""Largest zenoh message a session of the service accepts (bytes): the wire's 64 MiB array limit
+plus a margin, so an oversized payload is still received and rejected with a reason, while a
+bigger one is dropped by the transport and never buffered."""
 QUERY_RING = 16
 
 
@@ -37,6 +41,9 @@ def make_config(mode: str = "peer", listen=("tcp/127.0.0.1:7447",), connect=(), 
         c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
     c.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+    # bound what one received message may occupy (zenoh's default is 1 GiB): a flood of huge
+    # payloads on a ring of n samples then holds at most n * this much memory
+    c.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_MESSAGE_BYTES))
     return c
 
 
