@@ -250,32 +250,55 @@ def _need_attr(obj: h5py.HLObject, key: str, where: str) -> Any:
     return obj.attrs[key]
 
 
-def _need_ds(g: h5py.Group, key: str, where: str) -> np.ndarray:
+MAX_ARRAY_BYTES = 4 << 30
+"""Largest array the loader reads (bytes, after decompression): a tiny gzip-compressed file can
+declare a huge dataset, so shapes and sizes are checked from the metadata before any read."""
+
+
+def _need_ds(g: h5py.Group, key: str, where: str, shape: tuple | None = None) -> np.ndarray:
+    """Read dataset ``g/key``; ``shape`` (entries may be None = any) is checked *before* reading."""
     if key not in g or not isinstance(g[key], h5py.Dataset):
         raise ModelFileError(f"{where}: missing dataset '{g.name.rstrip('/')}/{key}'")
+    ds = g[key]
+    name = f"{g.name.strip('/')}/{key}"
+    if shape is not None and (len(ds.shape) != len(shape)
+                              or any(e is not None and e != d for e, d in zip(shape, ds.shape))):
+        want = tuple("*" if e is None else e for e in shape)
+        raise ModelFileError(f"{where}: {name} has shape {ds.shape}, expected {want}")
+    nbytes = int(np.prod(ds.shape, dtype=np.float64)) * ds.dtype.itemsize if ds.shape else ds.dtype.itemsize
+    if nbytes > MAX_ARRAY_BYTES:
+        raise ModelFileError(f"{where}: {name} of shape {ds.shape} would need {nbytes} bytes, more than the "
+                             f"loader's limit of {MAX_ARRAY_BYTES} bytes")
     try:
         return g[key][()]
     except OSError as exc:  # a chunk cut off by truncation, a broken filter
         raise ModelFileError(f"{where}: dataset '{g.name}/{key}' is unreadable (corrupt or truncated): {exc}") from exc
 
 
-def _opt_ds(g: h5py.Group, key: str, where: str) -> np.ndarray | None:
-    return _need_ds(g, key, where) if key in g else None
+def _opt_ds(g: h5py.Group, key: str, where: str, shape: tuple | None = None) -> np.ndarray | None:
+    return _need_ds(g, key, where, shape) if key in g else None
 
 
-def _read_head(g: h5py.Group, where: str) -> LinearHead:
+def _read_head(g: h5py.Group, where: str, t: int | None = None, p: int | None = None) -> LinearHead:
+    """One head; with ``t`` outputs and ``p`` features the shapes are checked before reading."""
     alpha = float(_need_attr(g, "alpha", where))
     scores = {k: (np.asarray(v, dtype=np.float64) if np.ndim(v) else float(v))
               for k, v in g.attrs.items() if k != "alpha" and np.asarray(v).dtype.kind in "fiu"}
     lr = g["lowrank"] if "lowrank" in g else None
     sweep = {}
     if "sweep" in g:
-        sweep = {k: np.asarray(g["sweep"][k][()], dtype=np.float64) for k in g["sweep"]}
+        sweep = {k: np.asarray(_need_ds(g["sweep"], k, where, (None,)), dtype=np.float64) for k in g["sweep"]}
+    left = right = None
+    if lr is not None:
+        left = _need_ds(lr, "left", where, (t, None))
+        if left.ndim == 2 and t is not None and p is not None and left.shape[1] > min(t, p):
+            raise ModelFileError(f"{where}: {g.name.strip('/')}/lowrank rank {left.shape[1]} exceeds min(t, p) = "
+                                 f"{min(t, p)}")
+        right = _need_ds(lr, "right", where, (left.shape[1] if left.ndim == 2 else None, p))
     return LinearHead(
-        intercept=_need_ds(g, "intercept", where), coef=_opt_ds(g, "coef", where), alpha=alpha,
-        lowrank_left=None if lr is None else _need_ds(lr, "left", where),
-        lowrank_right=None if lr is None else _need_ds(lr, "right", where),
-        lowrank_intercept=None if lr is None else _need_ds(lr, "intercept", where),
+        intercept=_need_ds(g, "intercept", where, (t,)), coef=_opt_ds(g, "coef", where, (t, p)), alpha=alpha,
+        lowrank_left=left, lowrank_right=right,
+        lowrank_intercept=None if lr is None else _need_ds(lr, "intercept", where, (t,)),
         scores=scores, sweep=sweep)
 
 
@@ -342,25 +365,30 @@ def load_model(path: str | os.PathLike, expect_scene: str | None = None,
             for grp in ("velocity", "envelope", "provenance"):
                 if grp not in f:
                     raise ModelFileError(f"{where}: missing group '/{grp}'")
-            velocity = _read_head(f["velocity"], where)
+            nv = grid.n_voxels
+            nj = len(_strlist(f.attrs["control_names"]))
+            p = nv * (nj + (1 if bool(f.attrs["add_constant"]) else 0))
+            velocity = _read_head(f["velocity"], where, 3 * nv, p)
             has_force = bool(f.attrs["has_force"])
             force, fnames, funits = None, [], []
             if has_force:
                 if "force" not in f:
                     raise ModelFileError(f"{where}: has_force is true but group '/force' is missing")
-                force = _read_head(f["force"], where)
                 fnames = _strlist(_need_attr(f["force"], "names", where))
                 funits = _strlist(_need_attr(f["force"], "units", where))
+                force = _read_head(f["force"], where, len(fnames), p)
             e = f["envelope"]
-            env = Envelope(control_min=_need_ds(e, "control_min", where),
-                           control_max=_need_ds(e, "control_max", where),
-                           occupancy_frequency=_need_ds(e, "occupancy_frequency", where),
+            env = Envelope(control_min=_need_ds(e, "control_min", where, (nj,)),
+                           control_max=_need_ds(e, "control_max", where, (nj,)),
+                           occupancy_frequency=_need_ds(e, "occupancy_frequency", where, (nv,)),
                            **{k: float(e.attrs.get(k, 0.0)) for k in ("occupied_min", "occupied_mean",
                                                                        "occupied_max")})
             prov: dict[str, Any] = {}
             for k, v in f["provenance"].attrs.items():
                 prov[k] = _s(v) if isinstance(v, (bytes, str)) else (v.item() if np.ndim(v) == 0 and hasattr(v, "item") else v)
             for k in f["provenance"]:
+                if not isinstance(f["provenance"][k], h5py.Dataset):
+                    raise ModelFileError(f"{where}: /provenance/{k} must be a dataset")
                 prov[k] = _need_ds(f["provenance"], k, where)
             model = RomModel(
                 scene=_s(f.attrs["scene"]), grid=grid, control_names=_strlist(f.attrs["control_names"]),
