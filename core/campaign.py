@@ -23,7 +23,6 @@ import hashlib
 import importlib
 import json
 import os
-import tempfile
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -31,6 +30,8 @@ from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Callable, Iterable
+
+from granrom.core.fileio import atomic_write_text, temp_sibling
 
 MANIFEST = "manifest.json"
 RUNS_DIR = "runs"
@@ -114,27 +115,6 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder, fsync, rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def temp_path_for(path: Path) -> Path:
-    """A temporary sibling of ``path`` (same folder, so ``os.replace`` is atomic)."""
-    path = Path(path)
-    return path.with_name(f".{path.stem}.{os.getpid()}.{time.monotonic_ns()}.tmp{path.suffix}")
-
-
 # --- the worker side ---------------------------------------------------------------------------
 
 def run_file(out_dir: str | os.PathLike, spec: "RunSpec") -> Path:
@@ -156,7 +136,7 @@ def execute_run(spec_dict: dict, out_dir: str) -> dict:
     spec = RunSpec.from_dict(spec_dict)
     out = Path(out_dir)
     final = run_file(out, spec)
-    tmp = temp_path_for(final)
+    tmp = temp_sibling(final)
     t0 = time.perf_counter()
     try:
         result = _resolve(spec.kind)(spec, tmp, out) or {}

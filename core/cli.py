@@ -63,6 +63,21 @@ class CommandTree:
         return p
 
 
+def register_modules(tree: CommandTree, module_names: tuple[str, ...]) -> None:
+    """Call ``register(tree)`` of each named module; a module that does not exist is skipped
+    (an optional part not installed), any other import error is raised."""
+    import importlib
+
+    for name in module_names:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:
+                continue
+            raise
+        mod.register(tree)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full parser with every installed layer's commands."""
     tree = CommandTree()

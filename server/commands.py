@@ -1,17 +1,10 @@
 """Command-line commands contributed by granrom.server (registered via entry points)."""
 from __future__ import annotations
 
-import importlib
+from granrom.core.cli import register_modules
 
-_MODULES = ("granrom.server.serve_commands",)
+MODULES = ("granrom.server.serve_commands", "granrom.server.reliability_commands")
 
 
 def register(tree) -> None:
-    for name in _MODULES:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:
-                continue
-            raise
-        mod.register(tree)
+    register_modules(tree, MODULES)
