@@ -122,6 +122,18 @@ def run_file(out_dir: str | os.PathLike, spec: "RunSpec") -> Path:
     return Path(out_dir) / FOLDER_OF_KIND.get(spec.kind, RUNS_DIR) / f"{spec.run_id}.h5"
 
 
+def remove_stale_temps(folder: Path) -> list[Path]:
+    """Delete the temporary files of runs that died mid-write (a killed worker leaves its
+    ``.<run_id>.<pid>.<ns>.tmp<suffix>``, which a reader of ``runs/*.h5`` would otherwise pick
+    up). Only call this when no run of the campaign is in flight."""
+    gone = []
+    for p in Path(folder).glob(".*.tmp*"):
+        if p.is_file():
+            p.unlink(missing_ok=True)
+            gone.append(p)
+    return gone
+
+
 def _resolve(kind: str) -> Callable[..., dict]:
     mod, _, fn = RUN_KINDS.get(kind, kind).partition(":")
     return getattr(importlib.import_module(mod), fn)
@@ -170,6 +182,7 @@ class Campaign:
         self.out = Path(out_dir)
         for d in {RUNS_DIR, *FOLDER_OF_KIND.values()}:
             (self.out / d).mkdir(parents=True, exist_ok=True)
+            remove_stale_temps(self.out / d)
         self.meta: dict = dict(meta or {})
         self.records: dict[str, RunRecord] = {}
         self._load()

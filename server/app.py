@@ -8,7 +8,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.responses import JSONResponse
 
-from granrom.server.registry import Conflict, NotFound, RegistryError, TooLarge
+from granrom.server.registry import Conflict, NotFound, RegistryError, StorageError, TooLarge
 from granrom.server.service import Service, ServiceError
 from granrom.server.settings import Settings
 
@@ -99,6 +99,10 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
     @app.exception_handler(TooLarge)
     async def _too_large(request: Request, exc: TooLarge):
         return JSONResponse({"detail": str(exc)}, status_code=413)
+
+    @app.exception_handler(StorageError)
+    async def _storage(request: Request, exc: StorageError):
+        return JSONResponse({"detail": str(exc)}, status_code=507)
 
     @app.exception_handler(Conflict)
     async def _conflict(request: Request, exc: Conflict):

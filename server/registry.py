@@ -45,6 +45,10 @@ class NotFound(KeyError):
         return str(self.args[0]) if self.args else "not found"
 
 
+class StorageError(RuntimeError):
+    """The model directory cannot be written (read-only, full, ...): HTTP 507."""
+
+
 class TooLarge(RegistryError):
     """The upload exceeds the size limit: HTTP 413."""
 
@@ -173,6 +177,12 @@ class Registry:
             check_name("name", name)
         if version is not None:
             check_name("version", version)
+        try:
+            return self._store_stream(stream, name, version, filename)
+        except OSError as exc:
+            raise StorageError(f"cannot store the upload in {self.root}: {exc.strerror or exc}") from None
+
+    def _store_stream(self, stream, name, version, filename) -> dict:
         fd, tmp = tempfile.mkstemp(prefix=".upload-", suffix=".tmp", dir=self.root)
         h = hashlib.sha256()
         size = 0
@@ -194,7 +204,10 @@ class Registry:
             return self._store_file(Path(tmp), h.hexdigest(), size, name, version, filename)
         finally:
             if os.path.exists(tmp):
-                os.unlink(tmp)
+                try:
+                    os.unlink(tmp)
+                except OSError:  # e.g. the directory became immutable; removed at the next start
+                    pass
 
     def store_path(self, path: str | os.PathLike, name: str | None = None, version: str | None = None) -> dict:
         """Store a model file from disk (copied); see :meth:`store_stream`."""
@@ -241,8 +254,13 @@ class Registry:
             mid = self.model_id(name, version)
             if mid not in self._index["models"]:
                 raise NotFound(f"no model {mid}")
+            old = self._index.get("active")
             self._index["active"] = mid
-            self._write_index()
+            try:
+                self._write_index()
+            except OSError as exc:
+                self._index["active"] = old
+                raise StorageError(f"cannot write the registry index in {self.root}: {exc.strerror or exc}") from None
 
     def delete(self, name: str, version: str) -> None:
         with self._lock:
