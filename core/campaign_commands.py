@@ -29,8 +29,8 @@ def _run(args: argparse.Namespace) -> int:
         over["n_initial"] = args.initial
     prof = profile(args.scene, args.profile, **over)
     specs = plan(args.scene, prof, seed=args.seed)
-    camp = Campaign(args.out, specs, meta={"scene": args.scene, "profile": args.profile,
-                                           "settings": profile_dict(prof), "seed": args.seed})
+    camp = Campaign(args.out, specs, meta={"scene": args.scene, f"seed{args.seed}": {
+        "profile": args.profile, "settings": profile_dict(prof)}})
     todo = camp.todo()
     print(f"campaign {args.scene} ({args.profile}): {len(specs)} runs planned, {len(todo)} to do, in {args.out}")
     if args.plan_only:

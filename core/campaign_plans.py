@@ -85,8 +85,17 @@ def _overrides(prof) -> dict:
     return out
 
 
+def _prefix(seed: int) -> str:
+    """Run-id prefix: campaigns with different seeds can share a folder (seed 0 has none)."""
+    return "" if seed == 0 else f"s{seed}-"
+
+
 def plan_pile(prof: PileProfile, seed: int = 0) -> list[RunSpec]:
-    """Initial-state runs (phase 0) and discharge runs (phase 1) of a pile campaign."""
+    """Initial-state runs (phase 0) and discharge runs (phase 1) of a pile campaign.
+
+    Runs of another ``seed`` have their own ids, so a second seed extends a campaign folder
+    (a second Latin hypercube with its own initial states)."""
+    pre = _prefix(seed)
     base = {"scene": "pile", "scale": prof.scale, "overrides": _overrides(prof)}
     specs: list[RunSpec] = []
     lhs = latin_hypercube(prof.n_initial, [prof.fill_fraction, prof.rate_fraction, (0.0, 1.0), (0.0, 1.0), (0.0, 1.0)],
@@ -95,23 +104,25 @@ def plan_pile(prof: PileProfile, seed: int = 0) -> list[RunSpec]:
         # emitter path: from a to b across the plateau (fractions of its x range); a third of the
         # states fill with the outlet partly open, which tilts and hollows the profile
         j_fill = 0.0 if open_frac < 0.66 else 0.25 * prof.j_max * (open_frac - 0.66) / 0.34
-        specs.append(RunSpec(run_id=f"init-{i:03d}", kind="pile-initial", phase=0, seed=seed * 1000 + i,
+        specs.append(RunSpec(run_id=f"{pre}init-{i:03d}", kind="pile-initial", phase=0, seed=seed * 1000 + i,
                              params={**base, "fill_fraction": fill, "rate_fraction": rate,
                                      "emitter_path": [a, 0.5 * (a + b), b], "fill_outlet_velocity": j_fill,
                                      "settle_time": prof.settle_time}))
     pts = latin_hypercube(prof.runs, [(0.0, float(prof.n_initial)), (0.0, prof.j_max)], seed=seed + 7)
     for k, (u, j) in enumerate(pts):
         init = min(int(u), prof.n_initial - 1)
-        specs.append(RunSpec(run_id=f"discharge-{k:04d}", kind="pile-discharge", phase=1, seed=seed * 1000 + 500 + k,
-                             params={**base, "initial": f"init-{init:03d}", "outlet_velocity": j,
+        specs.append(RunSpec(run_id=f"{pre}discharge-{k:04d}", kind="pile-discharge", phase=1, seed=seed * 1000 + 500 + k,
+                             params={**base, "initial": f"{pre}init-{init:03d}", "outlet_velocity": j,
                                      "duration": prof.duration, "transient": prof.transient,
                                      "sample_time": prof.sample_time, "snapshot_dt": prof.snapshot_dt,
-                                     "run_index": k}))
+                                     "run_index": seed * 10000 + k}))
     return specs
 
 
 def plan_blade(prof: BladeProfile, seed: int = 0) -> list[RunSpec]:
-    """Push runs (phase 0) of a blade campaign, including blade-above-the-bed runs."""
+    """Push runs (phase 0) of a blade campaign, including blade-above-the-bed runs (ids as for
+    :func:`plan_pile`)."""
+    pre = _prefix(seed)
     base = {"scene": "blade", "scale": prof.scale, "bed_seed": seed, "overrides": _overrides(prof)}
     n_above = int(round(prof.above_fraction * prof.runs)) if prof.runs > 2 else 0
     n_push = prof.runs - n_above
@@ -120,10 +131,10 @@ def plan_blade(prof: BladeProfile, seed: int = 0) -> list[RunSpec]:
     above = latin_hypercube(n_above, [(0.0, prof.v_max), (0.0, 1.0)], seed=seed + 1)
     rows = [(v, d) for v, d in pts] + [(v, -prof.above_height * (0.5 + 0.5 * u)) for v, u in above]
     for k, (v, d) in enumerate(rows):
-        specs.append(RunSpec(run_id=f"push-{k:04d}", kind="blade-push", phase=0, seed=seed * 1000 + k,
+        specs.append(RunSpec(run_id=f"{pre}push-{k:04d}", kind="blade-push", phase=0, seed=seed * 1000 + k,
                              params={**base, "blade_velocity": v, "depth": d, "duration": prof.duration,
                                      "transient": prof.transient, "sample_time": prof.sample_time,
-                                     "snapshot_dt": prof.snapshot_dt, "run_index": k}))
+                                     "snapshot_dt": prof.snapshot_dt, "run_index": seed * 10000 + k}))
     return specs
 
 

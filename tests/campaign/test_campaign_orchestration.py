@@ -86,3 +86,15 @@ def test_latin_hypercube_strata():
     # one point per stratum in each varying dimension
     assert sorted(np.floor(pts[:, 0] / 0.05).astype(int)) == list(range(10))
     assert np.all(pts[:, 2] == 1.0)
+
+
+def test_second_seed_extends_a_campaign_folder(tmp_path):
+    from granrom.core.campaign_plans import plan, profile
+
+    prof = profile("pile", "quick")
+    a, b = plan("pile", prof, seed=0), plan("pile", prof, seed=1)
+    assert not {s.run_id for s in a} & {s.run_id for s in b}
+    assert all(s.params["initial"].startswith("s1-") for s in b if s.kind == "pile-discharge")
+    Campaign(tmp_path, a)
+    c = Campaign(tmp_path, b)  # same folder, more runs: accepted
+    assert len(c.records) == len(a) + len(b)
