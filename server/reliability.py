@@ -598,7 +598,7 @@ def registry_consistent(model_dir: Path) -> tuple[bool, dict]:
 
 def rest_cases(svc: ServiceProcess, good_model: Path, other_scene_model: Path | None, work: Path, *,
                big_bytes: int = 1 << 30, schemathesis_examples: int = 20, schemathesis_seconds: float = 60.0,
-               log=print) -> list[Case]:
+               schemathesis: bool = True, log=print) -> list[Case]:
     cases: list[Case] = []
 
     def add(name, held, **d):
@@ -675,7 +675,8 @@ def rest_cases(svc: ServiceProcess, good_model: Path, other_scene_model: Path | 
         # delete the active one: 409
         r = c.delete("/models/race/v1", headers=svc.auth())
         add("delete_active", r.status_code == 409, status=r.status_code)
-    cases.append(schemathesis_case(svc, work, schemathesis_examples, schemathesis_seconds, log))
+    if schemathesis:
+        cases.append(schemathesis_case(svc, work, schemathesis_examples, schemathesis_seconds, log))
     return cases
 
 
@@ -711,9 +712,12 @@ def schemathesis_case(svc: ServiceProcess, work: Path, examples: int, seconds: f
 
 
 # ------------------------------------------------------------------------------ faults
+CLIENT_SEQ0 = 10 ** 9
+
+
 def _client_proc(endpoint: str, rate: float = 60.0) -> subprocess.Popen:
     code = ("import sys,time; from granrom.core import wire; from granrom.server.reliability import Listener; "
-            f"L=Listener(wire.Keys(), {endpoint!r}); i=1\n"
+            f"L=Listener(wire.Keys(), {endpoint!r}); i={CLIENT_SEQ0}\n"
             "while True:\n"
             f"    L.put('in/control', wire.encode_control(i, {{'outlet_velocity': 0.1}})); i+=1; time.sleep({1.0 / rate})\n")
     return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -723,7 +727,7 @@ def fault_client_vanishes(svc: ServiceProcess, log=print) -> Case:
     p = _client_proc(svc.endpoint)
     try:
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and svc.status()["inputs"]["control_seq"] < 30:
+        while time.monotonic() < deadline and svc.status()["inputs"]["control_seq"] < CLIENT_SEQ0 + 30:
             time.sleep(0.1)
         st0 = svc.status()
         p.send_signal(signal.SIGKILL)
@@ -733,8 +737,9 @@ def fault_client_vanishes(svc: ServiceProcess, log=print) -> Case:
     finally:
         if p.poll() is None:
             p.kill()
-    held = (st0["inputs"]["control_seq"] >= 30 and svc.live() and st1["tick"] > st0["tick"] + 30
-            and st1["watchdog"]["active"] and st1["watchdog"]["trips"] > st0["watchdog"]["trips"])
+    held = (st0["inputs"]["control_seq"] >= CLIENT_SEQ0 + 30 and not st0["watchdog"]["active"] and svc.live()
+            and st1["tick"] > st0["tick"] + 30 and st1["watchdog"]["active"]
+            and st1["watchdog"]["trips"] > st0["watchdog"]["trips"])
     d = dict(seq_before_kill=st0["inputs"]["control_seq"], ticks_after=st1["tick"] - st0["tick"],
              watchdog=st1["watchdog"], controls_after=st1["inputs"]["controls"])
     log(f"  {'held' if held else 'FAILED'}  fault.client_vanishes: {d}")
@@ -851,7 +856,7 @@ def fault_storage(root: Path, model: Path, log=print) -> list[Case]:
     return cases
 
 
-def fault_sigkill(root: Path, model: Path, log=print) -> list[Case]:
+def fault_sigkill(root: Path, model: Path, log=print, delays=(0.0, 0.02, 0.1, 0.3)) -> list[Case]:
     """SIGKILL during an upload and during an activation; restart without --model."""
     cases = []
     work = root / "kill"
@@ -899,7 +904,7 @@ def fault_sigkill(root: Path, model: Path, log=print) -> list[Case]:
     with svc.http() as c:
         _upload(c, c2, name="pile", version="c", headers=svc.auth())
     results = []
-    for delay in (0.0, 0.02, 0.1, 0.3):
+    for delay in delays:
         target = "c" if (svc.status().get("model") or {}).get("id") != "pile/c" else "b"
 
         def act():
@@ -982,3 +987,144 @@ def fault_campaign_worker(root: Path, n_runs: int = 8, log=print) -> Case:
              resumed=summary, files_complete=files_ok, hashes_ok=hashes_ok, extra_files=extra)
     log(f"  {'held' if held else 'FAILED'}  fault.campaign_worker_killed: {d}")
     return Case("fault.campaign_worker_killed", "fault", held, d)
+
+
+# ------------------------------------------------------------------------------ load
+def load_case(root: Path, model: Path, seconds: float, rate: float = 200.0, particles: int | None = None,
+              swap_every_s: float = 10.0, threads: int = 16, log=print) -> Case:
+    """REST at ``rate`` req/s (status, list, metrics) + upload/activate every ``swap_every_s``."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    settings = {"mode": "reduced", "reduced_particles": int(particles)} if particles else {}
+    work = root / "load"
+    work.mkdir(parents=True, exist_ok=True)
+    n_swaps = int(seconds // swap_every_s) + 1
+    models = [_fresh_model(work, 1000 + i) for i in range(n_swaps)]
+    svc = ServiceProcess(work / "svc", model, **settings)
+    svc.start(timeout=600)
+    paths = ("/status", "/models", "/metrics")
+    lat: dict[str, list[float]] = {p: [] for p in paths}
+    errors: list[str] = []
+    lock = threading.Lock()
+    stop = threading.Event()
+    local = threading.local()
+
+    def one(i: int, due: float) -> None:
+        import httpx
+
+        d = due - time.perf_counter()
+        if d > 0:
+            time.sleep(d)
+        c = getattr(local, "c", None)
+        if c is None:
+            c = local.c = httpx.Client(base_url=svc.base_url, timeout=30.0)
+        p = paths[i % 3]
+        t0 = time.perf_counter()
+        try:
+            r = c.get(p)
+            dt = time.perf_counter() - t0
+            with lock:
+                lat[p].append(dt)
+                if r.status_code != 200:
+                    errors.append(f"{p}: {r.status_code}")
+        except httpx.HTTPError as exc:
+            with lock:
+                errors.append(f"{p}: {type(exc).__name__}")
+
+    swaps: list[dict] = []
+
+    def swapper() -> None:
+        i = 0
+        with svc.http(timeout=120.0) as c:
+            while not stop.wait(0 if i == 0 else swap_every_s) and i < len(models):
+                t0 = time.perf_counter()
+                r = _upload(c, models[i], name="load", version=f"v{i}", headers=svc.auth())
+                t1 = time.perf_counter()
+                a = c.post(f"/models/load/v{i}/activate", headers=svc.auth())
+                swaps.append(dict(upload=r.status_code, upload_ms=round(1e3 * (t1 - t0), 1), activate=a.status_code,
+                                  activate_ms=round(1e3 * (time.perf_counter() - t1), 1)))
+                i += 1
+
+    st0 = svc.status()
+    rss0 = svc.rss()
+    sw = threading.Thread(target=swapper, daemon=True)
+    sw.start()
+    t_start = time.perf_counter() + 0.2
+    n = int(seconds * rate)
+    with ThreadPoolExecutor(threads) as ex:
+        for fut in [ex.submit(one, i, t_start + i / rate) for i in range(n)]:
+            fut.result()
+    wall = time.perf_counter() - t_start
+    stop.set()
+    sw.join(130)
+    st1 = svc.status()
+    rss1 = svc.rss()
+    svc.stop()
+    allv = sorted(x for v in lat.values() for x in v)
+
+    def pct(v, q):
+        return round(1e3 * float(np.percentile(v, q)), 2) if v else None
+
+    d = dict(seconds=round(wall, 1), mode=st1.get("mode"), particles=particles, requests=n,
+             achieved_rate=round(len(allv) / wall, 1), errors=len(errors), error_examples=errors[:5],
+             latency_ms={"p50": pct(allv, 50), "p90": pct(allv, 90), "p99": pct(allv, 99), "max": pct(allv, 100)},
+             latency_ms_by_path={p: {"p50": pct(v, 50), "p99": pct(v, 99)} for p, v in lat.items()},
+             swaps=swaps, ticks=st1["tick"] - st0["tick"], missed_deadlines=st1["missed_deadlines"] - st0["missed_deadlines"],
+             work_ms=st1.get("work_ms"), rss_mb_before=round(rss0, 1), rss_mb_after=round(rss1, 1))
+    held = bool(not errors and swaps and all(s["upload"] == 201 and s["activate"] == 200 for s in swaps))
+    log(f"  {'held' if held else 'FAILED'}  load: {d}")
+    return Case("load.rest_200rps_with_swaps", "load", held, d)
+
+
+# ------------------------------------------------------------------------------ all of it
+def run_all(quick: bool = False, seconds: float | None = None, particles: int | None = None,
+            only: set[str] | None = None, log=print) -> dict:
+    """Every case; returns ``{"cases": [...], "missed_deadlines": {...}, "held": n, "total": n}``."""
+    from granrom.core.rom.modelfile import load_model
+    from granrom.server.modelinfo import allowed_ranges
+    from granrom.server.testing import make_test_model
+
+    kinds = only or {"zenoh", "rest", "fault", "load"}
+    t_all = time.perf_counter()
+    root = Path(tempfile.mkdtemp(prefix="granrom-reliability-"))
+    cases: list[Case] = []
+    try:
+        model_path = make_test_model(root / "pile.h5")
+        blade = make_test_model(root / "blade.h5", scene="blade")
+        model = load_model(model_path)
+        ranges = allowed_ranges(model, 2.0, {})
+        if "zenoh" in kinds or "rest" in kinds:
+            log("service: zenoh inputs and REST")
+            with ServiceProcess(root / "main", model_path, max_upload_bytes=(32 << 20) if quick else (256 << 20)) as svc:
+                if "zenoh" in kinds:
+                    L = Listener(wire.Keys(), svc.endpoint)
+                    try:
+                        cases += zenoh_input_cases(svc, L, model.grid, model.control_names, ranges,
+                                                   seconds_60hz=0.5 if quick else 5.0,
+                                                   seconds_flood=0.5 if quick else 10.0,
+                                                   big_flood_count=4 if quick else 40, log=log)
+                    finally:
+                        L.close()
+                if "rest" in kinds:
+                    cases += rest_cases(svc, model_path, blade, root, big_bytes=(256 << 20) if quick else (1 << 30),
+                                        schemathesis_examples=10 if quick else 50,
+                                        schemathesis_seconds=30 if quick else 180, log=log)
+                if "fault" in kinds:
+                    cases.append(fault_client_vanishes(svc, log=log))
+        if "fault" in kinds:
+            log("faults")
+            cases.append(fault_router_restart(root, model_path, log=log))
+            cases += fault_storage(root, model_path, log=log)
+            cases += fault_sigkill(root, model_path, log=log)
+            cases.append(fault_campaign_worker(root, log=log))
+        if "load" in kinds:
+            secs = seconds if seconds is not None else (20.0 if quick else 600.0)
+            log(f"load: {secs:g} s")
+            cases.append(load_case(root, model_path, secs, particles=particles, log=log))
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    missed = {c.name: c.detail.get("missed_deadlines") for c in cases if c.detail.get("missed_deadlines") is not None}
+    return {"cases": [c.to_dict() for c in cases], "missed_deadlines": missed,
+            "missed_deadlines_total": int(sum(v for v in missed.values() if v)),
+            "held": sum(c.held for c in cases), "total": len(cases),
+            "wall_time_s": round(time.perf_counter() - t_all, 1), "quick": quick}

@@ -403,7 +403,8 @@ def load_model(path: str | os.PathLike, expect_scene: str | None = None,
                                          f"/velocity ({val!r})")
     except ModelFileError:
         raise
-    except (OSError, KeyError, TypeError) as exc:
+    except (OSError, KeyError, TypeError, ValueError, RuntimeError) as exc:
+        # h5py raises ValueError/RuntimeError for some corrupt metadata (e.g. a damaged datatype)
         raise ModelFileError(f"{where}: unreadable model file (corrupt or truncated?): {exc}") from exc
     _validate(model, where)
     if expect_scene is not None and model.scene != expect_scene:
