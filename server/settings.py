@@ -50,12 +50,23 @@ class Settings(BaseSettings):
                                    "on another grid than the running one is refused at activation, 409)")
     mode: Literal["predict", "reduced", "adaptive"] = Field(
         "predict", description="runtime: 'predict' = predictor on the (sensed or default) surface; "
-        "'reduced'/'adaptive' = reduced DEM (issue 5)")
+        "'reduced'/'adaptive' = reduced DEM of the model's scene (granrom.server.scene_runtime); "
+        "`granrom serve` defaults to 'reduced' unless the mode is set in the environment or the config file")
     bulk_density: float = Field(1500.0, gt=0, description="kg/m^3 of occupied voxels in predict mode")
     default_fill: float = Field(0.5, ge=0, le=1, description="default surface height as a fraction "
                                 "of the grid height when no sensor map is fresh (predict mode)")
-    reduced_particles: int = Field(10_000, ge=1, description="particles of the 'reduced' runtime's "
-                                   "initial random fill")
+    reduced_particles: int | None = Field(None, ge=1, description="pile particles of the reduced/adaptive "
+                                          "runtime's packed initial state (None: initial_fill)")
+    initial_fill: float = Field(0.5, gt=0, le=1, description="pile: packed initial state holding this "
+                                "fraction of the hopper volume at solid fraction 0.6 (reduced/adaptive)")
+    initial_state: Path | None = Field(None, description="start the reduced/adaptive runtime from this "
+                                       "state file (granrom.core.scene.initial format) instead of packing")
+    scene_scale: float | None = Field(None, gt=0, description="scene scale when the model carries no "
+                                      "scene spec (None: the scale whose grid matches the model's, else 1)")
+    scene_spec: Path | None = Field(None, description="scene spec file (JSON/TOML) overriding the model's")
+    blade_depth: float | None = Field(None, description="blade: initial cutting depth below the bed "
+                                      "surface, m (None: the spec's push_depth)")
+    seed: int = Field(0, description="random seed of the packed initial state")
     predict_every: int = Field(1, ge=1, description="evaluate the predictor every N ticks")
 
     # REST
