@@ -26,6 +26,7 @@ import os
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -203,20 +204,44 @@ class Campaign:
     def run_path(self, run_id: str) -> Path:
         return run_file(self.out, self.records[run_id].spec)
 
-    def _load(self) -> None:
+    def _read_manifest(self) -> tuple[dict, dict[str, RunRecord]]:
         if not self.manifest_path.exists():
-            return
+            return {}, {}
         data = json.loads(self.manifest_path.read_text())
-        old_meta = data.get("meta", {})
-        self.meta = {**old_meta, **self.meta}
+        recs = {}
         for d in data.get("runs", []):
             rec = RunRecord.from_dict(d)
-            self.records[rec.spec.run_id] = rec
+            recs[rec.spec.run_id] = rec
+        return data.get("meta", {}), recs
+
+    def _merge_disk(self) -> None:
+        meta, disk = self._read_manifest()
+        self.meta = {**meta, **self.meta}
+        for rid, rec in disk.items():
+            mine = self.records.get(rid)
+            if mine is None or (mine.status == "pending" and rec.status != "pending"):
+                self.records[rid] = rec
+
+    def refresh(self) -> None:
+        """Take over what other processes recorded in the manifest (see :meth:`_save`)."""
+        with _manifest_lock(self.out):
+            self._merge_disk()
+
+    def _load(self) -> None:
+        with _manifest_lock(self.out):
+            old_meta, recs = self._read_manifest()
+        self.meta = {**old_meta, **self.meta}
+        self.records.update(recs)
 
     def _save(self) -> None:
-        data = {"meta": self.meta, "runs": [r.to_dict() for r in self.records.values()],
-                "summary": self.summary()}
-        atomic_write_text(self.manifest_path, json.dumps(data, indent=1, sort_keys=True))
+        """Write the manifest, merged with what other processes wrote meanwhile (a second
+        campaign command on the same folder, e.g. another seed): runs only they know are added,
+        runs they finished are taken over. Serialised by a lock file."""
+        with _manifest_lock(self.out):
+            self._merge_disk()
+            data = {"meta": self.meta, "runs": [r.to_dict() for r in self.records.values()],
+                    "summary": self.summary()}
+            atomic_write_text(self.manifest_path, json.dumps(data, indent=1, sort_keys=True))
 
     def summary(self) -> dict:
         st = [r.status for r in self.records.values()]
@@ -267,6 +292,7 @@ class Campaign:
         """
         phases = sorted({r.spec.phase for r in self.records.values()})
         for ph in phases:
+            self.refresh()
             todo = self.todo(ph)
             if not todo:
                 continue
@@ -320,6 +346,19 @@ class Campaign:
                     except Exception as exc:  # the worker process died (killed, out of memory)
                         yield {"run_id": spec.run_id, "status": "failed", "wall_time_s": None,
                                "sha256": None, "error": f"worker died: {type(exc).__name__}: {exc}", "result": {}}
+
+
+@contextmanager
+def _manifest_lock(folder: Path):
+    """An exclusive advisory lock (fcntl) on ``folder/.manifest.lock``."""
+    import fcntl
+
+    with open(Path(folder) / ".manifest.lock", "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _dask_results(todo: list[RunSpec], out: str, scheduler):

@@ -98,3 +98,15 @@ def test_second_seed_extends_a_campaign_folder(tmp_path):
     Campaign(tmp_path, a)
     c = Campaign(tmp_path, b)  # same folder, more runs: accepted
     assert len(c.records) == len(a) + len(b)
+
+
+def test_two_campaign_processes_on_one_folder_keep_each_others_records(tmp_path):
+    a = Campaign(tmp_path, _specs(2))
+    b = Campaign(tmp_path, [RunSpec("other", KIND, params={"value": 7})])
+    a.run(workers=1, progress=False)   # a's saves must not drop b's planned run
+    mtime = os.stat(tmp_path / "runs" / "r000.h5").st_mtime_ns
+    b.run(workers=1, progress=False)   # b's saves must not forget a's finished runs
+    assert os.stat(tmp_path / "runs" / "r000.h5").st_mtime_ns == mtime  # b did not redo a's runs
+    c = Campaign(tmp_path, [])
+    assert {r: c.records[r].status for r in c.records} == {"r000": "done", "r001": "done", "other": "done"}
+    assert c.todo() == []
