@@ -5,7 +5,8 @@ a box of five frictional walls, dt 2e-4 s. It is poured and settled once per N a
 state file; every case (engine x threads) is then timed for K steps from that same state (one
 warm-up run of 50 steps first, so JIT compilation and the first neighbour build are excluded).
 With ``vs_lammps`` the same state runs in LAMMPS GRANULAR (one MPI rank, one thread) in a
-subprocess; the ratio is granrom(1 thread) / LAMMPS particle-steps/s.
+subprocess; the ratio is granrom(1 thread) / LAMMPS particle-steps/s. Each case records the
+1-minute load average when it started (the machine may be shared: read the speeds with it).
 """
 from __future__ import annotations
 
@@ -74,13 +75,16 @@ def time_granrom(path: str, threads: int, steps: int) -> dict:
     sim.step(50)
     for k in sim.timers:
         sim.timers[k] = 0.0
+    load = os.getloadavg()[0]
     t0 = time.perf_counter()
+    c0 = time.process_time()
     sim.step(steps)
     el = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     prof = {k: round(v / el, 3) for k, v in sim.timers.items()}
-    return {"engine": "granrom", "n": p.n, "threads": threads, "steps": steps, "seconds": el,
+    return {"engine": "granrom", "n": p.n, "threads": threads, "steps": steps, "seconds": el, "cpu_seconds": cpu,
             "particle_steps_per_s": p.n * steps / el, "contacts_per_particle": sim.contacts_per_particle(),
-            "neighbour_builds": sim.nlist.builds, "profile_fraction": prof}
+            "neighbour_builds": sim.nlist.builds, "profile_fraction": prof, "load_average": load}
 
 
 LAMMPS_INPUT = """\
@@ -134,6 +138,7 @@ def time_lammps(path: str, steps: int) -> dict:
     p, _, info = load_state(path)
     n = p.n
     side = float(info["side"])
+    load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         data = os.path.join(tmp, "bed.data")
         lo = p.x[:n].min(0) - 1.0
@@ -166,7 +171,7 @@ def time_lammps(path: str, steps: int) -> dict:
         raise RuntimeError(f"LAMMPS failed:\n{out.stderr[-3000:]}")
     secs = float([ln for ln in out.stdout.splitlines() if ln.startswith("SECONDS")][0].split()[1])
     return {"engine": "lammps", "n": n, "threads": 1, "steps": steps, "seconds": secs,
-            "particle_steps_per_s": n * steps / secs, "contacts_per_particle": None}
+            "particle_steps_per_s": n * steps / secs, "contacts_per_particle": None, "load_average": load}
 
 
 def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
@@ -194,12 +199,14 @@ def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
 
 
 def format_table(res: dict) -> str:
-    out = [f"{'engine':<8} {'n':>7} {'threads':>7} {'Mpart-steps/s':>14} {'contacts/part':>14}  profile"]
+    out = [f"{'engine':<8} {'n':>7} {'threads':>7} {'Mpart-steps/s':>14} {'contacts/part':>14} {'load':>5}  profile"]
     for c in res["cases"]:
         cpp = "-" if c["contacts_per_particle"] is None else f"{c['contacts_per_particle']:.2f}"
         prof = " ".join(f"{k}={v:.0%}" for k, v in c.get("profile_fraction", {}).items())
+        load = c.get("load_average")
+        load = "-" if load is None else f"{load:.1f}"
         out.append(f"{c['engine']:<8} {c['n']:>7} {c['threads']:>7} {c['particle_steps_per_s'] / 1e6:>14.2f} "
-                   f"{cpp:>14}  {prof}")
+                   f"{cpp:>14} {load:>5}  {prof}")
     if res.get("ratio_vs_lammps_1thread") is not None:
         out.append(f"ratio granrom(1 thread) / LAMMPS: {res['ratio_vs_lammps_1thread']:.2f}")
     return "\n".join(out)

@@ -94,7 +94,9 @@ class Simulation:
         self._n_wall_contacts = 0
         self._body_v_prev = self.bodies.velocity.copy()
         th = self.threads
-        self._hbuf_f = self._hbuf_t = np.zeros((th, 0, 3))
+        self._hbuf = np.zeros((th, 0, 6))
+        self._pack = np.zeros((0, 12))
+        self._ft = np.zeros((0, 6))
         self._body_fbuf = self._body_tbuf = np.zeros((th, 0, 3))
         self._ncontact = np.zeros(th, dtype=np.int64)
         self._wcount = np.zeros(th, dtype=np.int64)
@@ -170,20 +172,24 @@ class Simulation:
         self._halo_hi = K.chunk_halos(nl.start, nl.nbr, self._bounds)
         # chunks of the finish pass (halos + walls + kick), balanced by rows + wall candidates
         self._row_bounds = K.balance_chunks(4 * nl.wstart, n, th)
-        if self._hbuf_f.shape[1] != (cap if th > 1 else 0):
-            self._hbuf_f = np.zeros((th, cap if th > 1 else 0, 3))
-            self._hbuf_t = np.zeros_like(self._hbuf_f)
+        if self._hbuf.shape[1] != (cap if th > 1 else 0):
+            self._hbuf = np.zeros((th, cap if th > 1 else 0, 6))
+        if self._pack.shape[0] != cap:
+            self._pack = np.zeros((cap, 12))
+            self._ft = np.zeros((cap, 6))
         self.timers["neighbours"] += time.perf_counter() - t0
 
-    def _compute_forces(self, kick: bool = False) -> None:
+    def _compute_forces(self, kick: bool = False, packed: bool = False) -> None:
         """Contact forces into ``particles.f``/``tq`` (and the body reactions); with ``kick`` the
-        second half kick of the step is applied in the same pass."""
+        second half kick of the step is applied in the same pass. ``packed``: the pair kernel's
+        row copy is fresh (``kick_drift`` wrote it and no reorder happened since)."""
         p, nl, prm = self.particles, self.nlist, self.params
         t0 = time.perf_counter()
-        C.pair_forces(p.x, p.v, p.w, p.radius, p.mass, p.flags, nl.start, nl.nbr, nl.hist_t, nl.hist_r,
-                      self._bounds, self._halo_hi, p.f, p.tq, self._hbuf_f, self._hbuf_t, self._ncontact,
-                      prm.e_star, prm.g_star, prm.damp, prm.tangential_damping, prm.rolling_stiffness,
-                      prm.friction, prm.rolling_friction, self.dt)
+        if not packed:
+            I.pack_state(p.n, p.x, p.v, p.w, p.radius, p.mass, p.flags, self._pack)
+        C.pair_forces(self._pack, nl.start, nl.nbr, nl.hist_t, nl.hist_r, self._bounds, self._halo_hi, self._ft,
+                      self._hbuf, self._ncontact, prm.e_star, prm.g_star, prm.damp, prm.tangential_damping,
+                      prm.rolling_stiffness, prm.friction, prm.rolling_friction, self.dt)
         t1 = time.perf_counter()
         self.timers["pairs"] += t1 - t0
         w, b = self.walls, self.bodies
@@ -191,7 +197,7 @@ class Simulation:
             self._body_fbuf = np.zeros((self.threads, b.count, 3))
             self._body_tbuf = np.zeros((self.threads, b.count, 3))
         g0, g1, g2 = self.gravity
-        F.finish_step(self._row_bounds, self._bounds, self._halo_hi, self._hbuf_f, self._hbuf_t, p.x, p.v, p.w,
+        F.finish_step(self._row_bounds, self._bounds, self._halo_hi, self._ft, self._hbuf, p.x, p.v, p.w,
                       p.radius, p.mass, p.inertia, p.flags, nl.wstart, nl.widx, nl.whist_t, nl.whist_r, w.point,
                       w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, self._depth_now, w.friction,
                       w.rolling_friction, w.body, b.position, b.velocity, p.f, p.tq, self._body_fbuf,
@@ -232,8 +238,8 @@ class Simulation:
         n = p.n
         t0 = time.perf_counter()
         if n:
-            m_step, m_build = I.kick_drift(n, p.x, p.v, p.w, p.f, p.tq, p.mass, p.inertia, p.flags, dt,
-                                           g0, g1, g2, self.nlist.x_build, self.move_reduced)
+            m_step, m_build = I.kick_drift(n, p.x, p.v, p.w, p.f, p.tq, p.radius, p.mass, p.inertia, p.flags, dt,
+                                           g0, g1, g2, self.nlist.x_build, self.move_reduced, self._pack)
         if b.count:
             b.position += b.velocity * dt
             self._place_body_walls()
@@ -249,9 +255,11 @@ class Simulation:
                     f"a particle moved {np.sqrt(m_step):.3g} m in one step (> skin {skin:.3g} m) at t = "
                     f"{self.t:.6g} s; reduce dt (now {dt:.3g} s) or raise the skin")
             d_build = np.sqrt(m_build)
+            packed = True
             if 2.0 * d_build > skin or d_build + self.nlist.body_displacement(b.position) > skin:
                 self._rebuild()
-            self._compute_forces(kick=True)
+                packed = False  # rows may have been reordered
+            self._compute_forces(kick=True, packed=packed)
         else:
             b.contact_force[:] = 0.0
             b.contact_torque[:] = 0.0

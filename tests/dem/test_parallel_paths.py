@@ -11,6 +11,7 @@ import pytest
 
 from granrom.core.dem.kernels import contacts as C
 from granrom.core.dem.kernels import fused as F
+from granrom.core.dem.kernels import integrate as I
 from granrom.core.dem.kernels import neighbours as K
 from granrom.core.dem.simulation import Simulation
 from granrom.core.dem.state import KINEMATIC, KinematicBodies, Material, Particles, Walls
@@ -76,19 +77,21 @@ def test_pair_forces_independent_of_chunking(nchunks):
         bounds = K.balance_chunks(nl.start, n, m)
         halo = K.chunk_halos(nl.start, nl.nbr, bounds)
         assert np.all(halo >= bounds[1:]) and halo.max() <= n
-        hf = np.zeros((m, p.capacity, 3))
-        ht = np.zeros_like(hf)
+        pack = np.zeros((p.capacity, 12))
+        I.pack_state(n, p.x, p.v, p.w, p.radius, p.mass, p.flags, pack)
+        hbuf = np.zeros((m, p.capacity, 6))
+        ft = np.full((p.capacity, 6), np.nan)
         f = np.full_like(p.f, np.nan)
         tq = np.full_like(p.tq, np.nan)
         hist, hrol = nl.hist_t.copy(), nl.hist_r.copy()
         cnt = np.zeros(m, dtype=np.int64)
-        C.pair_forces(p.x, p.v, p.w, p.radius, p.mass, p.flags, nl.start, nl.nbr, hist, hrol, bounds, halo, f, tq,
-                      hf, ht, cnt, prm.e_star, prm.g_star, prm.damp, prm.tangential_damping, prm.rolling_stiffness,
-                      prm.friction, prm.rolling_friction, sim.dt)
+        C.pair_forces(pack, nl.start, nl.nbr, hist, hrol, bounds, halo, ft, hbuf, cnt, prm.e_star, prm.g_star,
+                      prm.damp, prm.tangential_damping, prm.rolling_stiffness, prm.friction, prm.rolling_friction,
+                      sim.dt)
         # the finish pass without walls and kick only adds the halos
         w = Walls()
         z = np.zeros((1, 0, 3))
-        F.finish_step(np.array([0, n]), bounds, halo, hf, ht, p.x, p.v, p.w, p.radius, p.mass, p.inertia, p.flags,
+        F.finish_step(np.array([0, n]), bounds, halo, ft, hbuf, p.x, p.v, p.w, p.radius, p.mass, p.inertia, p.flags,
                       np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, 3)),
                       np.zeros((0, 3)), w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, 1.0,
                       w.friction, w.rolling_friction, w.body, np.zeros((0, 3)), np.zeros((0, 3)), f, tq, z, z.copy(),
@@ -105,3 +108,16 @@ def test_pair_forces_independent_of_chunking(nchunks):
     assert np.allclose(tm, t1, rtol=1e-12, atol=1e-12 * np.abs(t1).max())
     # Newton's third law over the pair part: contact forces sum to zero
     assert np.abs(f1.sum(0)).max() < 1e-9 * scale
+
+
+def test_packed_rows_follow_flag_and_state_changes():
+    """The pair kernel's row copy is refreshed every step: a particle made kinematic between steps
+    is treated as such (its own velocity kept) and contacts between two non-dynamic rows vanish."""
+    sim = _scene(1)
+    sim.step(40)
+    p = sim.particles
+    p.flags[: p.n] = KINEMATIC
+    v0 = p.v[: p.n].copy()
+    sim.step(1)
+    assert sim.n_contacts[0] == 0
+    assert np.array_equal(p.v[: p.n], v0)

@@ -116,23 +116,23 @@ def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, h
 
 
 @numba.njit(**JIT_PARALLEL)
-def pair_forces(x, v, w, radius, mass, flags, start, nbr, hist, hrol, bounds, halo_hi, f, tq, hbuf_f, hbuf_t,
-                ncontact, e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt):
-    """Pair contact forces/torques: rows of chunk c go to f/tq, its halo rows to hbuf_f/hbuf_t[c].
+def pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, e_star, g_star, damp, tdamp,
+                kroll, mu, mu_r, dt):
+    """Pair contact forces/torques: rows of chunk c go to ft, its halo rows to hbuf[c].
 
     Chunk c (one per thread) owns rows ``bounds[c]:bounds[c+1]``; its half-list partners j > i
     that lie beyond its own rows (``bounds[c+1] <= j < halo_hi[c]``) are written to the chunk's
-    halo buffer instead of ``f``, so no two chunks write the same element (race-free). Only the
-    owned rows of f/tq and the halo range of each buffer are zeroed here; :func:`finish_step`
-    adds the halos to f/tq.
+    halo buffer instead of ``ft``, so no two chunks write the same element (race-free). Only the
+    owned rows of ft and the halo range of each buffer are zeroed here;
+    :func:`granrom.core.dem.kernels.fused.finish_step` adds them up into f/tq.
 
     Args:
-        x, v, w: (cap, 3) positions m, velocities m/s, angular velocities rad/s.
-        radius, mass: (cap,) m, kg. flags: (cap,) uint8.
+        pack: (cap, 12) rows as written by :func:`granrom.core.dem.kernels.integrate.pack_row`:
+            position m, radius m, velocity m/s, mass kg, angular velocity rad/s, dynamic 1/0.
         start, nbr: half pair list (CSR). hist, hrol: (npairs, 3) tangential / rolling history, m.
         bounds: (nchunks+1,) row ranges of the chunks. halo_hi: (nchunks,) end of each halo.
-        f, tq: (cap, 3) contact force N / torque N m (owned rows overwritten).
-        hbuf_f, hbuf_t: (nchunks, cap, 3) halo buffers (only ``bounds[c+1]:halo_hi[c]`` used).
+        ft: (cap, 6) contact force N (0:3) and torque N m (3:6) (owned rows overwritten).
+        hbuf: (nchunks, cap, 6) halo buffers (only rows ``bounds[c+1]:halo_hi[c]`` used).
         ncontact: (nchunks,) int64, number of touching pairs found by each chunk.
     """
     nchunks = bounds.shape[0] - 1
@@ -140,20 +140,25 @@ def pair_forces(x, v, w, radius, mass, flags, start, nbr, hist, hrol, bounds, ha
         lo = bounds[c]
         hi = bounds[c + 1]
         for i in range(lo, hi):
-            for d in range(3):
-                f[i, d] = 0.0
-                tq[i, d] = 0.0
+            for d in range(6):
+                ft[i, d] = 0.0
         for i in range(hi, halo_hi[c]):
-            for d in range(3):
-                hbuf_f[c, i, d] = 0.0
-                hbuf_t[c, i, d] = 0.0
+            for d in range(6):
+                hbuf[c, i, d] = 0.0
         cnt = 0
         for i in range(lo, hi):
-            xi0 = x[i, 0]
-            xi1 = x[i, 1]
-            xi2 = x[i, 2]
-            ri = radius[i]
-            dyn_i = (flags[i] & NONDYN) == 0
+            xi0 = pack[i, 0]
+            xi1 = pack[i, 1]
+            xi2 = pack[i, 2]
+            ri = pack[i, 3]
+            vi0 = pack[i, 4]
+            vi1 = pack[i, 5]
+            vi2 = pack[i, 6]
+            mi = pack[i, 7]
+            wi0 = pack[i, 8]
+            wi1 = pack[i, 9]
+            wi2 = pack[i, 10]
+            dyn_i = pack[i, 11] != 0.0
             fi0 = 0.0
             fi1 = 0.0
             fi2 = 0.0
@@ -162,13 +167,13 @@ def pair_forces(x, v, w, radius, mass, flags, start, nbr, hist, hrol, bounds, ha
             ti2 = 0.0
             for k in range(start[i], start[i + 1]):
                 j = nbr[k]
-                d0 = xi0 - x[j, 0]
-                d1 = xi1 - x[j, 1]
-                d2 = xi2 - x[j, 2]
-                rj = radius[j]
+                d0 = xi0 - pack[j, 0]
+                d1 = xi1 - pack[j, 1]
+                d2 = xi2 - pack[j, 2]
+                rj = pack[j, 3]
                 rs = ri + rj
                 dist2 = d0 * d0 + d1 * d1 + d2 * d2
-                dyn_j = (flags[j] & NONDYN) == 0
+                dyn_j = pack[j, 11] != 0.0
                 if dist2 >= rs * rs or not (dyn_i or dyn_j):
                     hist[k, 0] = 0.0
                     hist[k, 1] = 0.0
@@ -185,22 +190,26 @@ def pair_forces(x, v, w, radius, mass, flags, start, nbr, hist, hrol, bounds, ha
                 n2 = d2 * inv
                 delta = rs - dist
                 r_eff = ri * rj / rs
+                mj = pack[j, 7]
                 if dyn_i and dyn_j:
-                    m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
+                    m_eff = mi * mj / (mi + mj)
                 elif dyn_i:
-                    m_eff = mass[i]
+                    m_eff = mi
                 else:
-                    m_eff = mass[j]
+                    m_eff = mj
                 # contact-point relative velocity: vi - vj - (ri wi + rj wj) x n
-                s0 = ri * w[i, 0] + rj * w[j, 0]
-                s1 = ri * w[i, 1] + rj * w[j, 1]
-                s2 = ri * w[i, 2] + rj * w[j, 2]
-                vr0 = v[i, 0] - v[j, 0] - (s1 * n2 - s2 * n1)
-                vr1 = v[i, 1] - v[j, 1] - (s2 * n0 - s0 * n2)
-                vr2 = v[i, 2] - v[j, 2] - (s0 * n1 - s1 * n0)
-                wr0 = w[i, 0] - w[j, 0]
-                wr1 = w[i, 1] - w[j, 1]
-                wr2 = w[i, 2] - w[j, 2]
+                wj0 = pack[j, 8]
+                wj1 = pack[j, 9]
+                wj2 = pack[j, 10]
+                s0 = ri * wi0 + rj * wj0
+                s1 = ri * wi1 + rj * wj1
+                s2 = ri * wi2 + rj * wj2
+                vr0 = vi0 - pack[j, 4] - (s1 * n2 - s2 * n1)
+                vr1 = vi1 - pack[j, 5] - (s2 * n0 - s0 * n2)
+                vr2 = vi2 - pack[j, 6] - (s0 * n1 - s1 * n0)
+                wr0 = wi0 - wj0
+                wr1 = wi1 - wj1
+                wr2 = wi2 - wj2
                 f0, f1, f2, ft0, ft1, ft2, fr0, fr1, fr2, _fn = contact_law(
                     delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hist, hrol, k,
                     e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt)
@@ -218,25 +227,25 @@ def pair_forces(x, v, w, radius, mass, flags, start, nbr, hist, hrol, bounds, ha
                 ti1 -= ri * c1 + q1
                 ti2 -= ri * c2 + q2
                 if j < hi:
-                    f[j, 0] -= f0
-                    f[j, 1] -= f1
-                    f[j, 2] -= f2
-                    tq[j, 0] += q0 - rj * c0
-                    tq[j, 1] += q1 - rj * c1
-                    tq[j, 2] += q2 - rj * c2
+                    ft[j, 0] -= f0
+                    ft[j, 1] -= f1
+                    ft[j, 2] -= f2
+                    ft[j, 3] += q0 - rj * c0
+                    ft[j, 4] += q1 - rj * c1
+                    ft[j, 5] += q2 - rj * c2
                 else:
-                    hbuf_f[c, j, 0] -= f0
-                    hbuf_f[c, j, 1] -= f1
-                    hbuf_f[c, j, 2] -= f2
-                    hbuf_t[c, j, 0] += q0 - rj * c0
-                    hbuf_t[c, j, 1] += q1 - rj * c1
-                    hbuf_t[c, j, 2] += q2 - rj * c2
-            f[i, 0] += fi0
-            f[i, 1] += fi1
-            f[i, 2] += fi2
-            tq[i, 0] += ti0
-            tq[i, 1] += ti1
-            tq[i, 2] += ti2
+                    hbuf[c, j, 0] -= f0
+                    hbuf[c, j, 1] -= f1
+                    hbuf[c, j, 2] -= f2
+                    hbuf[c, j, 3] += q0 - rj * c0
+                    hbuf[c, j, 4] += q1 - rj * c1
+                    hbuf[c, j, 5] += q2 - rj * c2
+            ft[i, 0] += fi0
+            ft[i, 1] += fi1
+            ft[i, 2] += fi2
+            ft[i, 3] += ti0
+            ft[i, 4] += ti1
+            ft[i, 5] += ti2
         ncontact[c] = cnt
 
 

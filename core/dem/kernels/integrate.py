@@ -9,16 +9,42 @@ from __future__ import annotations
 
 import numba
 
-from granrom.core.jitflags import JIT_PARALLEL
+from granrom.core.jitflags import JIT, JIT_PARALLEL
 from granrom.core.dem.kernels.contacts import NONDYN
 
 SLEEPING = 2
 REDUCED = 4
 
 
+@numba.njit(inline="always", **JIT)
+def pack_row(i, x, v, w, radius, mass, flags, pack):
+    """pack[i] = (x (3), radius, v (3), mass, w (3), 1.0 if dynamic else 0.0): everything the pair
+    kernel reads of a row, in 1.5 cache lines and one array (m, m, m/s, kg, rad/s)."""
+    pack[i, 0] = x[i, 0]
+    pack[i, 1] = x[i, 1]
+    pack[i, 2] = x[i, 2]
+    pack[i, 3] = radius
+    pack[i, 4] = v[i, 0]
+    pack[i, 5] = v[i, 1]
+    pack[i, 6] = v[i, 2]
+    pack[i, 7] = mass[i]
+    pack[i, 8] = w[i, 0]
+    pack[i, 9] = w[i, 1]
+    pack[i, 10] = w[i, 2]
+    pack[i, 11] = 1.0 if (flags[i] & NONDYN) == 0 else 0.0
+
+
 @numba.njit(**JIT_PARALLEL)
-def kick_drift(n, x, v, w, f, tq, mass, inertia, flags, dt, g0, g1, g2, x_build, move_reduced):
-    """Half kick then drift. Returns (max squared step displacement, max squared displacement since
+def pack_state(n, x, v, w, radius, mass, flags, pack):
+    """Fill pack[:n] (cap, 12) from the particle arrays (see :func:`pack_row`)."""
+    for i in numba.prange(n):
+        pack_row(i, x, v, w, radius[i], mass, flags, pack)
+
+
+@numba.njit(**JIT_PARALLEL)
+def kick_drift(n, x, v, w, f, tq, radius, mass, inertia, flags, dt, g0, g1, g2, x_build, move_reduced, pack):
+    """Half kick then drift; also refreshes ``pack`` (cap, 12), the pair kernel's copy of each row
+    (see :func:`pack_row`). Returns (max squared step displacement, max squared displacement since
     the last neighbour build), m^2, both NaN when any row became non-finite."""
     h = 0.5 * dt
     m0 = 0.0
@@ -46,6 +72,7 @@ def kick_drift(n, x, v, w, f, tq, mass, inertia, flags, dt, g0, g1, g2, x_build,
             x[i, 0] += d0
             x[i, 1] += d1
             x[i, 2] += d2
+        pack_row(i, x, v, w, radius[i], mass, flags, pack)
         a = x[i, 0] - x_build[i, 0]
         b = x[i, 1] - x_build[i, 1]
         c = x[i, 2] - x_build[i, 2]
