@@ -34,6 +34,29 @@ def _model_path(args, tmp: str):
         "synthetic (no shipped model yet)"
 
 
+def _diameter_scale(model, n: int, solid_fraction: float = 0.27) -> float:
+    """1, or the factor by which the scene's particle diameters shrink so ``n`` pile particles
+    fit the hopper below the grid top at the packing's solid fraction."""
+    from granrom.core.scene.geometry import inside_hopper
+    from granrom.server.scene_runtime import resolve_scene_spec
+
+    try:
+        spec, _ = resolve_scene_spec(model, None)
+    except ValueError:
+        return 1.0
+    if spec.scene != "pile":
+        return 1.0
+    g = spec.grid()
+    rng = np.random.default_rng(0)
+    lo, ext = np.asarray(g.origin), np.asarray(g.extent)
+    s = lo + rng.random((100_000, 3)) * ext
+    vol = float(np.prod(ext)) * float(np.mean(inside_hopper(spec, s, 0.0)))
+    d = np.asarray(spec.diameters)
+    mean_vol = float(spec.sizes.number_probabilities @ (np.pi / 6 * d**3))
+    need = n * mean_vol / solid_fraction
+    return 1.0 if need <= vol else float((vol / need) ** (1 / 3))
+
+
 def run_case(runtime, seconds: float, rate: float, controls_names, envelope) -> dict:
     """Run the loop with ``runtime`` for ``seconds``; returns timing stats and latencies (ms)."""
     from granrom.core import wire
@@ -118,24 +141,33 @@ def main(args) -> int:
     names = list(model.control_names)
     print(f"bench loop: scene {args.scene}, model {path} ({origin}), {args.rate:g} Hz, {args.seconds:g} s per case")
     cases, all_lat = [], []
-    plan = [("predict", 0)] + [("reduced", n) for n in counts]
-    for mode, n in plan:
+    plan = [("predict", 0, 1.0)]
+    for n in counts:
+        plan.append(("reduced", n, _diameter_scale(model, n)))
+    if args.adaptive != 0:
+        plan.append(("adaptive", None if args.adaptive < 0 else args.adaptive, 1.0))
+    for mode, n, dscale in plan:
         if mode == "predict":
             rt = PredictRuntime(model, pred)
         else:
-            from granrom.server.reduced_runtime import ReducedRuntime
+            from granrom.server.scene_runtime import SceneRuntime
 
             try:
-                rt = ReducedRuntime(model, pred, n_particles=n)
-            except Exception as exc:  # e.g. a body-frame grid
-                print(f"  reduced {n}: skipped ({exc})")
+                rt = SceneRuntime(model, pred, None, mode=mode, n_particles=n, diameter_scale=dscale)
+            except Exception as exc:  # e.g. a grid that is not a scene's
+                print(f"  {mode} {n}: skipped ({exc})")
                 continue
+            n = rt.particles.n
+            print(f"  {mode} {n}: {rt.initial_source}, diameters x{dscale:.3g}, scale {rt.spec.scale:g}, "
+                  f"initial state in {rt.initial_seconds:.2f} s")
         r = run_case(rt, args.seconds, args.rate, names, (lo, hi))
         lat = r.pop("latency_ms")
         all_lat.extend(lat)
-        case = {"particles": n, "mode": mode, "seconds": args.seconds, **r,
+        case = {"particles": n, "mode": mode, "seconds": args.seconds, **r, "diameter_scale": dscale,
                 "latency_ms_p50": float(np.percentile(lat, 50)) if lat else None,
                 "latency_ms_p99": float(np.percentile(lat, 99)) if lat else None}
+        if mode != "predict":
+            case["scene"] = rt.status()
         cases.append(case)
     hdr = f"{'mode':<8} {'particles':>9} {'ticks':>6} {'missed':>6} {'work p50':>9} {'p99':>8} {'max':>8} " \
           f"{'lat p50':>8} {'lat p99':>8}  (ms)"
@@ -147,8 +179,9 @@ def main(args) -> int:
     out = {"cases": cases, "latency_ms_p50": float(np.percentile(all_lat, 50)) if all_lat else None,
            "latency_ms_p99": float(np.percentile(all_lat, 99)) if all_lat else None,
            "model": str(path), "model_origin": origin, "rate_hz": args.rate,
-           "note": "predict = sensor-driven predictor runtime; reduced = ReducedSimulation fully reduced, "
-                   "random fill, no scene walls/outlet"}
+           "note": "predict = sensor-driven predictor runtime; reduced = SceneRuntime fully reduced on the "
+                   "model's scene (walls, outlet, packed pile of N particles; diameters scaled down only when N "
+                   "does not fit the hopper); adaptive = SceneRuntime with the resolved engine"}
     print(f"zenoh control-to-output latency over loopback: p50 {out['latency_ms_p50']:.2f} ms, "
           f"p99 {out['latency_ms_p99']:.2f} ms" if all_lat else "no latency samples")
     if args.json:

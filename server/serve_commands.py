@@ -10,7 +10,8 @@ def _configure_serve(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", help="model file to register and activate (default: the registry's active "
                    "model, else the shipped models/<scene>*.h5)")
     p.add_argument("--model-dir", help="model registry directory")
-    p.add_argument("--mode", choices=("predict", "reduced", "adaptive"), help="runtime mode")
+    p.add_argument("--mode", choices=("predict", "reduced", "adaptive"),
+                   help="runtime mode (default reduced: the model's scene, fully reduced)")
     p.add_argument("--host", help="REST host (default 127.0.0.1)")
     p.add_argument("--port", type=int, help="REST port (default 8000)")
     p.add_argument("--token", help="bearer token for state-changing calls (or GRANROM_TOKEN)")
@@ -37,8 +38,21 @@ def shipped_model(scene: str):
     return files[-1] if files else None
 
 
+def _config_sets(path, key: str) -> bool:
+    if not path:
+        return False
+    import json
+    import tomllib
+    from pathlib import Path
+
+    text = Path(path).read_text()
+    data = tomllib.loads(text) if str(path).endswith(".toml") else json.loads(text)
+    return isinstance(data, dict) and key in data
+
+
 def _serve(args: argparse.Namespace) -> int:
     import logging
+    import os
 
     import uvicorn
 
@@ -54,6 +68,8 @@ def _serve(args: argparse.Namespace) -> int:
     if args.zenoh_connect:
         over.update(zenoh_mode="client", zenoh_connect=args.zenoh_connect)
     s = Settings.load(args.config, **over)
+    if args.mode is None and "GRANROM_MODE" not in os.environ and not _config_sets(args.config, "mode"):
+        s = s.model_copy(update={"mode": "reduced"})  # the command's default: the scene's reduced DEM
     if s.model is None and Registry(s.model_dir, s.scene).active is None:
         m = shipped_model(s.scene)
         if m is not None:
@@ -80,6 +96,9 @@ def _configure_bench(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", choices=("pile", "blade"), default="pile")
     p.add_argument("--model", help="model file (default: the shipped one, else a synthetic test model)")
     p.add_argument("--rate", type=float, default=60.0)
+    p.add_argument("--adaptive", type=int, default=0, metavar="N",
+                   help="also run the adaptive runtime with N pile particles (-1: its natural size, the packed "
+                        "half-full hopper of the model's scene; default 0 = skip)")
     p.add_argument("--json", help="write the results here")
 
 
