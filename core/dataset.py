@@ -577,7 +577,8 @@ def _meta(h5, path: Path) -> _FileMeta:
 
 def _sample_files(path: Path) -> list[Path]:
     if path.is_dir():
-        files = sorted(p for p in path.rglob("*") if p.suffix in (".h5", ".hdf5") and p.is_file())
+        files = sorted(p for p in path.rglob("*") if p.suffix in (".h5", ".hdf5") and p.is_file()
+                       and not p.name.startswith("."))  # temporaries of unfinished writes
         if not files:
             raise FileNotFoundError(f"no *.h5 sample files under {path}")
         return files

@@ -244,7 +244,21 @@ class Loop:
                 "extrapolating": self.extrapolating,
                 "particles": {"resolved": self.n_resolved, "reduced": self.n_reduced},
                 "swaps": self.swaps[-5:],
+                "scene_state": self._runtime_status(),
             }
+
+    def _runtime_status(self) -> dict | None:
+        """The runtime's own numbers (exited/emitted mass, blade position ...), if it has any.
+
+        Read from the REST thread while the loop may be stepping: the values are counters and
+        small reductions, so a read is at worst one tick old; a failure never breaks status."""
+        fn = getattr(self.runtime, "status", None)
+        if fn is None:
+            return None
+        try:
+            return fn()
+        except Exception as exc:  # status must always answer
+            return {"error": f"{type(exc).__name__}: {exc}"}
 
     # -- the thread ------------------------------------------------------------------------
     def _run(self) -> None:

@@ -43,7 +43,13 @@ def test_reduced_runtime_in_lockstep(tmp_path, model_files):
         assert d.data.sum() > 0 and np.isfinite(d.data).all()
         assert h.client.post("/scene/mode", json={"mode": "predict"}).json()["active_from_tick"] == 4
         r = h.client.post("/scene/mode", json={"mode": "adaptive"})
-        assert r.status_code == 409 and "engine" in r.json()["detail"]
+        assert r.status_code == 200, r.text
+        h.step(2)
+        st = h.client.get("/status").json()
+        assert st["mode"] == "adaptive"
+        sc = st["scene_state"]
+        assert sc["resolved"] + sc["reduced"] + sc["in_outlet"] <= sc["particles"]
+        assert sc["particles"] > 0 and "engine_dt" in sc
 
 
 def test_serve_subprocess_smoke(tmp_path, model_files):
