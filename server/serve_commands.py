@@ -38,6 +38,14 @@ def shipped_model(scene: str):
     return files[-1] if files else None
 
 
+def shipped_state(model_path):
+    """The settled initial state shipped with a model: ``models/states/<model stem>.h5``, or None."""
+    from pathlib import Path
+
+    p = Path(model_path).parent / "states" / Path(model_path).name
+    return p if p.exists() else None
+
+
 def _config_sets(path, key: str) -> bool:
     if not path:
         return False
@@ -75,6 +83,11 @@ def _serve(args: argparse.Namespace) -> int:
         if m is not None:
             s = s.model_copy(update={"model": m})
             print(f"granrom serve: using the shipped model {m}")
+            state = shipped_state(m)
+            if state is not None and s.initial_state is None:
+                # a settled resolved-DEM state of the model's training scene (models/README.md)
+                s = s.model_copy(update={"initial_state": state})
+                print(f"granrom serve: initial state {state}")
         else:
             print(f"granrom serve: no model given, none active in {s.model_dir} and none shipped: the service "
                   "starts with ready=false; upload one (granrom models upload / POST /models) and activate it, "

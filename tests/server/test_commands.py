@@ -87,3 +87,14 @@ def test_serve_subprocess_smoke(tmp_path, model_files):
 def test_serve_refuses_public_bind_without_token(tmp_path):
     rc = cli(["serve", "--host", "0.0.0.0", "--model-dir", str(tmp_path)])
     assert rc == 2
+
+
+def test_shipped_state_is_found_beside_the_model(tmp_path):
+    from granrom.server.serve_commands import shipped_state
+
+    model = tmp_path / "pile-1.h5"
+    model.write_bytes(b"")
+    assert shipped_state(model) is None
+    (tmp_path / "states").mkdir()
+    (tmp_path / "states" / "pile-1.h5").write_bytes(b"")
+    assert shipped_state(model) == tmp_path / "states" / "pile-1.h5"
