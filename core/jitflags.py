@@ -16,6 +16,15 @@ from __future__ import annotations
 
 import os
 
+# GNU OpenMP (numba's "omp" threading layer) busy-waits for up to ~10^5 spins after every parallel
+# region by default; on a machine shared with other processes that turns each of the few short
+# regions per DEM step into a wait for a descheduled spinner (measured 0.43 -> 5.1 M particle-
+# steps/s on 2 threads, 5000 spheres, load ~4). Sleeping waiters cost a few microseconds per region
+# instead. libgomp reads it when it initialises, i.e. at the first parallel kernel; every kernel
+# module imports this file first, so the default holds for all of granrom. Set it yourself to
+# override.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 _FASTMATH = os.environ.get("GRANROM_FASTMATH", "0") == "1"
 
 JIT: dict = dict(nogil=True, cache=True, fastmath=_FASTMATH, error_model="numpy")

@@ -7,17 +7,10 @@ the reaction on bodies), second half kick, body reaction, optional sleeping, the
 """
 from __future__ import annotations
 
-import os
 import time
 from typing import Iterable
 
-# GNU OpenMP (numba's "omp" threading layer) busy-waits for up to ~10^5 spins after every parallel
-# region by default; on a machine shared with other processes that turns each of the few short
-# regions per DEM step into a wait for a descheduled spinner (measured 0.43 -> 5.1 M particle-
-# steps/s on 2 threads, 5000 spheres, load ~4). Sleeping waiters cost a few microseconds per region
-# instead. Read when libgomp initialises, so it only acts if no parallel kernel ran before; set the
-# variable yourself to override.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# (OMP_WAIT_POLICY is set in granrom.core.jitflags, imported by every kernel module.)
 
 import numpy as np  # noqa: E402
 
