@@ -24,6 +24,8 @@ import time
 from pathlib import Path
 from typing import BinaryIO
 
+from granrom.core.fileio import atomic_write_bytes
+from granrom.core.fileio import fsync_dir as _fsync_dir
 from granrom.core.grid import GridSpec
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
@@ -58,33 +60,6 @@ def check_name(kind: str, v: str) -> str:
         raise RegistryError(f"invalid model {kind} {v!r}: use 1-64 characters of letters, digits, "
                             "'.', '_', '-', starting with a letter or digit, no '..'")
     return v
-
-
-def _fsync_dir(d: Path) -> None:
-    try:
-        fd = os.open(d, os.O_RDONLY)
-    except OSError:  # pragma: no cover - not all platforms
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via temp file + fsync + rename (+ fsync of the directory)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        _fsync_dir(path.parent)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 class Registry:
