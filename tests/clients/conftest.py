@@ -20,12 +20,15 @@ class Served:
     """A ``granrom serve`` subprocess (REST on a free port, zenoh peer listening on another).
 
     ``launcher`` replaces the ``granrom serve`` command (used by the live-view test to mount the
-    view router when the app does not include it yet).
+    view router when the app does not include it yet). ``mode`` is the runtime: the clients are
+    tested against the sensor-driven ``predict`` runtime (the surface they send comes back
+    exactly, the model's controls are the only ones); the scene runtimes (``reduced``,
+    ``adaptive``, the command's default) are tested in tests/server.
     """
 
     def __init__(self, root: Path, model: Path, *, scene: str = "pile", lockstep: bool = True,
                  token: str | None = TOKEN, rate: float | None = None, launcher: list[str] | None = None,
-                 env: dict | None = None) -> None:
+                 env: dict | None = None, mode: str = "predict") -> None:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.port = free_port()
@@ -35,7 +38,8 @@ class Served:
         self.token = token
         self.lockstep = lockstep
         args = ["serve", "--scene", scene, "--model", str(model), "--model-dir", str(self.root / "registry"),
-                "--port", str(self.port), "--zenoh-listen", self.endpoint, "--log-level", "warning"]
+                "--port", str(self.port), "--zenoh-listen", self.endpoint, "--log-level", "warning",
+                "--mode", mode]
         if lockstep:
             args.append("--lockstep")
         if token:

@@ -75,17 +75,18 @@ def test_bad_control_is_reported_on_out_error(pile_lockstep):
 def test_height_map_drives_the_surface(pile_lockstep):
     with GranromClient(pile_lockstep.conn(), realtime=False) as c:
         c.wait_alive()
-        c.step(1)
-        s = c.latest("surface")
+        t1 = c.step(1)["tick"]
+        # step() waits for the velocity of its tick; the surface and density follow it
+        s = c.wait_for("surface", lambda o: o.tick >= t1, 10.0)
         nx, ny = s.data.shape
         z0, dz = s.origin[2], s.spacing[2]
         h = np.full((nx, ny), z0 + 2.0 * dz, dtype=np.float32)   # two voxels deep, on a face
         c.send_height_map(h, s.origin, s.spacing)
-        c.step(1)
-        out = c.latest("surface")
+        t2 = c.step(1)["tick"]
+        out = c.wait_for("surface", lambda o: o.tick >= t2, 10.0)
         assert out.flags & wire.FLAG_SENSOR_SURFACE
         np.testing.assert_allclose(out.data, h)
-        dens = c.latest("density").data
+        dens = c.wait_for("density", lambda o: o.tick >= t2, 10.0).data
         assert (dens[:, :, :2] > 0).all() and (dens[:, :, 2:] == 0).all()
         with pytest.raises(ValueError, match="2D"):
             c.send_height_map(np.zeros(3), s.origin, s.spacing)
