@@ -95,6 +95,7 @@ class Loop:
         self.tick = 0
         self.sim_time = 0.0
         self.missed = 0
+        self.runtime_errors = 0
         self.paused = False
         self.watchdog_active = False
         self.watchdog_trips = 0
@@ -236,6 +237,7 @@ class Loop:
                 "work_ms": self.work.summary(),
                 "lateness_ms": self.late.summary(),
                 "missed_deadlines": self.missed,
+                "runtime_errors": self.runtime_errors,
                 "inputs": {"received": dict(inp.received), "rejected": dict(inp.rejected),
                            "clamped": inp.clamped, "last_error": inp.last_error,
                            "control_seq": inp.control_seq, "controls": dict(inp.controls)},
@@ -403,7 +405,11 @@ class Loop:
         st = self.inputs.surface_time
         if st is not None and (self.cfg.lockstep or now - st <= self.cfg.height_map_fresh_s):
             surf = self.inputs.surface
-        out = rt.step(dt, self._current_controls(), surf)
+        try:
+            out = rt.step(dt, self._current_controls(), surf)
+        except Exception as exc:  # a failing simulation must never stop the loop
+            self._runtime_failed(rt, exc)
+            return
         with self._lock:
             self.tick += 1
             self.sim_time += dt
@@ -415,6 +421,22 @@ class Loop:
         self._publish(out, rt)
         if self.on_tick is not None:
             self.on_tick(self, out)
+
+    def _runtime_failed(self, rt: Runtime, exc: Exception) -> None:
+        """The runtime raised in ``step`` (e.g. a numerical blow-up of the resolved engine in
+        adaptive mode): report it on out/error and in status, then reset the runtime to its
+        initial state (the safe action); if the reset fails too, pause the scene."""
+        log.error("runtime step failed at tick %d: %s: %s", self.tick, type(exc).__name__, exc)
+        with self._lock:
+            self.runtime_errors += 1
+        self._error("runtime", f"{type(exc).__name__}: {exc}; the scene was reset", "runtime")
+        try:
+            rt.reset()
+        except Exception as exc2:
+            log.exception("runtime reset failed; pausing")
+            with self._lock:
+                self.paused = True
+            self._error("runtime", f"reset failed ({type(exc2).__name__}: {exc2}); paused", "runtime")
 
     def _flags(self, out: Outputs) -> int:
         f = 0

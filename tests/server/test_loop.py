@@ -170,3 +170,38 @@ def test_no_model_loop_rejects_inputs():
         loop.stop()
     assert loop.status()["inputs"]["rejected"]["control"] == 1
     assert "no model" in loop.status()["inputs"]["last_error"]
+
+
+class FailingRuntime(SlowRuntime):
+    """A runtime whose `fail_at`-th step raises (a numerical blow-up) and that counts resets."""
+
+    def __init__(self, inner, fail_at=2):
+        super().__init__(inner, every=10**9, slow=0.0)
+        self.fail_at, self.resets = fail_at, 0
+
+    def step(self, dt, controls, surface):
+        if self.n + 1 == self.fail_at:
+            self.n += 1
+            raise FloatingPointError("particle 7 moved 0.03 m in one step")
+        return super().step(dt, controls, surface)
+
+    def reset(self):
+        self.resets += 1
+        super().reset()
+
+
+def test_a_failing_runtime_step_never_stops_the_loop(model_files):
+    rt = FailingRuntime(_runtime(model_files["pile"]), fail_at=2)
+    io = MemoryIO()
+    loop = Loop(LoopConfig(lockstep=True), rt, io=io)
+    loop.start()
+    try:
+        loop.step(3).result(10)
+        assert loop.step(2).result(10)["tick"] == loop.tick  # still ticking after the failure
+    finally:
+        loop.stop()
+    st = loop.status()
+    assert st["runtime_errors"] == 1 and rt.resets == 1
+    errs = [wire.decode_json(p) for p in io.of("out/error")]
+    assert any(e["kind"] == "runtime" and "moved 0.03 m" in e["reason"] for e in errs)
+    assert loop.tick == 4  # 5 steps asked, the failed one produced no tick
