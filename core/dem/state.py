@@ -139,11 +139,13 @@ class Particles:
         gone = self.ids[: self.n][mask].copy()
         if len(gone) == 0:
             return gone
-        keep = np.flatnonzero(~mask)
-        m = len(keep)
+        from granrom.core.dem.kernels.compact import compact_1d, compact_2d
+
+        keep = ~mask
+        m = self.n - len(gone)
         for name in ("x", "v", "w", "f", "tq", "radius", "mass", "inertia", "ids", "flags"):
             a = getattr(self, name)
-            a[:m] = a[keep]
+            (compact_2d if a.ndim == 2 else compact_1d)(a, keep, self.n)
         self.ids[m:self.n] = -1
         self.n = m
         self.version += 1
