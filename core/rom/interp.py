@@ -100,6 +100,25 @@ def interpolate(x: np.ndarray, n: int, origin: np.ndarray, h: np.ndarray, shape:
         inside_out[a] = 1 if ins else 0
 
 
+@numba.njit(**JIT, inline="always")
+def _clear_of_rectangle(xn0, xn1, xn2, p0, p1, p2, a, b, w, wn, wu, wv, hu, hv, r, side):
+    """Push the point at in-plane coordinates (a, b) of wall ``w`` (centre p) to at least ``r``
+    from the wall's rectangle (its closest point: face, edge or corner); a point on the
+    rectangle itself goes ``r`` along ``side * normal``. Returns the new point."""
+    ac = min(max(a, -hu[w]), hu[w])
+    bc = min(max(b, -hv[w]), hv[w])
+    e0 = xn0 - (p0 + ac * wu[w, 0] + bc * wv[w, 0])
+    e1 = xn1 - (p1 + ac * wu[w, 1] + bc * wv[w, 1])
+    e2 = xn2 - (p2 + ac * wu[w, 2] + bc * wv[w, 2])
+    dist = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    if dist >= r:
+        return xn0, xn1, xn2
+    if dist < 1e-12:
+        return xn0 + r * side * wn[w, 0], xn1 + r * side * wn[w, 1], xn2 + r * side * wn[w, 2]
+    s = (r - dist) / dist
+    return xn0 + s * e0, xn1 + s * e1, xn2 + s * e2
+
+
 @numba.njit(**JIT)
 def project_walls_point(ox: float, oy: float, oz: float, nx_: float, ny_: float, nz_: float, r: float,
                         wp: np.ndarray, wvel: np.ndarray, tshift: float, wn: np.ndarray, wu: np.ndarray,
@@ -141,23 +160,8 @@ def project_walls_point(ox: float, oy: float, oz: float, nx_: float, ny_: float,
                     continue  # was behind a finite wall already: not ours to move
                 if abs(a) > hu[w] or abs(b) > hv[w]:
                     # beside the rectangle: keep clear of its edges and corners
-                    ac = min(max(a, -hu[w]), hu[w])
-                    bc = min(max(b, -hv[w]), hv[w])
-                    e0 = xn0 - (p0 + ac * wu[w, 0] + bc * wv[w, 0])
-                    e1 = xn1 - (p1 + ac * wu[w, 1] + bc * wv[w, 1])
-                    e2 = xn2 - (p2 + ac * wu[w, 2] + bc * wv[w, 2])
-                    dist = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-                    if dist >= r:
-                        continue
-                    if dist < 1e-12:
-                        xn0 += r * wn[w, 0]
-                        xn1 += r * wn[w, 1]
-                        xn2 += r * wn[w, 2]
-                    else:
-                        s = (r - dist) / dist
-                        xn0 += s * e0
-                        xn1 += s * e1
-                        xn2 += s * e2
+                    xn0, xn1, xn2 = _clear_of_rectangle(xn0, xn1, xn2, p0, p1, p2, a, b, w, wn, wu, wv, hu, hv,
+                                                        r, 1.0)
                     continue
                 push = r - dn
                 xn0 += push * wn[w, 0]
@@ -173,25 +177,7 @@ def project_walls_point(ox: float, oy: float, oz: float, nx_: float, ny_: float,
                 xn1 += push * wn[w, 1]
                 xn2 += push * wn[w, 2]
                 continue
-            ac = min(max(a, -hu[w]), hu[w])
-            bc = min(max(b, -hv[w]), hv[w])
-            e0 = xn0 - (p0 + ac * wu[w, 0] + bc * wv[w, 0])
-            e1 = xn1 - (p1 + ac * wu[w, 1] + bc * wv[w, 1])
-            e2 = xn2 - (p2 + ac * wu[w, 2] + bc * wv[w, 2])
-            dist = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            if dist >= r:
-                continue
-            if dist < 1e-12:
-                e0 = side * wn[w, 0]
-                e1 = side * wn[w, 1]
-                e2 = side * wn[w, 2]
-                dist = 1.0
-                s = r
-            else:
-                s = (r - dist) / dist
-            xn0 += s * e0
-            xn1 += s * e1
-            xn2 += s * e2
+            xn0, xn1, xn2 = _clear_of_rectangle(xn0, xn1, xn2, p0, p1, p2, a, b, w, wn, wu, wv, hu, hv, r, side)
         if xn0 == x_in0 and xn1 == x_in1 and xn2 == x_in2:
             break  # nothing moved: no second pass needed
     return xn0, xn1, xn2
