@@ -13,6 +13,7 @@ import numba
 
 from granrom.core.jitflags import JIT_PARALLEL
 from granrom.core.dem.kernels.contacts import NONDYN, row_wall_forces
+from granrom.core.dem.kernels.integrate import half_kick
 
 
 @numba.njit(**JIT_PARALLEL)
@@ -63,12 +64,5 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
             cnt += row_wall_forces(i, x, v, w, radius, mass, flags, wstart, widx, whist, whrol, geom, depth, wall_mu,
                                    wall_mu_r, wall_body, body_pos, body_vel, f, tq, bf, bt, law, dt)
             if kick and (flags[i] & NONDYN) == 0:
-                im = h / mass[i]
-                ii = h / inertia[i]
-                v[i, 0] += f[i, 0] * im + g0 * h
-                v[i, 1] += f[i, 1] * im + g1 * h
-                v[i, 2] += f[i, 2] * im + g2 * h
-                w[i, 0] += tq[i, 0] * ii
-                w[i, 1] += tq[i, 1] * ii
-                w[i, 2] += tq[i, 2] * ii
+                half_kick(i, v, w, f, tq, mass, inertia, h, g0, g1, g2)
         wcount[c] = cnt

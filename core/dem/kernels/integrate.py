@@ -17,6 +17,19 @@ REDUCED = 4
 
 
 @numba.njit(inline="always", **JIT)
+def half_kick(i, v, w, f, tq, mass, inertia, h, g0, g1, g2):
+    """Row i: v += (f / m + g) h, w += tq / I h (a half step h = dt / 2 of velocity Verlet)."""
+    im = h / mass[i]
+    ii = h / inertia[i]
+    v[i, 0] += f[i, 0] * im + g0 * h
+    v[i, 1] += f[i, 1] * im + g1 * h
+    v[i, 2] += f[i, 2] * im + g2 * h
+    w[i, 0] += tq[i, 0] * ii
+    w[i, 1] += tq[i, 1] * ii
+    w[i, 2] += tq[i, 2] * ii
+
+
+@numba.njit(inline="always", **JIT)
 def pack_row(i, x, v, w, radius, mass, flags, pack):
     """pack[i] = (x (3), radius, v (3), mass, w (3), 1.0 if dynamic else 0.0): everything the pair
     kernel reads of a row, in 1.5 cache lines and one array (m, m, m/s, kg, rad/s)."""
@@ -53,14 +66,7 @@ def kick_drift(n, x, v, w, f, tq, radius, mass, inertia, flags, dt, g0, g1, g2, 
     for i in numba.prange(n):
         fl = flags[i]
         if (fl & NONDYN) == 0:
-            im = h / mass[i]
-            ii = h / inertia[i]
-            v[i, 0] += f[i, 0] * im + g0 * h
-            v[i, 1] += f[i, 1] * im + g1 * h
-            v[i, 2] += f[i, 2] * im + g2 * h
-            w[i, 0] += tq[i, 0] * ii
-            w[i, 1] += tq[i, 1] * ii
-            w[i, 2] += tq[i, 2] * ii
+            half_kick(i, v, w, f, tq, mass, inertia, h, g0, g1, g2)
         frozen = ((fl & NONDYN) != 0) and ((fl & SLEEPING) != 0 or ((fl & REDUCED) != 0 and not move_reduced))
         d0 = 0.0
         d1 = 0.0
