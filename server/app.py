@@ -96,28 +96,16 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
 
     app.add_middleware(BodyLimit, limit=lambda: svc.settings.max_upload_bytes + 64 * 1024)
 
-    @app.exception_handler(TooLarge)
-    async def _too_large(request: Request, exc: TooLarge):
-        return JSONResponse({"detail": str(exc)}, status_code=413)
+    # domain errors -> HTTP status, each answered as {"detail": reason}
+    statuses = {TooLarge: 413, StorageError: 507, Conflict: 409, RegistryError: 422, NotFound: 404,
+                ServiceError: 409}
 
-    @app.exception_handler(StorageError)
-    async def _storage(request: Request, exc: StorageError):
-        return JSONResponse({"detail": str(exc)}, status_code=507)
+    def _reply(status: int):
+        async def handler(request: Request, exc: Exception):
+            return JSONResponse({"detail": str(exc)}, status_code=status)
+        return handler
 
-    @app.exception_handler(Conflict)
-    async def _conflict(request: Request, exc: Conflict):
-        return JSONResponse({"detail": str(exc)}, status_code=409)
-
-    @app.exception_handler(RegistryError)
-    async def _invalid(request: Request, exc: RegistryError):
-        return JSONResponse({"detail": str(exc)}, status_code=422)
-
-    @app.exception_handler(NotFound)
-    async def _missing(request: Request, exc: NotFound):
-        return JSONResponse({"detail": str(exc)}, status_code=404)
-
-    @app.exception_handler(ServiceError)
-    async def _state(request: Request, exc: ServiceError):
-        return JSONResponse({"detail": str(exc)}, status_code=409)
+    for exc_type, status in statuses.items():
+        app.add_exception_handler(exc_type, _reply(status))
 
     return app
