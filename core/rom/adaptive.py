@@ -9,7 +9,7 @@ particle set, :class:`~granrom.core.rom.reduced.ReducedSimulation` splits the pa
   kinematic spheres; B does not respond to contacts); their positions are advanced by the
   reduced step (CFL sub-stepped field advection with wall projection), not by the engine.
 
-The split (:func:`granrom.core.rom.interp.classify`) is re-evaluated at every reduced step with
+The split (:func:`granrom.core.rom.split_kernels.classify`) is re-evaluated at every reduced step with
 the thresholds of :class:`AdaptivePolicy` (paper defaults for the pile).
 
 One reduced step ``step(dt)`` does: re-predict if due; classify; set B velocities to the field;
@@ -37,6 +37,7 @@ import numpy as np
 
 from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED
 from granrom.core.rom import interp as K
+from granrom.core.rom import split_kernels as S
 
 _REDUCED_BITS = int(REDUCED | KINEMATIC)
 
@@ -97,13 +98,13 @@ def _classify(rsim, dt: float) -> None:
         outside_rest = (pol.outside or ("rest" if rsim.grid.body is not None else "resolved")) == "rest"
         use_depth = pol.surface_depth > 0
         if use_depth:
-            K.settled_mask(p.v, rsim._u, p.flags, n, pol.settled_speed, int(REDUCED), int(OUTLET), rsim._mask)
-            K.surface_height(p.x, p.radius, rsim._mask, n, org, rsim._h, rsim._shape, -np.inf, rsim._surface)
+            S.settled_mask(p.v, rsim._u, p.flags, n, pol.settled_speed, int(REDUCED), int(OUTLET), rsim._mask)
+            S.surface_height(p.x, p.radius, rsim._mask, n, org, rsim._h, rsim._shape, -np.inf, rsim._surface)
         threshold, rest, depth, imp = pol.threshold, pol.threshold, pol.surface_depth, pol.impulse_speed
     else:  # fully reduced inside the grid; outside: resolved until at rest (then frozen)
         outside_rest, use_depth = True, False
         threshold, rest, depth, imp = np.inf, rsim.eps * rsim.v0, 0.0, 0.0
-    K.classify(p.x, p.v, p.w, p.f, p.mass, p.radius, p.flags, n, rsim._u, rsim._inside, org, rsim._h, rsim._shape,
+    S.classify(p.x, p.v, p.w, p.f, p.mass, p.radius, p.flags, n, rsim._u, rsim._inside, org, rsim._h, rsim._shape,
                rsim._surface, use_depth, float(depth), float(threshold), float(imp), float(dt), occ3,
                rsim.mode == "adaptive", outside_rest, float(rest), _REDUCED_BITS, int(REDUCED), int(OUTLET))
 

@@ -57,6 +57,7 @@ import numpy as np
 from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED, KinematicBodies, Particles, Walls
 from granrom.core.grid import GridSpec
 from granrom.core.rom import interp as K
+from granrom.core.rom import split_kernels as S
 
 MODES = ("reduced", "adaptive")
 
@@ -435,11 +436,11 @@ class ReducedSimulation:
         p = self.particles
         K.interpolate(p.x, p.n, self.grid_origin(), self._h, self._shape, self._field_lin, self.outside == "zero",
                       self._u, self._inside)
-        K.copy_masked(p.v, self._u, self._mask, p.n)
+        S.copy_masked(p.v, self._u, self._mask, p.n)
 
     def _step_no_engine(self, dt: float) -> None:
         p = self.particles
-        K.mark_reduced(p.flags, p.n, int(OUTLET), int(REDUCED), self._mask)
+        S.mark_reduced(p.flags, p.n, int(OUTLET), int(REDUCED), self._mask)
         self._advect_masked(dt)
         if self.outlet is not None:
             self._outlet_step(dt)
