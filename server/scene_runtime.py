@@ -254,7 +254,8 @@ class SceneRuntime:
 
                 sp = self.spec
                 walls = pile_walls(sp)
-                self.outlet = Outlet(0.0, sp.sink_z, 0.0, sp.outlet_width_eff, velocity=0.0, every_steps=1)
+                self.outlet = Outlet(0.0, sp.sink_z, 0.0, sp.outlet_width_eff, velocity=0.0, every_steps=1,
+                                     keep_order=False)
                 box = sp.emitter_box_size
                 self.emitter = Emitter(sp.sizes, sp.material.density, box,
                                        centre=(0.0, 0.0, sp.emitter_bottom + 0.5 * box[2]), rate=0.0,

@@ -26,6 +26,10 @@ OUTLET = np.uint8(8)
 """Captured by the outlet (kinematic at v = (0, 0, -j))."""
 
 
+_ROW_ARRAYS = ("x", "v", "w", "f", "tq", "radius", "mass", "inertia", "ids", "flags")
+"""The per-particle row arrays of :class:`Particles` (reordered and compacted together)."""
+
+
 def _grow(a: np.ndarray, cap: int) -> np.ndarray:
     out = np.zeros((cap,) + a.shape[1:], dtype=a.dtype)
     out[: a.shape[0]] = a
@@ -128,10 +132,13 @@ class Particles:
         self.version += 1
         return new_ids
 
-    def remove(self, mask: np.ndarray) -> np.ndarray:
-        """Remove live rows where ``mask`` (n,) is True, keeping the order of the rest.
+    def remove(self, mask: np.ndarray, keep_order: bool = True) -> np.ndarray:
+        """Remove live rows where ``mask`` (n,) is True.
 
-        Returns the ids (k,) of the removed particles.
+        ``keep_order`` (default) keeps the order of the rest (an in-place pass over all rows);
+        ``False`` moves the last kept rows into the holes instead (work proportional to the
+        removed count; the rows after the new end keep nothing). Returns the ids (k,) of the
+        removed particles.
         """
         mask = np.asarray(mask, dtype=bool)
         if mask.shape != (self.n,):
@@ -141,9 +148,19 @@ class Particles:
             return gone
         from granrom.core.dem.kernels.compact import compact_1d, compact_2d
 
-        keep = ~mask
         m = self.n - len(gone)
-        for name in ("x", "v", "w", "f", "tq", "radius", "mass", "inertia", "ids", "flags"):
+        if not keep_order:
+            holes = np.flatnonzero(mask[:m])
+            tail = m + np.flatnonzero(~mask[m:])
+            for name in _ROW_ARRAYS:
+                a = getattr(self, name)
+                a[holes] = a[tail]
+            self.ids[m:self.n] = -1
+            self.n = m
+            self.version += 1
+            return gone
+        keep = ~mask
+        for name in _ROW_ARRAYS:
             a = getattr(self, name)
             (compact_2d if a.ndim == 2 else compact_1d)(a, keep, self.n)
         self.ids[m:self.n] = -1
@@ -153,7 +170,7 @@ class Particles:
 
     def permute(self, order: np.ndarray) -> None:
         """Reorder live rows: new row i holds old row ``order[i]`` (a permutation of range(n))."""
-        for name in ("x", "v", "w", "f", "tq", "radius", "mass", "inertia", "ids", "flags"):
+        for name in _ROW_ARRAYS:
             a = getattr(self, name)
             a[: self.n] = a[order]
         self.version += 1

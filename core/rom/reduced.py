@@ -58,6 +58,7 @@ from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED, KinematicBodies, 
 from granrom.core.grid import GridSpec
 from granrom.core.rom import interp as K
 from granrom.core.rom import split_kernels as S
+from granrom.core.scene.outlet_kernels import advance_flagged
 
 MODES = ("reduced", "adaptive")
 
@@ -458,10 +459,7 @@ class ReducedSimulation:
         p = self.particles
         if self.outlet_control is not None and hasattr(o, "set_velocity"):
             o.set_velocity(max(0.0, float(self._J[self.control_names.index(self.outlet_control)])))
-        n = p.n
-        inq = (p.flags[:n] & OUTLET) != 0
-        if inq.any():
-            p.x[:n][inq] += p.v[:n][inq] * dt
+        advance_flagged(p.x, p.v, p.flags, p.n, int(OUTLET), float(dt))
         o.act(_SimShim(p, self.t + dt))
 
     @property

@@ -12,6 +12,7 @@ import numpy as np
 
 from granrom.core.dem.state import KINEMATIC, OUTLET
 from granrom.core.dem.operations import Periodic
+from granrom.core.scene.outlet_kernels import capture
 
 
 class Outlet:
@@ -22,10 +23,14 @@ class Outlet:
         x_centre, width: the opening in x, m.
         velocity: outlet velocity j >= 0, m/s (particles move at (0, 0, -j)).
         every_steps: act every this many DEM steps.
+        keep_order: removal keeps the order of the remaining rows (default). ``False`` fills
+            the holes with rows from the end instead, O(removed) rather than O(n): the fully
+            reduced service loop at 1e5 particles uses it (no engine there relies on row
+            order; an engine re-sorts by cell anyway).
     """
 
     def __init__(self, z_outlet: float, z_sink: float, x_centre: float, width: float, velocity: float = 0.0,
-                 every_steps: int = 5) -> None:
+                 every_steps: int = 5, keep_order: bool = True) -> None:
         if not z_sink < z_outlet:
             raise ValueError(f"sink plane z_sink={z_sink} must be below the outlet plane z_outlet={z_outlet}")
         self.z_outlet, self.z_sink = float(z_outlet), float(z_sink)
@@ -33,6 +38,9 @@ class Outlet:
         self.velocity = 0.0
         self.set_velocity(velocity)
         self.trigger = Periodic(every_steps)
+        self.keep_order = bool(keep_order)
+        self._captured = np.zeros(0, dtype=np.int64)
+        self._gone = np.zeros(0, dtype=bool)
         self.exit_times: dict[int, float] = {}
         self.capture_times: dict[int, float] = {}
         self.mass_out = 0.0
@@ -49,23 +57,19 @@ class Outlet:
         p = sim.particles
         n = p.n
         t = float(sim.t)
-        x = p.x[:n]
-        fl = p.flags[:n]
-        outlet = (fl & OUTLET) != 0
-        new = (~outlet) & (x[:, 2] < self.z_outlet) & (np.abs(x[:, 0] - self.x_centre) < 0.5 * self.width)
-        if np.any(new):
-            fl[new] |= OUTLET | KINEMATIC
-            for i in p.ids[:n][new].tolist():
+        if self._gone.shape[0] < p.capacity:
+            self._captured = np.zeros(p.capacity, dtype=np.int64)
+            self._gone = np.zeros(p.capacity, dtype=bool)
+        nc, ng, mg = capture(p.x, p.v, p.w, p.flags, p.mass, n, self.z_outlet, self.x_centre, 0.5 * self.width,
+                             self.z_sink, self.velocity, int(OUTLET | KINEMATIC), int(OUTLET), self._captured,
+                             self._gone)
+        if nc:
+            for i in p.ids[self._captured[:nc]].tolist():
                 self.capture_times[int(i)] = t
-            outlet = outlet | new
-        if np.any(outlet):
-            p.v[:n][outlet] = (0.0, 0.0, -self.velocity)
-            p.w[:n][outlet] = 0.0
-        gone = outlet & (x[:, 2] < self.z_sink)
-        if np.any(gone):
-            self.mass_out += float(p.mass[:n][gone].sum())
-            self.count_out += int(gone.sum())
-            ids = p.remove(gone)
+        if ng:
+            self.mass_out += float(mg)
+            self.count_out += int(ng)
+            ids = p.remove(self._gone[:n], keep_order=self.keep_order)
             for i in ids.tolist():
                 self.exit_times[int(i)] = t
             self.log_t.append(t)
