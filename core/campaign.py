@@ -46,6 +46,7 @@ RUN_KINDS: dict[str, str] = {
     "pile-initial": "granrom.core.campaign_runs:run_pile_initial",
     "pile-discharge": "granrom.core.campaign_runs:run_pile_discharge",
     "blade-push": "granrom.core.campaign_runs:run_blade_push",
+    "blade-trajectory": "granrom.core.campaign_runs:run_blade_trajectory",
 }
 
 

@@ -9,7 +9,11 @@ As in the paper (section 5):
   transient is discarded and 1 s samples are taken from the rest.
 - blade: ``runs`` pushes at constant velocity in [0, 1.5] m/s and cutting depth in [0, 0.2] m
   (Latin hypercube), plus ``above_fraction`` of the runs with the blade moving above the bed (no
-  material in the grid) so the model learns the blade's weight; 1/6 s samples.
+  material in the grid) so the model learns the blade's weight; 1/6 s samples. And
+  ``trajectory_runs`` runs that follow segments like the standard trajectory (paper Fig. 13a):
+  start above the bed, lower into it while moving (various rates, speeds and depths), push at
+  constant depth, raise (with or without forward motion), back up above the bed; the blade's
+  vertical velocity is then a second control (``controls``).
 
 Profiles (``quick`` for tests, seconds; ``standard`` sized for about 90 minutes per scene on two
 cores — see docs/campaign.md for the measured counts) set the scale, run counts and durations.
@@ -51,6 +55,21 @@ class BladeProfile:
     above_height: float = 0.3   # m above the bed surface for the empty-grid runs
     dt: float | None = 1.5e-4  # s; None = the engine's automatic (conservative) step
     scene_overrides: dict = field(default_factory=dict)  # BladeSpec fields, e.g. a thinner bed
+    # the model's controls (J); the vertical velocity is constant 0 in the pushes
+    controls: tuple[str, ...] = ("blade_velocity",)
+    # trajectory runs (kind ``blade-trajectory``): Latin hypercube over these ranges
+    trajectory_runs: int = 0
+    start_height: tuple[float, float] = (0.05, 0.2)     # m above the bed surface at the start
+    lower_duration: tuple[float, float] = (0.4, 1.2)    # s to reach the cutting depth
+    lower_speed: tuple[float, float] = (0.2, 1.5)       # m/s horizontal while lowering
+    push_depth: tuple[float, float] = (0.03, 0.2)       # m
+    push_speed: tuple[float, float] = (0.2, 1.5)        # m/s
+    push_duration: tuple[float, float] = (0.2, 1.3)     # s (shortened so the travel fits the bed)
+    raise_speed: tuple[float, float] = (0.25, 0.75)     # m/s upwards
+    raise_height: float = 0.25                          # m above the surface at the end of the raise
+    reverse_speed: tuple[float, float] = (0.2, 1.5)     # m/s backwards after the raise
+    reverse_duration: tuple[float, float] = (0.0, 0.4)  # s
+    travel_max: float | None = None  # m of forward travel; None = up to 0.1 m before the grid meets the end wall
 
 
 PROFILES: dict[str, dict[str, object]] = {
@@ -63,7 +82,11 @@ PROFILES: dict[str, dict[str, object]] = {
     "standard": {
         "pile": PileProfile(scale=0.25, n_initial=6, runs=30, duration=8.0, transient=1.5,
                             fill_fraction=(0.3, 0.65), rate_fraction=(0.8, 1.0)),
-        "blade": BladeProfile(scale=0.25, runs=200, duration=2.0),
+        # the engine's automatic step (dt=None), the one of the resolved reference runs: at
+        # 1.5e-4 s the blade's reaction is about half of the reaction at smaller steps
+        # (docs/campaign.md, "Time step")
+        "blade": BladeProfile(scale=0.25, runs=30, duration=1.5, dt=None,
+                              controls=("blade_velocity", "blade_vertical_velocity"), trajectory_runs=150),
     },
 }
 
@@ -119,11 +142,49 @@ def plan_pile(prof: PileProfile, seed: int = 0) -> list[RunSpec]:
     return specs
 
 
+def trajectory_phases(start_height: float, lower_duration: float, lower_speed: float, push_depth: float,
+                      push_speed: float, push_duration: float, raise_speed: float, raise_vx: float,
+                      raise_height: float, reverse_speed: float, reverse_duration: float,
+                      travel_max: float) -> list[tuple[float, float, float]]:
+    """Phases ``(duration s, vx m/s, vz m/s)`` of one trajectory run: lower from ``start_height``
+    (m above the surface) to ``push_depth`` (m below) in ``lower_duration`` s moving at
+    ``lower_speed``; push at ``push_speed`` for ``push_duration`` s; raise at ``raise_speed``
+    (m/s up) moving forward at ``raise_vx`` until ``raise_height`` m above the surface; reverse at
+    ``reverse_speed`` (m/s, backwards) for ``reverse_duration`` s. The forward travel is kept
+    within ``travel_max`` m by shortening the push, then slowing the raise's forward motion,
+    then the lowering's."""
+    t_raise = (push_depth + raise_height) / raise_speed
+    x_lower = lower_speed * lower_duration
+    if x_lower > travel_max:
+        lower_speed = travel_max / lower_duration
+        x_lower = travel_max
+    x_raise = min(raise_vx * t_raise, travel_max - x_lower)
+    raise_vx = x_raise / t_raise
+    push_duration = min(push_duration, max(0.0, travel_max - x_lower - x_raise) / max(push_speed, 1e-9))
+    vz_lower = -(start_height + push_depth) / lower_duration
+    phases = [(lower_duration, lower_speed, vz_lower), (push_duration, push_speed, 0.0),
+              (t_raise, raise_vx, raise_speed)]
+    if reverse_duration > 0:
+        phases.append((reverse_duration, -reverse_speed, 0.0))
+    return [tuple(float(v) for v in ph) for ph in phases]
+
+
+def _travel_max(prof: BladeProfile) -> float:
+    if prof.travel_max is not None:
+        return float(prof.travel_max)
+    from granrom.core.scene.spec import load_scene_spec
+
+    spec = load_scene_spec("blade", scale=prof.scale, **dict(prof.scene_overrides or {}))
+    return float(spec.bed_length - spec.grid_extent[0] - 0.1 - spec.start_x)
+
+
 def plan_blade(prof: BladeProfile, seed: int = 0) -> list[RunSpec]:
-    """Push runs (phase 0) of a blade campaign, including blade-above-the-bed runs (ids as for
-    :func:`plan_pile`)."""
+    """Push runs (phase 0) of a blade campaign, including blade-above-the-bed runs, and the
+    trajectory runs (ids as for :func:`plan_pile`)."""
     pre = _prefix(seed)
     base = {"scene": "blade", "scale": prof.scale, "bed_seed": seed, "overrides": _overrides(prof)}
+    if tuple(prof.controls) != ("blade_velocity",):
+        base["controls"] = list(prof.controls)
     n_above = int(round(prof.above_fraction * prof.runs)) if prof.runs > 2 else 0
     n_push = prof.runs - n_above
     specs: list[RunSpec] = []
@@ -135,6 +196,24 @@ def plan_blade(prof: BladeProfile, seed: int = 0) -> list[RunSpec]:
                              params={**base, "blade_velocity": v, "depth": d, "duration": prof.duration,
                                      "transient": prof.transient, "sample_time": prof.sample_time,
                                      "snapshot_dt": prof.snapshot_dt, "run_index": seed * 10000 + k}))
+    if prof.trajectory_runs:
+        if "blade_vertical_velocity" not in prof.controls:
+            raise ValueError("trajectory runs need blade_vertical_velocity among the profile's controls")
+        travel = _travel_max(prof)
+        lhs = latin_hypercube(prof.trajectory_runs,
+                              [prof.start_height, prof.lower_duration, prof.lower_speed, prof.push_depth,
+                               prof.push_speed, prof.push_duration, prof.raise_speed, (0.0, 1.0),
+                               prof.reverse_speed, prof.reverse_duration], seed=seed + 2)
+        for i, (h0, tl, vl, d, vp, tp, vr, u, vb, tb) in enumerate(lhs):
+            # half of the raises straight up (as in the standard trajectory), half moving on
+            raise_vx = vp * max(0.0, 2.0 * u - 1.0)
+            ph = trajectory_phases(h0, tl, vl, d, vp, tp, vr, raise_vx, prof.raise_height, vb, tb, travel)
+            k = len(rows) + i
+            specs.append(RunSpec(run_id=f"{pre}trajectory-{i:04d}", kind="blade-trajectory", phase=0,
+                                 seed=seed * 1000 + k,
+                                 params={**base, "start_height": h0, "push_depth": d, "phases": [list(p) for p in ph],
+                                         "sample_time": prof.sample_time, "snapshot_dt": prof.snapshot_dt,
+                                         "run_index": seed * 10000 + k}))
     return specs
 
 

@@ -16,6 +16,16 @@ Kinds:
 - ``blade-push``: the settled bed, the blade placed at cutting depth ``depth`` (negative:
   above the bed, no material in the grid, so the model learns the blade's weight), pushed at
   constant horizontal velocity; samples of 1/6 s (paper) after the first ``transient`` seconds.
+- ``blade-trajectory``: the settled bed, the blade placed ``start_height`` above the surface and
+  moved along ``phases`` (duration s, vx m/s, vz m/s) — lower into the bed while moving, push,
+  raise, reverse (:func:`granrom.core.campaign_plans.trajectory_phases`) — by a velocity driver
+  as in the standard trajectory; samples of 1/6 s from the start, to the end of the phases.
+
+Blade runs record the controls ``params["controls"]`` (default: the scene's, ``blade_velocity``);
+with ``blade_vertical_velocity`` among them both come from the body's velocity. The sampled
+forces are the blade's reaction at the snapshot times (60 Hz); in trajectory runs without its
+inertial term (``reaction - m a``: weight and contact forces), so the impulse of a velocity step
+(one engine step of ``m dv / dt``) cannot land in a sample.
 
 Samples are written with :func:`granrom.core.dataset.write_samples` (one HDF5 file per run).
 """
@@ -108,14 +118,37 @@ def run_pile_discharge(spec, out_path: Path, workdir: Path) -> dict:
 
 
 # ------------------------------------------------------------------------------------ blade
+_BLADE_CONTROLS = ("blade_velocity", "blade_vertical_velocity")
+
+
+def _blade_scene(p: dict):
+    """The blade scene of run parameters ``p`` (bed of ``bed_seed``, no trajectory) whose
+    ``control_names`` are ``p["controls"]`` (default: the scene's)."""
+    from granrom.core.scene.scene import build_blade
+
+    scene_spec = _spec(p)
+    scene = build_blade(scene_spec, seed=int(p.get("bed_seed", 0)), trajectory=None)
+    names = tuple(p.get("controls") or scene.control_names)
+    bad = [n for n in names if n not in _BLADE_CONTROLS]
+    if bad:
+        raise ValueError(f"unknown blade control(s) {bad}; known: {list(_BLADE_CONTROLS)}")
+    scene.control_names = names
+    return scene_spec, scene
+
+
+def _sync_controls(scene) -> None:
+    """The scene's control values from its body velocity (vx, vz), m/s."""
+    v = scene.sim.bodies.velocity[scene.body]
+    scene.controls["blade_velocity"] = float(v[0])
+    scene.controls["blade_vertical_velocity"] = float(v[2])
+
+
 def run_blade_push(spec, out_path: Path, workdir: Path) -> dict:
     """Push the blade at constant velocity and depth through the settled bed; write samples."""
     from granrom.core.dataset import SampleAccumulator, write_samples
-    from granrom.core.scene.scene import build_blade
 
     p = spec.params
-    scene_spec = _spec(p)
-    scene = build_blade(scene_spec, seed=int(p.get("bed_seed", 0)), trajectory=None)
+    scene_spec, scene = _blade_scene(p)
     depth = float(p["depth"])
     scene.place_blade(float(p.get("start_x", scene_spec.start_x)), depth)
     v = float(p["blade_velocity"])
@@ -138,3 +171,48 @@ def run_blade_push(spec, out_path: Path, workdir: Path) -> dict:
     write_samples(out_path, ss, overwrite=True)
     return {"samples": int(len(ss)), "particles": int(sim.particles.n), "sim_time_s": float(sim.t - t_start),
             "steps": int(sim.step_count - steps0), "wall_s": time.perf_counter() - t0}
+
+
+def _add_quasi_static(acc, scene) -> bool:
+    """Add the scene's snapshot with the blade force ``m (-g) - F_contact`` (the reaction without
+    its inertial term), N."""
+    sim, b = scene.sim, scene.body
+    p = sim.particles
+    n = p.n
+    bodies = sim.bodies
+    force = bodies.mass[b] * (-np.asarray(sim.gravity, dtype=np.float64)) - bodies.contact_force[b]
+    origin = acc.grid.world_origin(scene.body_position())
+    return acc.add(p.x[:n], p.v[:n], p.mass[:n], p.radius[:n], scene.control_vector(), force, origin=origin,
+                   t=sim.t)
+
+
+def run_blade_trajectory(spec, out_path: Path, workdir: Path) -> dict:
+    """Move the blade along ``params["phases"]`` (lower, push, raise, reverse) from
+    ``start_height`` above the settled bed; write samples (controls from the body velocity)."""
+    from granrom.core.dataset import SampleAccumulator, write_samples
+    from granrom.core.scene.trajectory import PiecewiseVelocity, VelocityDriver
+
+    p = spec.params
+    scene_spec, scene = _blade_scene(p)
+    sim = scene.sim
+    scene.place_blade(float(p.get("start_x", scene_spec.start_x)), -float(p["start_height"]))
+    profile = PiecewiseVelocity([tuple(ph) for ph in p["phases"]], t0=float(sim.t))
+    driver = VelocityDriver(profile, body=scene.body)
+    driver.act(sim)  # the first step's velocity
+    sim.add_operation(driver)
+    snap_dt = float(p.get("snapshot_dt", 1.0 / 60.0))
+    sample_time = float(p.get("sample_time", 1.0 / 6.0))
+    n_tau = max(1, int(round(sample_time / snap_dt)))
+    acc = SampleAccumulator.for_scene(scene, n_tau=n_tau, run=int(p.get("run_index", 0)))
+    t0, steps0, t_start = time.perf_counter(), sim.step_count, sim.t
+    x_stop = float(p.get("x_stop", scene_spec.bed_length - scene_spec.grid_extent[0] - 0.1))
+    while sim.t - t_start < profile.duration - 1e-9 and scene.body_position()[0] < x_stop:
+        sim.run(snap_dt)
+        _sync_controls(scene)
+        _add_quasi_static(acc, scene)
+    acc.discard_partial()
+    ss = acc.pop(runs={acc.run: _run_meta(spec, {})})
+    write_samples(out_path, ss, overwrite=True)
+    return {"samples": int(len(ss)), "particles": int(sim.particles.n), "sim_time_s": float(sim.t - t_start),
+            "steps": int(sim.step_count - steps0), "wall_s": time.perf_counter() - t0,
+            "final_depth_m": float(scene.depth)}

@@ -8,7 +8,7 @@ from granrom.core.dataset import read_samples
 
 def test_plan_blade_has_above_bed_runs():
     prof = profile("blade", "standard")
-    specs = plan("blade", prof, seed=0)
+    specs = [s for s in plan("blade", prof, seed=0) if s.kind == "blade-push"]
     depths = np.array([s.params["depth"] for s in specs])
     v = np.array([s.params["blade_velocity"] for s in specs])
     assert len(specs) == prof.runs
