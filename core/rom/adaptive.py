@@ -21,6 +21,16 @@ When no particle is resolved (everything in B or the outlet) the engine's contac
 skipped: bodies, outlet particles and the clock advance kinematically and the engine's
 operations act once (``ReducedSimulation.skip_engine_when_all_reduced``, default True).
 
+Stability at the A/B interface (the 40 s pile-fill run aborted with ``UnstableTimeStepError``):
+
+- reduced particles that the outlet captures during the engine steps become outlet particles
+  (``REDUCED`` cleared) and keep the engine's motion to the sink, instead of being put back;
+- a reduced particle that turns resolved is first moved out of the overlaps the reduced
+  advection left (no contacts among B), down to the Hertz overlap of an impact at the engine's
+  ``impact_velocity``, so the engine does not see elastic energy that no impact stored; if that
+  is not possible (``AdaptivePolicy.release_keep_ratio``) it stays reduced for this step
+  (:func:`granrom.core.rom.split_kernels.release_overlaps`, counters in :func:`release_stats`).
+
 Blade force in adaptive mode: :attr:`ReducedSimulation.force` is the force model's prediction
 only. The contact force of the resolved particles on the blade is in the engine's
 ``bodies.reaction`` / ``contact_force``; adding it would double-count the material that the
@@ -35,11 +45,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED
+from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED, SLEEPING
 from granrom.core.rom import interp as K
 from granrom.core.rom import split_kernels as S
 
 _REDUCED_BITS = int(REDUCED | KINEMATIC)
+_NONDYN_BITS = int(KINEMATIC | SLEEPING | REDUCED | OUTLET)
+RELEASE_SWEEPS = 8
+"""Gauss-Seidel sweeps of :func:`granrom.core.rom.split_kernels.release_overlaps`."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +73,10 @@ class AdaptivePolicy:
             (resolved until ``|v| <= eps * v0``, then frozen at zero field; blade). Default:
             by grid frame (world -> resolved, body -> rest).
         add_contact_force: add the engine's contact force on the body to the predicted force.
+        release_keep_ratio: a reduced particle turning resolved is first moved out of the
+            overlaps that the reduced advection left (down to the Hertz overlap of an impact at
+            the engine's ``impact_velocity``, the one its time step is sized for); if an overlap
+            is still more than this many times that allowance, it stays reduced for this step.
     """
 
     eps: float = 0.01
@@ -69,12 +86,15 @@ class AdaptivePolicy:
     impulse_speed: float = 0.1
     outside: str | None = None
     add_contact_force: bool = False
+    release_keep_ratio: float = 2.0
 
     def __post_init__(self) -> None:
         if not (self.eps > 0 and self.v0 > 0):
             raise ValueError(f"eps and v0 must be positive, got {self.eps}, {self.v0}")
         if self.surface_depth < 0 or self.settled_speed < 0:
             raise ValueError("surface_depth and settled_speed must be >= 0")
+        if not self.release_keep_ratio >= 1.0:
+            raise ValueError(f"release_keep_ratio must be >= 1, got {self.release_keep_ratio}")
         if self.outside not in (None, "resolved", "rest"):
             raise ValueError(f"outside must be 'resolved' or 'rest', got {self.outside!r}")
 
@@ -104,15 +124,61 @@ def _classify(rsim, dt: float) -> None:
     else:  # fully reduced inside the grid; outside: resolved until at rest (then frozen)
         outside_rest, use_depth = True, False
         threshold, rest, depth, imp = np.inf, rsim.eps * rsim.v0, 0.0, 0.0
+    buf = _buffers(rsim)
     S.classify(p.x, p.v, p.w, p.f, p.mass, p.radius, p.flags, n, rsim._u, rsim._inside, org, rsim._h, rsim._shape,
                rsim._surface, use_depth, float(depth), float(threshold), float(imp), float(dt), occ3,
-               rsim.mode == "adaptive", outside_rest, float(rest), _REDUCED_BITS, int(REDUCED), int(OUTLET))
+               rsim.mode == "adaptive", outside_rest, float(rest), _REDUCED_BITS, int(REDUCED), int(OUTLET),
+               buf["turned"])
+    sim = rsim.engine
+    if sim is not None:
+        # particles that turned resolved inside overlaps left by the reduced advection: relax the
+        # overlaps to what an impact at the engine's design speed gives, or keep them reduced
+        w = rsim.walls
+        moved, kept, dmax = S.release_overlaps(
+            p.x, p.v, p.radius, p.mass, p.flags, n, buf["turned"], rsim._u, buf["x0"], float(sim.params.e_star),
+            float(sim.impact_velocity), int(RELEASE_SWEEPS), float(pol.release_keep_ratio if pol else 2.0),
+            np.ascontiguousarray(w.point), rsim._wall_velocity(), w.normal, w.axis_u, w.axis_v, w.half_u,
+            w.half_v, w.one_sided, _NONDYN_BITS, _REDUCED_BITS, int(OUTLET))
+        rel = buf["release"]
+        rel["moved"] += int(moved)
+        rel["kept_reduced"] += int(kept)
+        rel["max_move"] = max(rel["max_move"], float(dmax))
+
+
+def _buffers(rsim) -> dict:
+    """Per-row scratch of the split, sized to the particle capacity (kept on ``rsim``)."""
+    cap = rsim.particles.capacity
+    buf = getattr(rsim, "_adaptive_buf", None)
+    if buf is None:
+        buf = {"release": {"moved": 0, "kept_reduced": 0, "max_move": 0.0}}
+        rsim._adaptive_buf = buf
+    if "turned" not in buf or buf["turned"].shape[0] != cap:
+        buf["turned"] = np.zeros(cap, dtype=np.uint8)
+        buf["x0"] = np.zeros((cap, 3))
+    return buf
+
+
+def release_stats(rsim) -> dict:
+    """Counters of the overlap release at reduced -> resolved turns (see
+    :func:`granrom.core.rom.split_kernels.release_overlaps`): ``moved`` (particles moved out of
+    excess overlaps), ``kept_reduced`` (turns postponed because the excess could not be
+    removed), ``max_move`` (largest move, m)."""
+    return dict(_buffers(rsim)["release"])
 
 
 def _restore_b_positions(rsim, version_before: int, n_before: int) -> None:
-    """Put the reduced rows back to where they were before the engine steps."""
+    """Put the reduced rows back to where they were before the engine steps.
+
+    Reduced rows that the outlet captured during the engine steps (flags ``OUTLET``) are no
+    longer reduced: they lose ``REDUCED | KINEMATIC``'s ``REDUCED`` bit and keep the position the
+    engine moved them to, so they go on sinking as outlet pistons. (Restoring them put them back
+    above the outlet plane at every reduced step: they never reached the sink, piled up in the
+    opening as an ever denser layer of overlapping kinematic spheres, and the resolved particles
+    landing on it were eventually kicked out at hundreds of m/s -- the ``UnstableTimeStepError``
+    of the 40 s pile-fill run.)"""
     p = rsim.particles
     n = p.n
+    S.release_captured(p.flags, n, int(REDUCED), int(OUTLET))
     if p.version == version_before and n == n_before:
         b = (p.flags[:n] & REDUCED) != 0
         p.x[:n][b] = rsim._x_save[:n][b]

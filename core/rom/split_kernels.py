@@ -11,6 +11,7 @@ import numba
 import numpy as np
 
 from granrom.core.jitflags import JIT, JIT_PARALLEL
+from granrom.core.rom.interp import project_walls_point
 
 @numba.njit(**JIT_PARALLEL)
 def relative_speed(v: np.ndarray, u: np.ndarray, n: int, out: np.ndarray) -> None:
@@ -47,7 +48,7 @@ def classify(x: np.ndarray, v: np.ndarray, w: np.ndarray, f: np.ndarray, mass: n
              surface: np.ndarray, use_depth: bool, depth: float, threshold: float, impulse_speed: float,
              impulse_dt: float, occ: np.ndarray, need_support: bool, outside_rest: bool, rest_threshold: float,
              reduced_bits: int, reduced_bit: int,
-             outlet_bit: int) -> None:
+             outlet_bit: int, turned: np.ndarray) -> None:
     """Adaptive split into resolved (A) and reduced (B) sets (paper 3.5), in place on ``flags``.
 
     Per live particle ``a`` (outlet particles untouched), with ``u[a]`` the field at its
@@ -65,9 +66,11 @@ def classify(x: np.ndarray, v: np.ndarray, w: np.ndarray, f: np.ndarray, mass: n
       exceeds ``impulse_speed`` (m/s; <= 0 disables) and it lacks that support.
 
     Reduced particles get ``flags |= reduced_bits`` (REDUCED | KINEMATIC) and ``v = u``, ``w = 0``;
-    particles turning resolved get those bits cleared and start from ``v = u``.
+    particles turning resolved get those bits cleared and start from ``v = u``; ``turned`` (cap,)
+    uint8 is 1 for them and 0 for every other live row (see :func:`release_overlaps`).
     """
     for a in numba.prange(n):
+        turned[a] = 0
         fl = int(flags[a])
         if fl & outlet_bit:
             continue
@@ -110,6 +113,7 @@ def classify(x: np.ndarray, v: np.ndarray, w: np.ndarray, f: np.ndarray, mass: n
             w[a, 2] = 0.0
         elif was_b:
             flags[a] = np.uint8(fl & ~reduced_bits)
+            turned[a] = 1
             v[a, 0] = u[a, 0]
             v[a, 1] = u[a, 1]
             v[a, 2] = u[a, 2]
@@ -155,3 +159,218 @@ def mark_reduced(flags: np.ndarray, n: int, outlet_bit: int, reduced_bit: int, m
         else:
             flags[a] = np.uint8(fl | reduced_bit)
             mask[a] = 1
+
+
+@numba.njit(**JIT)
+def release_captured(flags: np.ndarray, n: int, reduced_bit: int, outlet_bit: int) -> int:
+    """Rows flagged both ``outlet_bit`` and ``reduced_bit`` (reduced particles the outlet captured
+    during the engine steps) lose ``reduced_bit``: from now on they are outlet particles (moved
+    by the engine as kinematic pistons, not by the field). Returns how many were released."""
+    k = 0
+    for a in range(n):
+        fl = int(flags[a])
+        if (fl & outlet_bit) != 0 and (fl & reduced_bit) != 0:
+            flags[a] = np.uint8(fl & ~reduced_bit)
+            k += 1
+    return k
+
+
+@numba.njit(inline="always", **JIT)
+def _allowed_overlap(mi: float, mj: float, ri: float, rj: float, dyn_j: bool, e_star: float, v_design: float) -> float:
+    """Hertz overlap, m, of an impact at ``v_design`` (m/s) between sphere i and j (j kinematic:
+    m* = m_i, as in the engine's contact law), the overlap the engine's time step was sized for."""
+    m_eff = mi * mj / (mi + mj) if dyn_j else mi
+    r_eff = ri * rj / (ri + rj)
+    return (15.0 * m_eff * v_design * v_design / (16.0 * e_star * np.sqrt(r_eff))) ** 0.4
+
+
+@numba.njit(inline="always", **JIT)
+def _excess(i: int, x, radius, mass, flags, turned, cof, cstart, rows, d0: int, d1: int, d2: int, e_star: float,
+            v_design: float, nondyn_bits: int, outlet_bit: int):
+    """For row i: the correction (3 values, m) that brings every overlap with a live non-outlet
+    neighbour down to its allowed overlap (a turned neighbour takes half), and the largest
+    ``overlap / allowed overlap`` (0 without contact). Neighbours from the cell list."""
+    ri = radius[i]
+    c = cof[i]
+    cz = c // (d0 * d1)
+    cy = (c // d0) % d1
+    cx = c % d0
+    p0 = 0.0
+    p1 = 0.0
+    p2 = 0.0
+    worst = 0.0
+    for dz in range(-1, 2):
+        z = cz + dz
+        if z < 0 or z >= d2:
+            continue
+        for dy in range(-1, 2):
+            y = cy + dy
+            if y < 0 or y >= d1:
+                continue
+            for dx in range(-1, 2):
+                xx = cx + dx
+                if xx < 0 or xx >= d0:
+                    continue
+                cc = xx + d0 * (y + d1 * z)
+                for q in range(cstart[cc], cstart[cc + 1]):
+                    j = rows[q]
+                    if j == i or (int(flags[j]) & outlet_bit) != 0:
+                        continue
+                    e0 = x[i, 0] - x[j, 0]
+                    e1 = x[i, 1] - x[j, 1]
+                    e2 = x[i, 2] - x[j, 2]
+                    rs = ri + radius[j]
+                    dist2 = e0 * e0 + e1 * e1 + e2 * e2
+                    if dist2 >= rs * rs:
+                        continue
+                    dist = np.sqrt(dist2)
+                    dyn_j = (int(flags[j]) & nondyn_bits) == 0
+                    allow = _allowed_overlap(mass[i], mass[j], ri, radius[j], dyn_j, e_star, v_design)
+                    ov = rs - dist
+                    if ov > worst * allow:
+                        worst = ov / allow
+                    ex = ov - allow
+                    if ex <= 0.0:
+                        continue
+                    if dist < 1e-12 * rs:  # coincident centres: push up
+                        e0, e1, e2, dist = 0.0, 0.0, 1.0, 1.0
+                    s = ex / dist * (0.5 if turned[j] != 0 else 1.0)
+                    p0 += s * e0
+                    p1 += s * e1
+                    p2 += s * e2
+    return p0, p1, p2, worst
+
+
+@numba.njit(**JIT)
+def release_overlaps(x: np.ndarray, v: np.ndarray, radius: np.ndarray, mass: np.ndarray, flags: np.ndarray,
+                     n: int, turned: np.ndarray, u: np.ndarray, x0: np.ndarray, e_star: float, v_design: float,
+                     iters: int, keep_ratio: float, wp: np.ndarray, wvel: np.ndarray, wn: np.ndarray,
+                     wu: np.ndarray, wv: np.ndarray, hu: np.ndarray, hv: np.ndarray, one_sided: np.ndarray,
+                     nondyn_bits: int, reduced_bits: int, outlet_bit: int):
+    """Relax the overlaps of particles that just turned from reduced to resolved (``turned[a] == 1``).
+
+    Reduced advection does not keep particles apart (no contacts in set B, and the field need
+    not conserve volume), so a reduced particle can overlap its neighbours by a large fraction
+    of its radius. Hertz contact at such an overlap holds an elastic energy that no physical
+    impact put there; handed to the engine it launches the particle. Here each turned particle
+    ``i`` is moved along the contact normals until every overlap ``delta_ij`` with a live,
+    non-outlet neighbour ``j`` (A or B) is at most ``delta_allow_ij``, the Hertz overlap of an
+    impact at ``v_design`` (m/s; the engine's ``impact_velocity``, for which its time step is
+    sized): Gauss-Seidel over the turned particles, at most ``iters`` sweeps, a turned neighbour
+    taking half of the correction; the total move is capped at the particle's radius and
+    projected out of the walls (``wp`` ... ``one_sided``: the :class:`Walls` arrays, ``wvel``
+    their velocities, at time shift 0). A turned particle whose largest ``delta / delta_allow``
+    is still above ``keep_ratio`` afterwards stays reduced for this step (back to its position,
+    flags ``|= reduced_bits``, ``v = u``, ``turned = 0``) and is tried again at the next split.
+
+    Args:
+        x, v: (cap, 3) m, m/s (turned rows modified). radius, mass: (cap,) m, kg. flags: (cap,).
+        turned: (cap,) uint8. u: (cap, 3) field at the rows, m/s. x0: (cap, 3) scratch.
+        e_star: effective Young's modulus E*, Pa. nondyn_bits: flags of rows that are not
+            accelerated by forces (kinematic partners, m* = m_i).
+    Returns ``(n_moved, n_kept_reduced, max_move)`` (max_move in m).
+    """
+    nt = 0
+    rmax = 0.0
+    lo0 = np.inf
+    lo1 = np.inf
+    lo2 = np.inf
+    hi0 = -np.inf
+    hi1 = -np.inf
+    hi2 = -np.inf
+    for a in range(n):
+        rmax = max(rmax, radius[a])
+        if turned[a] != 0:
+            nt += 1
+        lo0 = min(lo0, x[a, 0])
+        lo1 = min(lo1, x[a, 1])
+        lo2 = min(lo2, x[a, 2])
+        hi0 = max(hi0, x[a, 0])
+        hi1 = max(hi1, x[a, 1])
+        hi2 = max(hi2, x[a, 2])
+    if nt == 0 or n < 2:
+        return 0, 0, 0.0
+    # cell list at the start; a turned row moves at most its radius, so two rows touching after
+    # the moves were closer than 4 r_max before: cells of 4 r_max, 27 neighbour cells
+    cell = 4.0 * rmax
+    while True:
+        d0 = int((hi0 - lo0) / cell) + 1
+        d1 = int((hi1 - lo1) / cell) + 1
+        d2 = int((hi2 - lo2) / cell) + 1
+        if d0 * d1 * d2 <= 8 * n + 64:
+            break
+        cell *= 1.26
+    nc = d0 * d1 * d2
+    cstart = np.zeros(nc + 1, dtype=np.int64)
+    cof = np.empty(n, dtype=np.int64)
+    for a in range(n):
+        c = (min(int((x[a, 0] - lo0) / cell), d0 - 1)
+             + d0 * (min(int((x[a, 1] - lo1) / cell), d1 - 1) + d1 * min(int((x[a, 2] - lo2) / cell), d2 - 1)))
+        cof[a] = c
+        cstart[c + 1] += 1
+    for c in range(nc):
+        cstart[c + 1] += cstart[c]
+    fill = cstart[:-1].copy()
+    rows = np.empty(n, dtype=np.int64)
+    for a in range(n):
+        rows[fill[cof[a]]] = a
+        fill[cof[a]] += 1
+    for a in range(n):
+        if turned[a] != 0:
+            x0[a, 0] = x[a, 0]
+            x0[a, 1] = x[a, 1]
+            x0[a, 2] = x[a, 2]
+    for _it in range(iters):
+        changed = False
+        for i in range(n):
+            if turned[i] == 0:
+                continue
+            p0, p1, p2, _w = _excess(i, x, radius, mass, flags, turned, cof, cstart, rows, d0, d1, d2, e_star,
+                                     v_design, nondyn_bits, outlet_bit)
+            if p0 == 0.0 and p1 == 0.0 and p2 == 0.0:
+                continue
+            ri = radius[i]
+            t0 = x[i, 0] + p0 - x0[i, 0]
+            t1 = x[i, 1] + p1 - x0[i, 1]
+            t2 = x[i, 2] + p2 - x0[i, 2]
+            tm = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+            if tm > ri:
+                t0 *= ri / tm
+                t1 *= ri / tm
+                t2 *= ri / tm
+            c0, c1, c2 = project_walls_point(x[i, 0], x[i, 1], x[i, 2], x0[i, 0] + t0, x0[i, 1] + t1,
+                                             x0[i, 2] + t2, ri, wp, wvel, 0.0, wn, wu, wv, hu, hv, one_sided)
+            if c0 != x[i, 0] or c1 != x[i, 1] or c2 != x[i, 2]:
+                changed = True
+            x[i, 0] = c0
+            x[i, 1] = c1
+            x[i, 2] = c2
+        if not changed:
+            break
+    moved = 0
+    kept = 0
+    max_move = 0.0
+    for i in range(n):
+        if turned[i] == 0:
+            continue
+        _p0, _p1, _p2, worst = _excess(i, x, radius, mass, flags, turned, cof, cstart, rows, d0, d1, d2, e_star,
+                                       v_design, nondyn_bits, outlet_bit)
+        if worst > keep_ratio:
+            x[i, 0] = x0[i, 0]
+            x[i, 1] = x0[i, 1]
+            x[i, 2] = x0[i, 2]
+            flags[i] = np.uint8(int(flags[i]) | reduced_bits)
+            v[i, 0] = u[i, 0]
+            v[i, 1] = u[i, 1]
+            v[i, 2] = u[i, 2]
+            turned[i] = 0
+            kept += 1
+        else:
+            e0 = x[i, 0] - x0[i, 0]
+            e1 = x[i, 1] - x0[i, 1]
+            e2 = x[i, 2] - x0[i, 2]
+            mv = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            if mv > 0.0:
+                moved += 1
+                max_move = max(max_move, mv)
+    return moved, kept, max_move

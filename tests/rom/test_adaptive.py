@@ -108,3 +108,57 @@ def test_policy_validation():
         AdaptivePolicy(outside="sometimes")
     assert AdaptivePolicy().threshold == pytest.approx(0.01)
     assert AdaptivePolicy().surface_depth == 0.5
+
+
+def _b_column(xs, field_z=-1.0):
+    """Particles preset reduced (REDUCED | KINEMATIC) at ``xs`` plus one resolved particle far
+    away, in a zero-gravity engine with an outlet opening under x in [0.3, 0.5] at z = 0."""
+    from granrom.core.scene.outlet import Outlet
+
+    xs = list(xs) + [[0.7, 0.15, 0.6]]
+    p = Particles.from_arrays(np.array(xs, dtype=float), np.full(len(xs), R), 2500.0)
+    p.flags[: p.n - 1] = REDUCED | KINEMATIC
+    sim = Simulation(p, MAT, Walls(), gravity=(0.0, 0.0, 0.0))
+    out = Outlet(0.0, -0.2, 0.4, 0.2, velocity=0.5, every_steps=1)
+    sim.add_operation(out)
+    pred = FieldPredictor(G, [uniform(G, (0.0, 0.0, field_z))])
+    rs = ReducedSimulation(p, pred, G, mode="adaptive", engine=sim,
+                           policy=AdaptivePolicy(surface_depth=0.0, impulse_speed=0.0))
+    return p, sim, out, rs
+
+
+def test_reduced_particles_captured_by_the_outlet_sink_and_leave():
+    # regression (40 s pile-fill abort): reduced particles captured by the outlet during the
+    # engine steps were put back above the outlet plane at every reduced step, so they never
+    # reached the sink and piled up in the opening as overlapping kinematic spheres
+    xs = [[0.4, 0.15, 0.06 + 0.1 * k] for k in range(4)]
+    p, sim, out, rs = _b_column(xs)
+    ids_b = set(p.ids[: p.n - 1].tolist())
+    for _ in range(30):  # 1.5 s: the column (top at 0.36 m) sinks at 0.5 m/s, then to the sink
+        rs.step(0.05, {"outlet_velocity": 0.5})
+    assert ids_b <= set(out.exit_times)  # all of them left through the sink
+    assert p.n == 1 and rs.n_reduced == 0
+    flags = p.flags[: p.n]
+    assert not np.any((flags & REDUCED) & ((flags >> 3) & 1))  # no row both reduced and outlet
+
+
+def test_turning_resolved_inside_an_overlap_gives_no_kick():
+    # regression: two reduced spheres overlapping by 80 % of their radius (reduced advection
+    # keeps no distance) turn resolved (surface layer); Hertz at that overlap would launch them
+    # (several m/s here, far beyond the 1 m/s impact the engine's dt is sized for)
+    mat = Material(youngs_modulus=1e7, restitution=0.1)
+    xs = np.array([[0.4, 0.15, 0.3], [0.4, 0.15, 0.3 + 0.2 * R]])
+    p = Particles.from_arrays(xs, np.full(2, R), 2500.0)
+    p.flags[:2] = REDUCED | KINEMATIC
+    sim = Simulation(p, mat, Walls(), gravity=(0.0, 0.0, 0.0))
+    pred = FieldPredictor(G, [uniform(G, (0.0, 0.0, 0.0))])
+    rs = ReducedSimulation(p, pred, G, mode="adaptive", engine=sim, policy=AdaptivePolicy(surface_depth=0.5))
+    rs.step(0.02, J0)
+    assert rs.n_resolved == 2
+    speed = np.linalg.norm(p.v[:2], axis=1)
+    assert np.all(np.isfinite(p.x[:2])) and speed.max() <= 1.0 + 1e-6
+    from granrom.core.rom.adaptive import release_stats
+
+    assert release_stats(rs)["moved"] >= 1
+    gap = np.linalg.norm(p.x[0] - p.x[1]) - 2 * R
+    assert gap > -0.2 * R  # the 80 % overlap was released
