@@ -30,7 +30,7 @@ import numpy as np
 
 from granrom.core import wire
 from granrom.server.inputs import InputRejected, InputState, accept_control, accept_height_map
-from granrom.server.loopio import LoopIO, NullIO
+from granrom.server.loopio import LoopIO, NullIO, Oversized
 from granrom.server.runtime import Outputs, Runtime
 from granrom.server.stats import Window
 
@@ -360,6 +360,14 @@ class Loop:
 
     def _drain_inputs(self, now: float) -> None:
         for rel, payload in self.io.poll_inputs():
+            limit = wire.INPUT_LIMITS.get(rel)
+            if limit is not None:
+                n = payload.nbytes if isinstance(payload, Oversized) else len(payload)
+                if n > limit:
+                    kind = rel.split("/", 1)[-1]
+                    self.inputs.received[kind] += 1
+                    self._error(kind, f"payload of {n} bytes exceeds the {limit}-byte limit of {rel}", rel)
+                    continue
             if rel == "in/control":
                 self.inputs.received["control"] += 1
                 if self.runtime is None:

@@ -5,7 +5,17 @@ keeps every zenoh call in one module (granrom.server.zenoh_bridge).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol
+
+
+@dataclass(frozen=True)
+class Oversized:
+    """Stands in for an input payload that was larger than its key's limit
+    (:data:`granrom.core.wire.INPUT_LIMITS`); the bytes were never copied."""
+
+    nbytes: int
+    limit: int
 
 
 class PendingQuery(Protocol):
@@ -22,9 +32,11 @@ class PendingQuery(Protocol):
 class LoopIO(Protocol):
     is_open: bool
 
-    def poll_inputs(self) -> list[tuple[str, bytes]]:
+    def poll_inputs(self) -> list[tuple[str, "bytes | Oversized"]]:
         """Inputs received since the last poll, as (key relative to the prefix, payload);
-        never blocks. Each input key keeps only its latest values (ring buffer)."""
+        never blocks. Each input key keeps only its latest values (ring buffer). A payload over
+        its key's limit comes as :class:`Oversized` (not copied); unknown keys may come with an
+        empty payload (only the key matters)."""
 
     def poll_queries(self) -> list[PendingQuery]: ...
 

@@ -13,6 +13,7 @@ import logging
 from dataclasses import dataclass
 
 from granrom.core import wire
+from granrom.server.loopio import Oversized
 
 log = logging.getLogger("granrom.server.zenoh")
 
@@ -131,9 +132,13 @@ class ZenohBridge:
                     break
                 k = str(s.key_expr)
                 rel = k[len(self._base):] if k.startswith(self._base) else k
-                if which == "*" and rel in INPUT_RINGS:
-                    continue  # known keys come through their own ring
-                out.append((rel, s.payload.to_bytes()))
+                if which == "*":
+                    if rel not in INPUT_RINGS:  # known keys come through their own ring
+                        out.append((rel, b""))  # an unknown key: its payload is not needed
+                    continue
+                n = len(s.payload)  # no copy
+                limit = wire.INPUT_LIMITS.get(rel, wire.MAX_PAYLOAD_BYTES)
+                out.append((rel, Oversized(n, limit) if n > limit else s.payload.to_bytes()))
         return out
 
     def poll_queries(self) -> list[_Query]:

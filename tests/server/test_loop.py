@@ -1,6 +1,7 @@
 """The loop alone (no zenoh): deadlines, lockstep, watchdog, swap at a tick boundary, bad inputs."""
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -10,7 +11,7 @@ from granrom.core import wire
 from granrom.core.rom.modelfile import load_model
 from granrom.core.rom.predictor import Predictor
 from granrom.server.loop import Loop, LoopConfig
-from granrom.server.loopio import MemoryIO
+from granrom.server.loopio import MemoryIO, Oversized
 from granrom.server.runtime import PredictRuntime
 from granrom.server.stats import Window
 
@@ -170,6 +171,26 @@ def test_no_model_loop_rejects_inputs():
         loop.stop()
     assert loop.status()["inputs"]["rejected"]["control"] == 1
     assert "no model" in loop.status()["inputs"]["last_error"]
+
+
+def test_oversized_inputs_are_rejected_by_length(model_files):
+    """A payload over its key's limit is refused with the size in the reason (the bridge passes
+    such payloads as Oversized without copying them); a good control still applies after."""
+    io = MemoryIO()
+    loop = Loop(LoopConfig(lockstep=True), _runtime(model_files["pile"]), io=io)
+    loop.start()
+    try:
+        io.feed("in/control", b"{" + b" " * wire.INPUT_LIMITS["in/control"] + b"}")
+        io.feed("in/height_map", Oversized(64 << 20, wire.INPUT_LIMITS["in/height_map"]))
+        io.feed("in/control", wire.encode_control(3, {"outlet_velocity": 0.2}))
+        loop.step(1).result(10)
+    finally:
+        loop.stop()
+    st = loop.status()["inputs"]
+    assert st["rejected"]["control"] == 1 and st["rejected"]["height_map"] == 1
+    reasons = [json.loads(p)["reason"] for p in io.of("out/error")]
+    assert any("67108864 bytes exceeds" in r for r in reasons)
+    assert loop._current_controls()["outlet_velocity"] == 0.2
 
 
 class FailingRuntime(SlowRuntime):
