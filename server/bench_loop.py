@@ -34,29 +34,6 @@ def _model_path(args, tmp: str):
         "synthetic (no shipped model yet)"
 
 
-def _diameter_scale(model, n: int, solid_fraction: float = 0.27) -> float:
-    """1, or the factor by which the scene's particle diameters shrink so ``n`` pile particles
-    fit the hopper below the grid top at the packing's solid fraction."""
-    from granrom.core.scene.geometry import inside_hopper
-    from granrom.server.scene_runtime import resolve_scene_spec
-
-    try:
-        spec, _ = resolve_scene_spec(model, None)
-    except ValueError:
-        return 1.0
-    if spec.scene != "pile":
-        return 1.0
-    g = spec.grid()
-    rng = np.random.default_rng(0)
-    lo, ext = np.asarray(g.origin), np.asarray(g.extent)
-    s = lo + rng.random((100_000, 3)) * ext
-    vol = float(np.prod(ext)) * float(np.mean(inside_hopper(spec, s, 0.0)))
-    d = np.asarray(spec.diameters)
-    mean_vol = float(spec.sizes.number_probabilities @ (np.pi / 6 * d**3))
-    need = n * mean_vol / solid_fraction
-    return 1.0 if need <= vol else float((vol / need) ** (1 / 3))
-
-
 def run_case(runtime, seconds: float, rate: float, controls_names, envelope) -> dict:
     """Run the loop with ``runtime`` for ``seconds``; returns timing stats and latencies (ms)."""
     from granrom.core import wire
@@ -128,6 +105,7 @@ def run_case(runtime, seconds: float, rate: float, controls_names, envelope) -> 
 
 def main(args) -> int:
     from granrom.server.modelinfo import envelope_of
+    from granrom.server.scene_runtime import fit_diameter_scale
     from granrom.server.runtime import PredictRuntime
     from granrom.server.service import load_predictor
 
@@ -143,7 +121,7 @@ def main(args) -> int:
     cases, all_lat = [], []
     plan = [("predict", 0, 1.0)]
     for n in counts:
-        plan.append(("reduced", n, _diameter_scale(model, n)))
+        plan.append(("reduced", n, fit_diameter_scale(model, n)))
     if args.adaptive != 0:
         plan.append(("adaptive", None if args.adaptive < 0 else args.adaptive, 1.0))
     for mode, n, dscale in plan:

@@ -114,6 +114,7 @@ class Loop:
         self._t_start: float | None = None
         self._wall_running = 0.0
         self._last_status_pub = 0.0
+        self._scene_state: dict | None = None  # runtime status, refreshed by the loop thread
         self._ticking = threading.Event()
         self.last_outputs: Outputs | None = None
         self.on_tick: Callable[["Loop", Outputs], None] | None = None
@@ -223,7 +224,7 @@ class Loop:
         with self._lock:
             inp = self.inputs
             wall = self._wall_running
-            return {
+            d = {
                 "scene": self.cfg.scene,
                 "model": self.model_info,
                 "mode": getattr(self.runtime, "mode", None),
@@ -246,8 +247,12 @@ class Loop:
                 "extrapolating": self.extrapolating,
                 "particles": {"resolved": self.n_resolved, "reduced": self.n_reduced},
                 "swaps": self.swaps[-5:],
-                "scene_state": self._runtime_status(),
             }
+        # the runtime's numbers are refreshed by the loop thread at status_hz (a pass over the
+        # particles); REST readers get that copy and never scan 1e5 rows under the loop's lock
+        st = self._scene_state
+        d["scene_state"] = st if st is not None else self._runtime_status()
+        return d
 
     def _runtime_status(self) -> dict | None:
         """The runtime's own numbers (exited/emitted mass, blade position ...), if it has any.
@@ -329,7 +334,7 @@ class Loop:
             self._drain_inputs(t0)
             self._tick(self.period, t0)
             self.work.add(time.perf_counter() - t0)
-        self._maybe_status(time.perf_counter())
+        self._maybe_status(time.perf_counter(), force=True)
         return {"tick": self.tick, "sim_time": self.sim_time}
 
     def _run_commands(self) -> None:
@@ -344,6 +349,7 @@ class Loop:
             except Exception as exc:
                 fut.set_exception(exc)
             else:
+                self._scene_state = None  # a reset/swap/mode change: status reads it fresh
                 fut.set_result(res)
 
     def _error(self, kind: str, reason: str, key: str) -> None:
@@ -497,10 +503,13 @@ class Loop:
             except Exception:  # pragma: no cover
                 log.exception("answering a query failed")
 
-    def _maybe_status(self, now: float) -> None:
-        if now - self._last_status_pub < 1.0 / self.cfg.status_hz or not self.io.is_open:
+    def _maybe_status(self, now: float, force: bool = False) -> None:
+        if now - self._last_status_pub < 1.0 / self.cfg.status_hz and not force:
             return
         self._last_status_pub = now
+        self._scene_state = self._runtime_status()
+        if not self.io.is_open:
+            return
         try:
             self.io.publish("out/status", wire.encode_json(self.status()))
         except Exception:  # pragma: no cover

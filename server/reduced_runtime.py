@@ -6,7 +6,7 @@ outlet, emitter, blade body, co-moving grid) and a packed initial state. See tha
 """
 from __future__ import annotations
 
-from granrom.server.scene_runtime import SceneRuntime
+from granrom.server.scene_runtime import SceneRuntime, fit_diameter_scale
 
 
 class ReducedRuntime(SceneRuntime):
@@ -19,6 +19,12 @@ class ReducedRuntime(SceneRuntime):
     def __init__(self, model, predictor, settings=None, mode: str = "reduced", particles=None,
                  n_particles: int | None = None, seed: int | None = None, **kwargs) -> None:
         try:
+            ds = getattr(settings, "diameter_scale", 1.0)
+            if ds == 0 and "diameter_scale" not in kwargs:
+                n = n_particles if n_particles is not None else getattr(settings, "reduced_particles", None)
+                kwargs["diameter_scale"] = fit_diameter_scale(model, int(n)) if n else 1.0
+            elif ds != 1.0 and "diameter_scale" not in kwargs:
+                kwargs["diameter_scale"] = float(ds)
             super().__init__(model, predictor, settings, mode=mode, particles=particles, n_particles=n_particles,
                              seed=seed, **kwargs)
         except ValueError as exc:

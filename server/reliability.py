@@ -995,7 +995,7 @@ def load_case(root: Path, model: Path, seconds: float, rate: float = 200.0, part
     """REST at ``rate`` req/s (status, list, metrics) + upload/activate every ``swap_every_s``."""
     from concurrent.futures import ThreadPoolExecutor
 
-    settings = {"mode": "reduced", "reduced_particles": int(particles)} if particles else {}
+    settings = {"mode": "reduced", "reduced_particles": int(particles), "diameter_scale": 0} if particles else {}
     work = root / "load"
     work.mkdir(parents=True, exist_ok=True)
     n_swaps = int(seconds // swap_every_s) + 1

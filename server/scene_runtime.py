@@ -117,6 +117,28 @@ def resolve_scene_spec(model, settings=None, scene: str | None = None):
     return spec, source
 
 
+def fit_diameter_scale(model, n: int, solid_fraction: float = 0.27) -> float:
+    """1, or the factor by which the scene's particle diameters shrink so ``n`` pile particles
+    fit the hopper below the grid top at the packing's solid fraction."""
+    from granrom.core.scene.geometry import inside_hopper
+
+    try:
+        spec, _ = resolve_scene_spec(model, None)
+    except ValueError:
+        return 1.0
+    if spec.scene != "pile":
+        return 1.0
+    g = spec.grid()
+    rng = np.random.default_rng(0)
+    lo, ext = np.asarray(g.origin), np.asarray(g.extent)
+    s = lo + rng.random((100_000, 3)) * ext
+    vol = float(np.prod(ext)) * float(np.mean(inside_hopper(spec, s, 0.0)))
+    d = np.asarray(spec.diameters)
+    mean_vol = float(spec.sizes.number_probabilities @ (np.pi / 6 * d**3))
+    need = n * mean_vol / solid_fraction
+    return 1.0 if need <= vol else float((vol / need) ** (1 / 3))
+
+
 class _Shim:
     """What a scene operation's ``act(sim)`` needs: particles and the time."""
 

@@ -6,6 +6,7 @@ tests and benchmarks can also drive a Service directly.
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 from concurrent.futures import TimeoutError as FutureTimeout
 
@@ -85,6 +86,7 @@ class Service:
     # -- lifecycle -----------------------------------------------------------------------
     def start(self) -> None:
         s = self.settings
+        sys.setswitchinterval(s.gil_switch_interval_ms / 1e3)  # process-wide (see Settings)
         self.registry = Registry(s.model_dir, s.scene, grid=scene_grid(s.scene) if s.check_scene_grid else None, max_bytes=s.max_upload_bytes)
         active = self._initial_model()
         runtime = None

@@ -59,6 +59,9 @@ class Settings(BaseSettings):
                                           "runtime's packed initial state (None: initial_fill)")
     initial_fill: float = Field(0.5, gt=0, le=1, description="pile: packed initial state holding this "
                                 "fraction of the hopper volume at solid fraction 0.6 (reduced/adaptive)")
+    diameter_scale: float = Field(1.0, ge=0, description="factor on the scene's particle diameters in "
+                                  "reduced/adaptive mode; 0 = shrink just enough that reduced_particles "
+                                  "fit the pile's hopper (load tests at 1e5 particles)")
     initial_state: Path | None = Field(None, description="start the reduced/adaptive runtime from this "
                                        "state file (granrom.core.scene.initial format) instead of packing")
     scene_scale: float | None = Field(None, gt=0, description="scene scale when the model carries no "
@@ -80,6 +83,10 @@ class Settings(BaseSettings):
     status_hz: float = Field(5.0, gt=0, le=100)
     stats_window: int = Field(600, ge=10, description="ticks in the timing-percentile window")
     lockstep: bool = False
+    gil_switch_interval_ms: float = Field(
+        0.5, gt=0, le=100, description="Python's thread switch interval for the whole service process "
+        "(sys.setswitchinterval, ms). The loop thread needs the GIL between its nogil kernels; with "
+        "Python's 5 ms default a busy REST thread can hold it that long at every hand-over")
     watchdog_s: float = Field(0.5, gt=0, description="controls older than this are stale (real-time mode)")
     watchdog_action: Literal["hold", "zero"] = "hold"
     out_of_range: Literal["reject", "clamp"] = "reject"
