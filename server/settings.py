@@ -84,7 +84,7 @@ class Settings(BaseSettings):
     stats_window: int = Field(600, ge=10, description="ticks in the timing-percentile window")
     lockstep: bool = False
     gil_switch_interval_ms: float = Field(
-        0.5, gt=0, le=100, description="Python's thread switch interval for the whole service process "
+        0.1, gt=0, le=100, description="Python's thread switch interval for the whole service process "
         "(sys.setswitchinterval, ms). The loop thread needs the GIL between its nogil kernels; with "
         "Python's 5 ms default a busy REST thread can hold it that long at every hand-over")
     watchdog_s: float = Field(0.5, gt=0, description="controls older than this are stale (real-time mode)")
