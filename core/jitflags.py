@@ -10,7 +10,14 @@ Setting ``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (``prange`` be
 
 Environment knobs:
 
-- ``GRANROM_FASTMATH=1`` enables fastmath (off by default: results are bitwise reproducible).
+- ``GRANROM_FASTMATH=1`` enables fastmath everywhere (off by default).
+
+The hot contact kernels (:data:`JIT_HOT`, :data:`JIT_PARALLEL_HOT`) allow one fastmath flag,
+``contract``: LLVM may fuse ``a * b + c`` into one FMA instruction (rounded once instead of
+twice). It changes results at round-off level only, keeps IEEE semantics for NaN/inf (the
+engine's non-finite-state check relies on them), no reassociation and no approximate functions;
+measured 7-8 % faster pair kernel. Runs stay reproducible on a given machine; across CPUs with
+and without FMA they agree to round-off.
 """
 from __future__ import annotations
 
@@ -32,6 +39,12 @@ JIT: dict = dict(nogil=True, cache=True, fastmath=_FASTMATH, error_model="numpy"
 
 JIT_PARALLEL: dict = dict(JIT, parallel=True)
 """Options for kernels that contain a ``numba.prange`` loop."""
+
+JIT_HOT: dict = dict(JIT, fastmath=True if _FASTMATH else {"contract"})
+"""Options for the hot contact-law kernels: FMA contraction allowed (see the module docstring)."""
+
+JIT_PARALLEL_HOT: dict = dict(JIT_HOT, parallel=True)
+""":data:`JIT_HOT` for kernels with a ``numba.prange`` loop."""
 
 
 def set_num_threads(n: int | None) -> int:

@@ -89,6 +89,8 @@ class Simulation:
         th = self.threads
         self._hbuf = np.zeros((th, 0, 6))
         self._pack = np.zeros((0, 12))
+        self._blk = np.zeros((th, C.BLOCK_FIELDS * C.PAIR_BLOCK))
+        self._blk_idx = np.zeros((th, 3, C.PAIR_BLOCK), dtype=np.int64)
         self._ft = np.zeros((0, 6))
         self._body_fbuf = self._body_tbuf = np.zeros((th, 0, 3))
         self._ncontact = np.zeros(th, dtype=np.int64)
@@ -181,8 +183,8 @@ class Simulation:
         if not packed:
             I.pack_state(p.n, p.x, p.v, p.w, p.radius, p.mass, p.flags, self._pack)
         C.pair_forces(self._pack, nl.start, nl.nbr, nl.hist_t, nl.hist_r, self._bounds, self._halo_hi, self._ft,
-                      self._hbuf, self._ncontact, prm.e_star, prm.g_star, prm.damp, prm.tangential_damping,
-                      prm.rolling_stiffness, prm.friction, prm.rolling_friction, self.dt)
+                      self._hbuf, self._ncontact, self._blk, self._blk_idx, prm.e_star, prm.g_star, prm.damp,
+                      prm.tangential_damping, prm.rolling_stiffness, prm.friction, prm.rolling_friction, self.dt)
         t1 = time.perf_counter()
         self.timers["pairs"] += t1 - t0
         w, b = self.walls, self.bodies

@@ -85,9 +85,11 @@ def test_pair_forces_independent_of_chunking(nchunks):
         tq = np.full_like(p.tq, np.nan)
         hist, hrol = nl.hist_t.copy(), nl.hist_r.copy()
         cnt = np.zeros(m, dtype=np.int64)
-        C.pair_forces(pack, nl.start, nl.nbr, hist, hrol, bounds, halo, ft, hbuf, cnt, prm.e_star, prm.g_star,
-                      prm.damp, prm.tangential_damping, prm.rolling_stiffness, prm.friction, prm.rolling_friction,
-                      sim.dt)
+        blk = np.full((m, C.BLOCK_FIELDS * C.PAIR_BLOCK), np.nan)
+        blk_idx = np.full((m, 3, C.PAIR_BLOCK), -1, dtype=np.int64)
+        C.pair_forces(pack, nl.start, nl.nbr, hist, hrol, bounds, halo, ft, hbuf, cnt, blk, blk_idx, prm.e_star,
+                      prm.g_star, prm.damp, prm.tangential_damping, prm.rolling_stiffness, prm.friction,
+                      prm.rolling_friction, sim.dt)
         # the finish pass without walls and kick only adds the halos
         w = Walls()
         z = np.zeros((1, 0, 3))

@@ -31,8 +31,10 @@ def half_kick(i, v, w, f, tq, mass, inertia, h, g0, g1, g2):
 
 @numba.njit(inline="always", **JIT)
 def pack_row(i, x, v, w, radius, mass, flags, pack):
-    """pack[i] = (x (3), radius, v (3), mass, w (3), 1.0 if dynamic else 0.0): everything the pair
-    kernel reads of a row, in 1.5 cache lines and one array (m, m, m/s, kg, rad/s)."""
+    """pack[i] = (x (3), radius, v (3), 1/mass or 0, w (3), 1.0 if dynamic else 0.0): everything the
+    pair kernel reads of a row, in 1.5 cache lines and one array (m, m, m/s, 1/kg, rad/s). The
+    inverse mass is 0 for rows that are not dynamic (so ``1 / (1/m_i + 1/m_j)`` is the effective
+    mass of any pair with a dynamic row)."""
     pack[i, 0] = x[i, 0]
     pack[i, 1] = x[i, 1]
     pack[i, 2] = x[i, 2]
@@ -40,11 +42,12 @@ def pack_row(i, x, v, w, radius, mass, flags, pack):
     pack[i, 4] = v[i, 0]
     pack[i, 5] = v[i, 1]
     pack[i, 6] = v[i, 2]
-    pack[i, 7] = mass[i]
+    dyn = (flags[i] & NONDYN) == 0
+    pack[i, 7] = 1.0 / mass[i] if dyn else 0.0
     pack[i, 8] = w[i, 0]
     pack[i, 9] = w[i, 1]
     pack[i, 10] = w[i, 2]
-    pack[i, 11] = 1.0 if (flags[i] & NONDYN) == 0 else 0.0
+    pack[i, 11] = 1.0 if dyn else 0.0
 
 
 @numba.njit(**JIT_PARALLEL)
