@@ -117,7 +117,7 @@ def resolve_scene_spec(model, settings=None, scene: str | None = None):
     return spec, source
 
 
-def fit_diameter_scale(model, n: int, solid_fraction: float = 0.27) -> float:
+def fit_diameter_scale(model, n: int, solid_fraction: float = 0.2) -> float:
     """1, or the factor by which the scene's particle diameters shrink so ``n`` pile particles
     fit the hopper below the grid top at the packing's solid fraction."""
     from granrom.core.scene.geometry import inside_hopper
