@@ -30,10 +30,27 @@ def temp_sibling(path: str | os.PathLike) -> Path:
     return path.with_name(f".{path.stem}.{os.getpid()}.{time.monotonic_ns()}.tmp{path.suffix}")
 
 
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+def mkstemp_shared(dir: str | os.PathLike, prefix: str, suffix: str = ".tmp") -> tuple[int, str]:
+    """``tempfile.mkstemp`` whose file gets the usual ``0666 & ~umask`` mode (mkstemp makes it
+    0600, which the final file would keep after ``os.replace``). Returns ``(fd, path)``."""
+    fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=dir)
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+    except OSError:  # e.g. a filesystem without modes: keep mkstemp's
+        pass
+    return fd, tmp
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically and durably."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = mkstemp_shared(path.parent, prefix=f".{path.name}.")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)

@@ -18,13 +18,12 @@ import hashlib
 import json
 import os
 import re
-import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import BinaryIO
 
-from granrom.core.fileio import atomic_write_bytes
+from granrom.core.fileio import atomic_write_bytes, mkstemp_shared
 from granrom.core.fileio import fsync_dir as _fsync_dir
 from granrom.core.grid import GridSpec
 
@@ -158,7 +157,7 @@ class Registry:
             raise StorageError(f"cannot store the upload in {self.root}: {exc.strerror or exc}") from None
 
     def _store_stream(self, stream, name, version, filename) -> dict:
-        fd, tmp = tempfile.mkstemp(prefix=".upload-", suffix=".tmp", dir=self.root)
+        fd, tmp = mkstemp_shared(self.root, prefix=".upload-")
         h = hashlib.sha256()
         size = 0
         try:

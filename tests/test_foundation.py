@@ -49,3 +49,17 @@ def test_gridspec_rejects_bad(bad):
     kw.update(bad)
     with pytest.raises(ValueError):
         GridSpec(**kw)
+
+
+def test_atomic_writes_get_the_umask_mode(tmp_path):
+    """Files written through a temporary sibling keep the usual mode, not mkstemp's 0600."""
+    import os
+
+    from granrom.core.fileio import atomic_write_bytes
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_bytes(tmp_path / "a.json", b"{}")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644

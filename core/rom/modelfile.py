@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from granrom.core.fileio import mkstemp_shared
 from granrom.core.grid import GridSpec
 
 __all__ = ["SCHEMA_VERSION", "FORMAT", "ModelFileError", "LinearHead", "Envelope", "RomModel",
@@ -195,7 +195,7 @@ def save_model(path: str | os.PathLike, model: RomModel) -> Path:
     path = Path(path)
     _validate(model, where=str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = mkstemp_shared(path.parent, prefix=f".{path.name}.")
     os.close(fd)
     try:
         with h5py.File(tmp, "w") as f:
