@@ -44,6 +44,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from granrom.core import wire
+from granrom.server.testing import die_with_parent
 
 RSS_BOUND_MB = 256.0
 """A zenoh or REST case 'keeps memory bounded' when the server's RSS grows by less than this."""
@@ -141,10 +142,15 @@ class ServiceProcess:
         log = open(self.log_path, "ab")
         self.proc = subprocess.Popen(granrom_command() + ["serve", "--config", str(cfg), "--log-level", "warning"],
                                      stdout=log, stderr=subprocess.STDOUT, env=env, cwd=self.root,
-                                     preexec_fn=self.preexec)
+                                     preexec_fn=self._preexec)
         log.close()
         self.wait_ready(timeout)
         return self
+
+    def _preexec(self) -> None:
+        die_with_parent()
+        if self.preexec is not None:
+            self.preexec()
 
     @property
     def pid(self) -> int:

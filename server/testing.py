@@ -23,6 +23,23 @@ from pathlib import Path
 from granrom.core import wire
 
 
+def die_with_parent() -> None:
+    """``preexec_fn`` for child services of tests and benchmarks: on Linux, the child gets
+    SIGTERM when the thread that started it dies (``prctl(PR_SET_PDEATHSIG)``), so a test run
+    killed with SIGKILL leaves no server behind holding its ports. Elsewhere a no-op. Start such
+    children from a thread that lives as long as they should (the main thread)."""
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

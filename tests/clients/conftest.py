@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from granrom.server.testing import free_port, make_test_model
+from granrom.server.testing import die_with_parent, free_port, make_test_model
 
 GRANROM = str(Path(sys.executable).parent / "granrom")
 TOKEN = "test-token-h7"
@@ -52,7 +52,7 @@ class Served:
         e.pop("GRANROM_URL", None)
         self.log = open(self.root / "serve.log", "w")
         self.proc = subprocess.Popen((launcher or [GRANROM]) + args, stdout=self.log, stderr=subprocess.STDOUT,
-                                     env=e, cwd=self.root)
+                                     env=e, cwd=self.root, preexec_fn=die_with_parent)
         try:
             self._wait_ready(90.0)
         except BaseException:
