@@ -17,8 +17,8 @@ remember B positions; run ``ceil(dt / engine.dt)`` engine steps (A moves, B move
 spheres with the field velocity, so contacts A-B see them moving); put B back and advect them
 with the field over the same time (sub-stepped, walls projected). If the engine reorders or
 removes rows during its steps (spatial sorting, outlet), B positions are matched back by id.
-When no particle is resolved (everything in B or the outlet) the engine's contact steps are
-skipped: bodies, outlet particles and the clock advance kinematically and the engine's
+When no particle is resolved (everything in B or the outlet; not with no particle at all) the
+engine's contact steps are skipped: bodies, outlet particles and the clock advance kinematically and the engine's
 operations act once (``ReducedSimulation.skip_engine_when_all_reduced``, default True).
 
 Stability at the A/B interface (the 40 s pile-fill run aborted with ``UnstableTimeStepError``):
@@ -45,11 +45,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from granrom.core.dem import state as _state
 from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED, SLEEPING
 from granrom.core.rom import interp as K
 from granrom.core.rom import split_kernels as S
 
 _REDUCED_BITS = int(REDUCED | KINEMATIC)
+_ROW_NAMES = tuple(getattr(_state, "_ROW_ARRAYS", ("x", "v", "w", "f", "tq", "radius", "mass", "inertia", "ids",
+                                                    "flags")))
+"""The per-row arrays of :class:`~granrom.core.dem.state.Particles` (parked and put back)."""
 _NONDYN_BITS = int(KINEMATIC | SLEEPING | REDUCED | OUTLET)
 RELEASE_SWEEPS = 8
 """Gauss-Seidel sweeps of :func:`granrom.core.rom.split_kernels.release_overlaps`."""
@@ -77,6 +81,8 @@ class AdaptivePolicy:
             overlaps that the reduced advection left (down to the Hertz overlap of an impact at
             the engine's ``impact_velocity``, the one its time step is sized for); if an overlap
             is still more than this many times that allowance, it stays reduced for this step.
+        park_far_reduced: the engine steps run without the reduced particles that no resolved
+            one can reach in the meantime (they need no contact work); see ``_step_parked``.
     """
 
     eps: float = 0.01
@@ -87,6 +93,7 @@ class AdaptivePolicy:
     outside: str | None = None
     add_contact_force: bool = False
     release_keep_ratio: float = 2.0
+    park_far_reduced: bool = True
 
     def __post_init__(self) -> None:
         if not (self.eps > 0 and self.v0 > 0):
@@ -166,6 +173,14 @@ def release_stats(rsim) -> dict:
     return dict(_buffers(rsim)["release"])
 
 
+def parking_stats(rsim) -> dict:
+    """Counters of :func:`_step_parked`: ``epochs``, ``parked_steps`` (engine steps run with rows
+    parked) and ``parked_row_steps`` (sum over those steps of the parked rows)."""
+    b = _buffers(rsim)
+    return {"epochs": int(b.get("epochs", 0)), "parked_steps": int(b.get("parked_steps", 0)),
+            "parked_row_steps": int(b.get("parked_rows", 0))}
+
+
 def _restore_b_positions(rsim, version_before: int, n_before: int) -> None:
     """Put the reduced rows back to where they were before the engine steps.
 
@@ -217,6 +232,82 @@ def _advance_without_contacts(sim, n_dem: int, dt_eff: float) -> None:
         op.act(sim)
 
 
+PARK_TRAVEL = 1.0
+"""Epoch length of :func:`_step_parked`: the fastest resolved row travels at most this many
+largest radii per epoch (at its current speed)."""
+PARK_MAX_EPOCHS = 8
+"""At most this many parking epochs per reduced step (longer epochs get a larger reach)."""
+PARK_MIN_FRACTION = 0.05
+"""Park only when at least this fraction of the live rows is far from every resolved row."""
+
+
+def _append_rows(p, saved: dict) -> None:
+    """Append the rows ``saved`` (name -> array of rows, see ``Particles``) keeping their ids."""
+    k = int(saved["ids"].shape[0])
+    if k == 0:
+        return
+    p.reserve(p.n + k)
+    s = slice(p.n, p.n + k)
+    for name, a in saved.items():
+        getattr(p, name)[s] = a
+    p.n += k
+    p.version += 1
+
+
+def _step_parked(rsim, n_dem: int) -> None:
+    """``n_dem`` engine steps with the reduced rows that no resolved row can reach taken out.
+
+    The engine does full work for every live row (neighbour lists, pair loops, integration),
+    though B-B pairs need no force and B rows are moved by the field anyway. So the steps run
+    in epochs: at the start of each, the reduced rows that no resolved row can touch during the
+    epoch (:func:`granrom.core.rom.split_kernels.mark_far_reduced`: farther than
+    ``r_a + r_b + skin + (|v_a| + max|u'|) T + g T^2 / 2`` for an epoch of T s) are removed from
+    the particle set and appended back (same ids, same values) after the epoch's steps. An epoch
+    lets the fastest resolved row travel ``PARK_TRAVEL`` largest radii (at most
+    ``PARK_MAX_EPOCHS`` per reduced step). Not covered: a resolved row that a collision within
+    the epoch makes much faster than it was -- in a bed it is held by the reduced rows it
+    touches, which are never parked. The kept rows' contact history survives (the neighbour list
+    carries it over by id); the engine re-evaluates the forces once when the set changes (as
+    after any emitter insertion or outlet removal). Parked rows are reduced rows: put back, they
+    are advected by the field like the others."""
+    sim, p = rsim.engine, rsim.particles
+    buf = _buffers(rsim)
+    g = float(np.sqrt((sim.gravity ** 2).sum()))
+    left = int(n_dem)
+    while left > 0:
+        n = p.n
+        fl = p.flags[:n]
+        active = (fl & (REDUCED | OUTLET)) == 0
+        if not active.any() or n == 0:
+            sim.step(left)
+            return
+        vmax = float(np.sqrt((p.v[:n][active] ** 2).sum(axis=1).max()))
+        speed = vmax + float(rsim._umax)
+        rmax = float(p.radius[:n].max())
+        k = left
+        if speed * left * sim.dt > PARK_TRAVEL * rmax:
+            k = max(int(PARK_TRAVEL * rmax / (speed * sim.dt)), int(np.ceil(n_dem / PARK_MAX_EPOCHS)), 1)
+            k = min(k, left)
+        if buf.get("far") is None or buf["far"].shape[0] != p.capacity:
+            buf["far"] = np.zeros(p.capacity, dtype=np.uint8)
+        nfar = S.mark_far_reduced(p.x, p.v, p.radius, p.flags, n, k * sim.dt, float(rsim._umax), float(sim.skin), g,
+                                  int(REDUCED), int(OUTLET), buf["far"])
+        if nfar >= PARK_MIN_FRACTION * n:
+            far = buf["far"][:n].astype(bool)
+            saved = {name: getattr(p, name)[:n][far].copy() for name in _ROW_NAMES}
+            p.remove(far)
+            try:
+                sim.step(k)
+            finally:
+                _append_rows(p, saved)
+            buf["parked_steps"] = buf.get("parked_steps", 0) + k
+            buf["parked_rows"] = buf.get("parked_rows", 0) + nfar * k
+        else:
+            sim.step(k)
+        buf["epochs"] = buf.get("epochs", 0) + 1
+        left -= k
+
+
 def engine_step(rsim, dt: float) -> None:
     """One reduced step of ``dt`` s with the engine (see module doc). Called by
     :meth:`ReducedSimulation.step`; ``rsim.t`` follows the engine's time."""
@@ -232,9 +323,14 @@ def engine_step(rsim, dt: float) -> None:
     rsim._ids_save[:n] = p.ids[:n]
     version, n_before = p.version, n
     t0 = time.perf_counter()
-    if rsim.skip_engine_when_all_reduced and not np.any((p.flags[:n] & (REDUCED | OUTLET)) == 0):
+    # (an empty particle set is stepped by the engine: that costs next to nothing and lets its
+    # operations act at their own period -- an emitter filling from empty inserts every 0.02 s,
+    # not once per reduced step)
+    if rsim.skip_engine_when_all_reduced and n > 0 and not np.any((p.flags[:n] & (REDUCED | OUTLET)) == 0):
         _advance_without_contacts(sim, n_dem, dt_eff)
         rsim.stats.engine_skipped += 1
+    elif rsim.policy is not None and rsim.policy.park_far_reduced:
+        _step_parked(rsim, n_dem)
     else:
         sim.step(n_dem)
     rsim.stats.t_engine += time.perf_counter() - t0

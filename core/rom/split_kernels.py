@@ -374,3 +374,110 @@ def release_overlaps(x: np.ndarray, v: np.ndarray, radius: np.ndarray, mass: np.
                 moved += 1
                 max_move = max(max_move, mv)
     return moved, kept, max_move
+
+
+@numba.njit(**JIT)
+def mark_far_reduced(x: np.ndarray, v: np.ndarray, radius: np.ndarray, flags: np.ndarray, n: int, interval: float,
+                     u_max: float, skin: float, g: float, reduced_bit: int, outlet_bit: int, far: np.ndarray) -> int:
+    """``far[a] = 1`` for the reduced, non-outlet rows that no resolved row can touch within the
+    next ``interval`` s; 0 for every other live row. Returns the number of far rows.
+
+    Row ``a`` is far when it is farther than ``r_a + r_i + reach_i`` from every resolved (not
+    reduced, not outlet) row ``i``, ``reach_i = skin + (|v_i| + u_max) interval + g interval^2 / 2``
+    (m): what the two can approach each other in the interval at the resolved row's speed plus
+    gravity, the reduced row moving with the field (at most ``u_max``, m/s), plus the Verlet skin
+    (``g`` in m/s^2)."""
+    rmax = 0.0
+    reach_max = 0.0
+    na = 0
+    lo0 = np.inf
+    lo1 = np.inf
+    lo2 = np.inf
+    hi0 = -np.inf
+    hi1 = -np.inf
+    hi2 = -np.inf
+    base = skin + u_max * interval + 0.5 * g * interval * interval
+    for a in range(n):
+        far[a] = 0
+        rmax = max(rmax, radius[a])
+        fl = int(flags[a])
+        if (fl & (reduced_bit | outlet_bit)) == 0:
+            na += 1
+            sp = np.sqrt(v[a, 0] * v[a, 0] + v[a, 1] * v[a, 1] + v[a, 2] * v[a, 2])
+            reach_max = max(reach_max, base + sp * interval)
+            lo0 = min(lo0, x[a, 0])
+            lo1 = min(lo1, x[a, 1])
+            lo2 = min(lo2, x[a, 2])
+            hi0 = max(hi0, x[a, 0])
+            hi1 = max(hi1, x[a, 1])
+            hi2 = max(hi2, x[a, 2])
+    if na == 0:
+        return 0
+    cell = 2.0 * rmax + reach_max
+    while True:
+        d0 = int((hi0 - lo0) / cell) + 1
+        d1 = int((hi1 - lo1) / cell) + 1
+        d2 = int((hi2 - lo2) / cell) + 1
+        if d0 * d1 * d2 <= 8 * na + 64:
+            break
+        cell *= 1.26
+    nc = d0 * d1 * d2
+    cstart = np.zeros(nc + 1, dtype=np.int64)
+    cof = np.full(n, -1, dtype=np.int64)
+    for a in range(n):
+        if (int(flags[a]) & (reduced_bit | outlet_bit)) == 0:
+            c = (min(int((x[a, 0] - lo0) / cell), d0 - 1)
+                 + d0 * (min(int((x[a, 1] - lo1) / cell), d1 - 1) + d1 * min(int((x[a, 2] - lo2) / cell), d2 - 1)))
+            cof[a] = c
+            cstart[c + 1] += 1
+    for c in range(nc):
+        cstart[c + 1] += cstart[c]
+    fill = cstart[:-1].copy()
+    rows = np.empty(na, dtype=np.int64)
+    for a in range(n):
+        if cof[a] >= 0:
+            rows[fill[cof[a]]] = a
+            fill[cof[a]] += 1
+    nfar = 0
+    for a in range(n):
+        fl = int(flags[a])
+        if (fl & reduced_bit) == 0 or (fl & outlet_bit) != 0:
+            continue
+        # cell of a (may lie outside the resolved rows' box: clamp, the distance test decides)
+        cx = int(np.floor((x[a, 0] - lo0) / cell))
+        cy = int(np.floor((x[a, 1] - lo1) / cell))
+        cz = int(np.floor((x[a, 2] - lo2) / cell))
+        near = False
+        for dz in range(-1, 2):
+            z = cz + dz
+            if z < 0 or z >= d2:
+                continue
+            for dy in range(-1, 2):
+                y = cy + dy
+                if y < 0 or y >= d1:
+                    continue
+                for dx in range(-1, 2):
+                    xx = cx + dx
+                    if xx < 0 or xx >= d0:
+                        continue
+                    cc = xx + d0 * (y + d1 * z)
+                    for q in range(cstart[cc], cstart[cc + 1]):
+                        i = rows[q]
+                        e0 = x[a, 0] - x[i, 0]
+                        e1 = x[a, 1] - x[i, 1]
+                        e2 = x[a, 2] - x[i, 2]
+                        sp = np.sqrt(v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2])
+                        cut = radius[a] + radius[i] + base + sp * interval
+                        if e0 * e0 + e1 * e1 + e2 * e2 < cut * cut:
+                            near = True
+                            break
+                    if near:
+                        break
+                if near:
+                    break
+            if near:
+                break
+        if not near:
+            far[a] = 1
+            nfar += 1
+    return nfar

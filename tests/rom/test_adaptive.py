@@ -47,7 +47,7 @@ def make(p, field=(0.0, 0.0, 0.0), policy=None, grid=G):
 def test_bed_at_rest_turns_reduced_below_the_surface_layer():
     p = stacked_bed(layers=3)
     sim, rs = make(p)
-    z0 = p.x[: p.n].copy()
+    x0 = dict(zip(p.ids[: p.n].tolist(), p.x[: p.n].copy()))
     rs.step(0.01, J0)
     fl = p.flags[: p.n]
     red = (fl & REDUCED) != 0
@@ -58,6 +58,7 @@ def test_bed_at_rest_turns_reduced_below_the_surface_layer():
     assert not red[z > 0.2].any()
     assert rs.n_reduced + rs.n_resolved == p.n
     # zero field: the reduced particles do not move at all
+    z0 = np.array([x0[i] for i in p.ids[: p.n].tolist()])  # rows may be reordered: match by id
     np.testing.assert_allclose(p.x[: p.n][red], z0[red], atol=1e-12)
     assert sim.t == pytest.approx(rs.t)
 
@@ -162,3 +163,34 @@ def test_turning_resolved_inside_an_overlap_gives_no_kick():
     assert release_stats(rs)["moved"] >= 1
     gap = np.linalg.norm(p.x[0] - p.x[1]) - 2 * R
     assert gap > -0.2 * R  # the 80 % overlap was released
+
+
+@pytest.mark.parametrize("field", [(0.0, 0.0, 0.0), (0.0, 0.0, 0.02)])
+def test_parking_far_reduced_rows_changes_nothing_for_the_resolved_ones(field):
+    # a particle falls onto a reduced bed: with the far reduced rows parked out of the engine
+    # (the default) its trajectory is that of the run with every row in the engine
+    from granrom.core.rom.adaptive import parking_stats
+
+    runs = []
+    for park in (True, False):
+        p = stacked_bed(layers=3, extra=[[0.4, 0.15, 0.7]])
+        drop = int(p.ids[p.n - 1])
+        sim, rs = make(p, field=field, policy=AdaptivePolicy(surface_depth=0.0, park_far_reduced=park))
+        zs = []
+        for _ in range(25):
+            rs.step(0.02, {"outlet_velocity": 1.0})
+            row = int(np.flatnonzero(p.ids[: p.n] == drop)[0])
+            zs.append(p.x[row].copy())
+        xb = {int(i): p.x[k].copy() for k, i in enumerate(p.ids[: p.n]) if p.flags[k] & REDUCED}
+        runs.append((np.array(zs), xb, parking_stats(rs)))
+    (z_on, xb_on, st_on), (z_off, xb_off, st_off) = runs
+    assert st_on["parked_steps"] > 0 and st_off["parked_steps"] == 0
+    assert np.ptp(z_on[:, 2]) > 0.25 and z_on[-1, 2] > 0.3  # fell and landed on the bed
+    # not bit-identical: after the particle set changes the engine re-evaluates the forces once
+    # (advancing the tangential springs by one step) where the unparked run reuses the last
+    # step's, and a particle held by friction between bed spheres settles a little differently
+    # (a lost contact would differ by a radius: the particle would sink into the bed)
+    np.testing.assert_allclose(z_on, z_off, atol=0.01 * R)
+    assert xb_on.keys() == xb_off.keys()
+    for i in xb_on:
+        np.testing.assert_allclose(xb_on[i], xb_off[i], atol=0.01 * R)
