@@ -330,6 +330,42 @@ class SceneRuntime:
             vx = 0.0
         b.velocity[0] = (vx, 0.0, vz)
 
+    # -- mode switch -----------------------------------------------------------------------
+    def continue_from(self, old: "SceneRuntime") -> None:
+        """Take over ``old``'s current state (a mode switch that keeps the material where it is):
+        particles, simulated time, blade pose, outlet and emitter counters. Both must run the
+        same scene on the same grid; raises ValueError otherwise (and changes nothing then).
+
+        Called in the loop thread at a tick boundary; costs a copy of the particle arrays. The
+        adaptive split re-classifies every particle at its first step; going to fully reduced,
+        every particle in the grid becomes reduced. ``reset()`` still returns to this runtime's
+        own initial state."""
+        if not isinstance(old, SceneRuntime) or old.scene_name != self.scene_name or old.grid != self.grid:
+            raise ValueError("can only continue from a runtime of the same scene and grid")
+        from granrom.core.dem.state import SLEEPING
+
+        self.particles.copy_from(old.particles)
+        p = self.particles
+        p.flags[: p.n] &= np.uint8(~SLEEPING & 0xFF)  # the engine decides again who sleeps
+        t = float(old.sim.t)
+        self.sim.t = t
+        if self.scene is not None:
+            self.scene.sim.t = t
+        if self.bodies is not None and old.bodies is not None and self.bodies.count == old.bodies.count:
+            self.bodies.position[:] = old.bodies.position
+            self.bodies.velocity[:] = old.bodies.velocity
+            w = self.sim.walls
+            att = w.body >= 0
+            if att.any():
+                w.point[att] = w.local_point[att] + self.bodies.position[w.body[att]]
+        if self.outlet is not None and old.outlet is not None:
+            for k in ("count_out", "mass_out", "exit_times", "capture_times"):
+                setattr(self.outlet, k, getattr(old.outlet, k))
+        self.emitted_mass, self.emitted_count = old.emitted_mass, old.emitted_count
+        self._steps = old._steps
+        self._surface = None
+        self._last = None
+
     # -- Runtime interface -----------------------------------------------------------------
     def set_predictor(self, predictor, model) -> None:
         g = grid_of(model)

@@ -202,9 +202,22 @@ class Service:
         with self._swap_lock:
             rt = make_runtime(mode, self.model, self.predictor, self.settings)
             rt.warmup()
-            tick = self.loop.swap(lambda _old: rt, self.loop.model_info).result(timeout)
+            carried: list[bool] = []
+
+            def take_over(old):
+                # reduced <-> adaptive on the same scene keeps the material where it is
+                fn = getattr(rt, "continue_from", None)
+                if fn is not None and old is not None and getattr(old, "particles", None) is not None:
+                    try:
+                        fn(old)
+                        carried.append(True)
+                    except ValueError:
+                        rt.reset()
+                return rt
+
+            tick = self.loop.swap(take_over, self.loop.model_info).result(timeout)
             self.mode = mode
-            return {"mode": mode, "active_from_tick": tick}
+            return {"mode": mode, "active_from_tick": tick, "state": "continued" if carried else "initial"}
 
 
 __all__ = ["Service", "ServiceError", "NotFound", "Conflict", "RegistryError", "make_runtime", "load_predictor"]

@@ -168,6 +168,19 @@ class Particles:
         self.version += 1
         return gone
 
+    def copy_from(self, other: "Particles") -> None:
+        """Make this set a copy of ``other`` (rows, ``n``, ``next_id``) in place, so whoever holds
+        this object (an engine, a reduced simulation) sees the new state; ``version`` is bumped
+        past both so cached neighbour lists are rebuilt."""
+        self.reserve(other.n)
+        n = other.n
+        for name in _ROW_ARRAYS:
+            getattr(self, name)[:n] = getattr(other, name)[:n]
+        self.ids[n:] = -1
+        self.n = n
+        self.next_id = other.next_id
+        self.version = max(self.version, other.version) + 1
+
     def permute(self, order: np.ndarray) -> None:
         """Reorder live rows: new row i holds old row ``order[i]`` (a permutation of range(n))."""
         for name in _ROW_ARRAYS:

@@ -52,6 +52,33 @@ def test_reduced_runtime_in_lockstep(tmp_path, model_files):
         assert sc["particles"] > 0 and "engine_dt" in sc
 
 
+def test_mode_switch_keeps_the_material_where_it_is(tmp_path, model_files):
+    """reduced -> adaptive -> reduced continues from the current particles, time and outlet
+    counts; predict -> reduced starts from the initial state."""
+    with ServiceHarness(tmp_path, lockstep=True, model=model_files["pile"], mode="reduced",
+                        reduced_particles=400) as h:
+        h.zc.publish_control(1, {"outlet_velocity": 0.5})
+        h.drain()
+        h.step(30)
+        rt = h.service.loop.runtime
+        ids, x, t = rt.particles.ids[: rt.particles.n].copy(), rt.particles.x[: rt.particles.n].copy(), rt.sim.t
+        exited = rt.outlet.count_out
+        r = h.client.post("/scene/mode", json={"mode": "adaptive"}).json()
+        assert r["state"] == "continued"
+        new = h.service.loop.runtime
+        assert new is not rt and new.mode == "adaptive"
+        p = new.particles
+        np.testing.assert_array_equal(p.ids[: p.n], ids)
+        np.testing.assert_array_equal(p.x[: p.n], x)
+        assert new.sim.t == t and new.outlet.count_out == exited
+        h.step(2)
+        assert h.client.post("/scene/mode", json={"mode": "reduced"}).json()["state"] == "continued"
+        assert h.service.loop.runtime.sim.t > t
+        h.client.post("/scene/mode", json={"mode": "predict"})
+        assert h.client.post("/scene/mode", json={"mode": "reduced"}).json()["state"] == "initial"
+        assert h.service.loop.runtime.sim.t == 0.0
+
+
 def test_serve_subprocess_smoke(tmp_path, model_files):
     port, zport = free_port(), free_port()
     env = dict(os.environ, GRANROM_MODEL_DIR=str(tmp_path / "reg"))
