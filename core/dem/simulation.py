@@ -95,7 +95,9 @@ class Simulation:
         self._body_fbuf = self._body_tbuf = np.zeros((th, 0, 3))
         self._ncontact = np.zeros(th, dtype=np.int64)
         self._wcount = np.zeros(th, dtype=np.int64)
-        self.timers = {"neighbours": 0.0, "pairs": 0.0, "walls_kick": 0.0, "integrate": 0.0, "operations": 0.0}
+        self.timers = {"neighbours": 0.0, "pairs": 0.0, "walls_kick": 0.0, "integrate": 0.0, "operations": 0.0,
+                       "fused_steps": 0.0}
+        self.fused_steps = True
         self._update_radius_limits()
         if self._user_dt is None and not np.isfinite(self.dt):
             raise ValueError("dt=None needs particles or min_radius to set the automatic time step")
@@ -196,8 +198,8 @@ class Simulation:
                       p.radius, p.mass, p.inertia, p.flags, nl.wstart, nl.widx, nl.whist_t, nl.whist_r, w.point,
                       w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, self._depth_now, w.friction,
                       w.rolling_friction, w.body, b.position, b.velocity, p.f, p.tq, self._body_fbuf,
-                      self._body_tbuf, self._wcount, prm.e_star, prm.g_star, prm.damp, prm.tangential_damping,
-                      prm.rolling_stiffness, self.dt, g0, g1, g2, kick)
+                      self._body_tbuf, self._wcount, self._blk, self._blk_idx, prm.e_star, prm.g_star, prm.damp,
+                      prm.tangential_damping, prm.rolling_stiffness, self.dt, g0, g1, g2, kick)
         self._n_pair_contacts = int(self._ncontact.sum())
         self._n_wall_contacts = int(self._wcount.sum())
         if b.count:
@@ -225,13 +227,13 @@ class Simulation:
         b = self.bodies
         if b.count and self._body_v_prev.shape != b.velocity.shape:
             self._body_v_prev = b.velocity.copy()
-        if not self._forces_ok or (self.nlist is not None and self.nlist.version != p.version) or (
-                self.nlist is None and p.n):
+        if not self._ready():
             self._prepare()
         dt = self.dt
         g0, g1, g2 = self.gravity
         n = p.n
         t0 = time.perf_counter()
+        m_step = m_build = 0.0
         if n:
             m_step, m_build = I.kick_drift(n, p.x, p.v, p.w, p.f, p.tq, p.radius, p.mass, p.inertia, p.flags, dt,
                                            g0, g1, g2, self.nlist.x_build, self.move_reduced, self._pack)
@@ -239,6 +241,21 @@ class Simulation:
             b.position += b.velocity * dt
             self._place_body_walls()
         self.timers["integrate"] += time.perf_counter() - t0
+        self._finish_step(m_step, m_build)
+
+    def _ready(self) -> bool:
+        """Neighbour lists and forces are fresh for the current rows."""
+        p = self.particles
+        return self._forces_ok and not ((self.nlist is not None and self.nlist.version != p.version) or (
+            self.nlist is None and p.n))
+
+    def _finish_step(self, m_step: float, m_build: float) -> None:
+        """The rest of a step after the kick-drift (squared displacements m_step, m_build, m^2):
+        checks, rebuild when needed, forces with the second half kick, body reactions, sleeping."""
+        p = self.particles
+        b = self.bodies
+        dt = self.dt
+        n = p.n
         if n:
             if not np.isfinite(m_step):
                 raise UnstableTimeStepError(
@@ -265,13 +282,60 @@ class Simulation:
         if self.sleeping is not None and n:
             self.sleeping.update(self, self.step_count + 1)
 
+    def _can_run_fused(self) -> bool:
+        """Whole steps may run inside one kernel call (:func:`fused.run_steps`): nothing acts
+        between steps (no operations, sleeping or bodies) and the lists are fresh."""
+        return (self.fused_steps and not self.operations and self.sleeping is None and self.bodies.count == 0
+                and self.particles.n > 0 and self._ready())
+
+    def _run_fused(self, nsteps: int) -> int:
+        """Up to nsteps steps in one kernel call; returns the steps completed (the next one is
+        then kicked and drifted and must be finished by :meth:`_finish_step`)."""
+        p, nl, prm, w, b = self.particles, self.nlist, self.params, self.walls, self.bodies
+        if self._body_fbuf.shape[1] != b.count:
+            self._body_fbuf = np.zeros((self.threads, b.count, 3))
+            self._body_tbuf = np.zeros((self.threads, b.count, 3))
+        g0, g1, g2 = self.gravity
+        t0 = time.perf_counter()
+        done, m_step, m_build = F.run_steps(
+            nsteps, self.skin, p.n, p.x, p.v, p.w, p.f, p.tq, p.radius, p.mass, p.inertia, p.flags, nl.x_build,
+            self.move_reduced, self._pack, nl.start, nl.nbr, nl.hist_t, nl.hist_r, self._bounds, self._halo_hi,
+            self._ft, self._hbuf, self._ncontact, self._blk, self._blk_idx, self._row_bounds, nl.wstart, nl.widx,
+            nl.whist_t, nl.whist_r, w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided,
+            self._depth_now, w.friction, w.rolling_friction, w.body, b.position, b.velocity, self._body_fbuf,
+            self._body_tbuf, self._wcount, prm.e_star, prm.g_star, prm.damp, prm.tangential_damping,
+            prm.rolling_stiffness, prm.friction, prm.rolling_friction, self.dt, g0, g1, g2)
+        self.timers["fused_steps"] += time.perf_counter() - t0
+        if done:
+            self._n_pair_contacts = int(self._ncontact.sum())
+            self._n_wall_contacts = int(self._wcount.sum())
+        for _ in range(done):
+            self.t += self.dt
+        self.step_count += done
+        if done < nsteps:
+            self._finish_step(m_step, m_build)
+            self.t += self.dt
+            self.step_count += 1
+            done += 1
+        return done
+
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` DEM steps; operations act after each step when their trigger fires."""
+        """Advance ``n`` DEM steps; operations act after each step when their trigger fires.
+
+        Without operations, sleeping or bodies, runs of steps between neighbour rebuilds go
+        through one kernel call (:func:`granrom.core.dem.kernels.fused.run_steps`; set
+        ``fused_steps = False`` to drive every step from Python, e.g. for the per-phase timers).
+        """
         set_num_threads(self.threads)
-        for _ in range(int(n)):
+        left = int(n)
+        while left > 0:
+            if left > 1 and self._can_run_fused():
+                left -= self._run_fused(left)
+                continue
             self._step_once()
             self.t += self.dt
             self.step_count += 1
+            left -= 1
             if self.operations:
                 t0 = time.perf_counter()
                 for op in self.operations:

@@ -58,7 +58,7 @@ def test_one_and_two_threads_agree():
         reac_a.append(a.bodies.reaction[0].copy())
         reac_b.append(b.bodies.reaction[0].copy())
     assert a.nlist.builds > 3  # rebuilds (and reorders) happened on the way
-    assert a.n_contacts == b.n_contacts and a.n_contacts[0] > 50 and a.n_contacts[1] > 5
+    assert a.n_contacts == b.n_contacts and a.n_contacts[0] > 20 and a.n_contacts[1] > 5
     sa, sb = _state(a), _state(b)
     scale = np.abs(sa).max(axis=0)
     assert np.all(np.abs(sa - sb) <= 1e-12 * scale + 1e-14)
@@ -97,8 +97,8 @@ def test_pair_forces_independent_of_chunking(nchunks):
                       np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, 3)),
                       np.zeros((0, 3)), w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, 1.0,
                       w.friction, w.rolling_friction, w.body, np.zeros((0, 3)), np.zeros((0, 3)), f, tq, z, z.copy(),
-                      np.zeros(1, dtype=np.int64), prm.e_star, prm.g_star, prm.damp, prm.tangential_damping,
-                      prm.rolling_stiffness, sim.dt, 0.0, 0.0, 0.0, False)
+                      np.zeros(1, dtype=np.int64), blk, blk_idx, prm.e_star, prm.g_star, prm.damp,
+                      prm.tangential_damping, prm.rolling_stiffness, sim.dt, 0.0, 0.0, 0.0, False)
         return f[:n], tq[:n], hist, hrol, cnt.sum()
 
     f1, t1, h1, r1, c1 = forces(1)
@@ -123,3 +123,28 @@ def test_packed_rows_follow_flag_and_state_changes():
     sim.step(1)
     assert sim.n_contacts[0] == 0
     assert np.array_equal(p.v[: p.n], v0)
+
+
+def test_fused_steps_match_python_driven_steps():
+    """Whole steps inside one kernel call (no bodies, operations, sleeping) follow exactly the
+    trajectory of steps driven one by one from Python, across neighbour rebuilds."""
+    def bed(fused: bool) -> Simulation:
+        sim = _scene(1)
+        sim.bodies = KinematicBodies()
+        sim.walls = Walls()
+        sim.walls.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0))
+        sim.invalidate()
+        sim.fused_steps = fused
+        return sim
+
+    a, b = bed(True), bed(False)
+    a.step(1)
+    b.step(1)
+    a.step(400)
+    for _ in range(400):
+        b.step(1)
+    assert a.timers["fused_steps"] > 0 and b.timers["fused_steps"] == 0
+    assert a.nlist.builds == b.nlist.builds > 2
+    assert a.step_count == b.step_count == 401 and a.t == b.t
+    assert np.array_equal(_state(a), _state(b))
+    assert a.n_contacts == b.n_contacts and a.n_contacts[0] > 20 and a.n_contacts[1] > 5

@@ -1,8 +1,10 @@
 """Fused Hertz-Mindlin + rolling (spring-dashpot-slider) contact kernels.
 
-One kernel for particle pairs (half list, chunks of rows with per-chunk halo buffers, race-free
-``prange``) and one per-row routine for particle-wall contacts (inlined in
-:func:`granrom.core.dem.kernels.fused.finish_step`). The law is described in
+:func:`contact_law` is the law for one contact, written plainly (the reference the tests hold the
+fast kernels to). The engine runs its branch-free form :func:`_law` on blocks of contacts:
+:func:`_pair_block` inside :func:`pair_forces` (half list, chunks of rows with per-chunk halo
+buffers, race-free ``prange``) and :func:`_wall_block` inside
+:func:`granrom.core.dem.kernels.fused.finish_step`. The law is described in
 :mod:`granrom.core.dem.contact_law`.
 Sign conventions: for a pair (i, j) the normal ``n`` points from j to i; the tangential and
 rolling histories are the accumulated displacements of i relative to j in the current tangent
@@ -16,7 +18,6 @@ import numba
 import numpy as np
 
 from granrom.core.jitflags import JIT, JIT_HOT, JIT_PARALLEL_HOT
-from granrom.core.dem.kernels.neighbours import wall_gap
 
 NONDYN = np.uint8(1 | 2 | 4 | 8)
 """KINEMATIC | SLEEPING | REDUCED | OUTLET: rows that are not accelerated by forces."""
@@ -119,27 +120,133 @@ PAIR_BLOCK = 64
 """Touching pairs handled per block by :func:`pair_forces` (the law runs on a block at a time)."""
 
 BLOCK_FIELDS = 40
-"""Float slots per pair in a block buffer: 25 gathered inputs, 15 results (see :func:`_law_block`)."""
+"""Float slots per pair in a block buffer: 25 gathered inputs, 15 results (see :func:`_pair_block`)."""
 
 _B = PAIR_BLOCK
 _TINY = 1e-140  # squared lengths below this count as zero in the shared reciprocals
 
 
 @numba.njit(inline="always", **JIT_HOT)
-def _law_block(m, bb, e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt):
-    """The pair contact law on the first m pairs of a block buffer ``bb`` (BLOCK_FIELDS * PAIR_BLOCK,).
+def _law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hi0, hi1, hi2, gi0, gi1, gi2, law, mu, mu_r,
+         dt):
+    """Branch-free form of :func:`contact_law` (selects only, so a loop over contacts vectorises).
 
-    Same law as :func:`contact_law`, written without branches (selects) and with unit-stride
-    fields at constant offsets so that LLVM vectorises the loop (4 pairs per instruction on AVX2),
-    and with 3 divisions per pair instead of 13 (shared reciprocals; same values to round-off).
-    Slots ``f * PAIR_BLOCK + q`` of pair q, inputs: 0-2 d = x_i - x_j (m), 3 |d|^2 (m^2),
-    4-5 r_i, r_j (m), 6-7 inverse masses (1/kg, 0 for rows that are not dynamic), 8-9 unused,
+    Same law to round-off, with 3 divisions instead of up to 13: one reciprocal serves both
+    history rescalings and 1/k_t, one both Coulomb sliders (squared lengths below 1e-140 count
+    as zero there, i.e. a history shorter than 1e-70 m restarts from zero). Args as
+    :func:`contact_law` with the tangential history hi, the rolling history gi (m) and ``law`` =
+    (e_star, g_star, damp, tdamp, kroll, 1/kroll) (scalars, not tuples: numba's parfor analysis
+    rejects tuple phis). Returns (fn, ft (3), fr (3), h' (3), g' (3)) flat; with ``mu_r == 0``
+    fr = 0 and g' = gi (the rolling history is left as it is).
+    """
+    e_star, g_star, damp, tdamp, kroll, ikroll = law
+    # normal: Hertz + damping, no attraction
+    a = math.sqrt(r_eff * delta)
+    vn = vr0 * n0 + vr1 * n1 + vr2 * n2
+    gam = damp * math.sqrt(m_eff * a)
+    fn = 4.0 / 3.0 * e_star * a * delta - gam * vn
+    fn = 0.0 if fn < 0.0 else fn
+    vt0 = vr0 - vn * n0
+    vt1 = vr1 - vn * n1
+    vt2 = vr2 - vn * n2
+    vl0 = r_eff * (n1 * wr2 - n2 * wr1)
+    vl1 = r_eff * (n2 * wr0 - n0 * wr2)
+    vl2 = r_eff * (n0 * wr1 - n1 * wr0)
+    # both histories projected into the tangent plane, lengths kept
+    h0 = hi0
+    h1 = hi1
+    h2 = hi2
+    mag2 = h0 * h0 + h1 * h1 + h2 * h2
+    p = h0 * n0 + h1 * n1 + h2 * n2
+    h0 -= p * n0
+    h1 -= p * n1
+    h2 -= p * n2
+    m2 = h0 * h0 + h1 * h1 + h2 * h2
+    g0 = gi0
+    g1 = gi1
+    g2 = gi2
+    gmag2 = g0 * g0 + g1 * g1 + g2 * g2
+    gp = g0 * n0 + g1 * n1 + g2 * n2
+    g0 -= gp * n0
+    g1 -= gp * n1
+    g2 -= gp * n2
+    gm2 = g0 * g0 + g1 * g1 + g2 * g2
+    kt = 8.0 * g_star * a
+    gt = tdamp * gam
+    ok = (mag2 != 0.0) & (m2 > _TINY)
+    gok = (gmag2 != 0.0) & (gm2 > _TINY)
+    m2s = m2 if ok else 1.0
+    gm2s = gm2 if gok else 1.0
+    r2 = 1.0 / (m2s * gm2s * kt)
+    ikt = m2s * gm2s * r2
+    sc = math.sqrt(mag2 * (gm2s * kt * r2))
+    gsc = math.sqrt(gmag2 * (m2s * kt * r2))
+    h0 = h0 * sc if ok else 0.0
+    h1 = h1 * sc if ok else 0.0
+    h2 = h2 * sc if ok else 0.0
+    g0 = g0 * gsc if gok else 0.0
+    g1 = g1 * gsc if gok else 0.0
+    g2 = g2 * gsc if gok else 0.0
+    # tangential spring + dashpot and rolling spring + dashpot
+    h0 += vt0 * dt
+    h1 += vt1 * dt
+    h2 += vt2 * dt
+    ft0 = -kt * h0 - gt * vt0
+    ft1 = -kt * h1 - gt * vt1
+    ft2 = -kt * h2 - gt * vt2
+    g0 += vl0 * dt
+    g1 += vl1 * dt
+    g2 += vl2 * dt
+    kr = kroll * kt
+    fr0 = -kr * g0 - gt * vl0
+    fr1 = -kr * g1 - gt * vl1
+    fr2 = -kr * g2 - gt * vl2
+    # Coulomb sliders (one reciprocal for both)
+    fmax = mu * fn
+    frmax = mu_r * fn
+    ftm2 = ft0 * ft0 + ft1 * ft1 + ft2 * ft2
+    frm2 = fr0 * fr0 + fr1 * fr1 + fr2 * fr2
+    sl = ftm2 > fmax * fmax
+    rsl = frm2 > frmax * frmax
+    ftm = math.sqrt(ftm2 if ftm2 > _TINY else 1.0)
+    frm = math.sqrt(frm2 if frm2 > _TINY else 1.0)
+    r3 = 1.0 / (ftm * frm)
+    st = fmax * frm * r3
+    sr = frmax * ftm * r3
+    ft0 = ft0 * st if sl else ft0
+    ft1 = ft1 * st if sl else ft1
+    ft2 = ft2 * st if sl else ft2
+    h0 = -(ft0 + gt * vt0) * ikt if sl else h0
+    h1 = -(ft1 + gt * vt1) * ikt if sl else h1
+    h2 = -(ft2 + gt * vt2) * ikt if sl else h2
+    fr0 = fr0 * sr if rsl else fr0
+    fr1 = fr1 * sr if rsl else fr1
+    fr2 = fr2 * sr if rsl else fr2
+    ikr = ikt * ikroll
+    g0 = -(fr0 + gt * vl0) * ikr if rsl else g0
+    g1 = -(fr1 + gt * vl1) * ikr if rsl else g1
+    g2 = -(fr2 + gt * vl2) * ikr if rsl else g2
+    roll = mu_r > 0.0
+    fr0 = fr0 if roll else 0.0
+    fr1 = fr1 if roll else 0.0
+    fr2 = fr2 if roll else 0.0
+    g0 = g0 if roll else gi0
+    g1 = g1 if roll else gi1
+    g2 = g2 if roll else gi2
+    return fn, ft0, ft1, ft2, fr0, fr1, fr2, h0, h1, h2, g0, g1, g2
+
+
+@numba.njit(inline="always", **JIT_HOT)
+def _pair_block(m, bb, law, mu, mu_r, dt):
+    """The pair law on the first m pairs of a block buffer ``bb`` (BLOCK_FIELDS * PAIR_BLOCK,).
+
+    Unit-stride fields at constant offsets, no branches: LLVM vectorises the loop (4 pairs per
+    instruction on AVX2). Slots ``f * PAIR_BLOCK + q`` of pair q, inputs: 0-2 d = x_i - x_j (m),
+    3 |d|^2 (m^2), 4-5 r_i, r_j (m), 6-7 inverse masses (1/kg, 0 for rows that are not dynamic),
     10-12 v_i - v_j (m/s), 13-15 w_i, 16-18 w_j (rad/s), 19-21 tangential and 22-24 rolling
     history (m). Results: 25-27 force on i (N), 28-30 torque to subtract from i, 31-33 torque to
-    add to j (N m), 34-36 and 37-39 the updated histories (m; 37-39 = the input when mu_r == 0).
+    add to j (N m), 34-36 and 37-39 the updated histories (m).
     """
-    ikroll = 1.0 / kroll
-    roll = mu_r > 0.0
     for q in range(m):
         d0 = bb[0 * _B + q]
         d1 = bb[1 * _B + q]
@@ -154,7 +261,6 @@ def _law_block(m, bb, e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt):
         n0 = d0 * inv
         n1 = d1 * inv
         n2 = d2 * inv
-        delta = rs - dist
         r_eff = ri * rj * (dist * isum * r1)
         m_eff = dist * rs * r1
         wi0 = bb[13 * _B + q]
@@ -170,102 +276,9 @@ def _law_block(m, bb, e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt):
         vr0 = bb[10 * _B + q] - (s1 * n2 - s2 * n1)
         vr1 = bb[11 * _B + q] - (s2 * n0 - s0 * n2)
         vr2 = bb[12 * _B + q] - (s0 * n1 - s1 * n0)
-        wr0 = wi0 - wj0
-        wr1 = wi1 - wj1
-        wr2 = wi2 - wj2
-        # normal: Hertz + damping, no attraction
-        a = math.sqrt(r_eff * delta)
-        vn = vr0 * n0 + vr1 * n1 + vr2 * n2
-        gam = damp * math.sqrt(m_eff * a)
-        fn = 4.0 / 3.0 * e_star * a * delta - gam * vn
-        fn = 0.0 if fn < 0.0 else fn
-        vt0 = vr0 - vn * n0
-        vt1 = vr1 - vn * n1
-        vt2 = vr2 - vn * n2
-        vl0 = r_eff * (n1 * wr2 - n2 * wr1)
-        vl1 = r_eff * (n2 * wr0 - n0 * wr2)
-        vl2 = r_eff * (n0 * wr1 - n1 * wr0)
-        # both histories projected into the tangent plane, lengths kept (one reciprocal for the
-        # two rescalings and 1/k_t; a history below 1e-70 m restarts from zero)
-        h0 = bb[19 * _B + q]
-        h1 = bb[20 * _B + q]
-        h2 = bb[21 * _B + q]
-        mag2 = h0 * h0 + h1 * h1 + h2 * h2
-        p = h0 * n0 + h1 * n1 + h2 * n2
-        h0 -= p * n0
-        h1 -= p * n1
-        h2 -= p * n2
-        m2 = h0 * h0 + h1 * h1 + h2 * h2
-        g0 = bb[22 * _B + q]
-        g1 = bb[23 * _B + q]
-        g2 = bb[24 * _B + q]
-        gmag2 = g0 * g0 + g1 * g1 + g2 * g2
-        gp = g0 * n0 + g1 * n1 + g2 * n2
-        g0 -= gp * n0
-        g1 -= gp * n1
-        g2 -= gp * n2
-        gm2 = g0 * g0 + g1 * g1 + g2 * g2
-        kt = 8.0 * g_star * a
-        gt = tdamp * gam
-        ok = (mag2 != 0.0) & (m2 > _TINY)
-        gok = (gmag2 != 0.0) & (gm2 > _TINY)
-        m2s = m2 if ok else 1.0
-        gm2s = gm2 if gok else 1.0
-        r2 = 1.0 / (m2s * gm2s * kt)
-        ikt = m2s * gm2s * r2
-        sc = math.sqrt(mag2 * (gm2s * kt * r2))
-        gsc = math.sqrt(gmag2 * (m2s * kt * r2))
-        h0 = h0 * sc if ok else 0.0
-        h1 = h1 * sc if ok else 0.0
-        h2 = h2 * sc if ok else 0.0
-        g0 = g0 * gsc if gok else 0.0
-        g1 = g1 * gsc if gok else 0.0
-        g2 = g2 * gsc if gok else 0.0
-        # tangential spring + dashpot and rolling spring + dashpot
-        h0 += vt0 * dt
-        h1 += vt1 * dt
-        h2 += vt2 * dt
-        ft0 = -kt * h0 - gt * vt0
-        ft1 = -kt * h1 - gt * vt1
-        ft2 = -kt * h2 - gt * vt2
-        g0 += vl0 * dt
-        g1 += vl1 * dt
-        g2 += vl2 * dt
-        kr = kroll * kt
-        fr0 = -kr * g0 - gt * vl0
-        fr1 = -kr * g1 - gt * vl1
-        fr2 = -kr * g2 - gt * vl2
-        # Coulomb sliders (one reciprocal for both)
-        fmax = mu * fn
-        frmax = mu_r * fn
-        ftm2 = ft0 * ft0 + ft1 * ft1 + ft2 * ft2
-        frm2 = fr0 * fr0 + fr1 * fr1 + fr2 * fr2
-        sl = ftm2 > fmax * fmax
-        rsl = frm2 > frmax * frmax
-        ftm = math.sqrt(ftm2 if ftm2 > _TINY else 1.0)
-        frm = math.sqrt(frm2 if frm2 > _TINY else 1.0)
-        r3 = 1.0 / (ftm * frm)
-        st = fmax * frm * r3
-        sr = frmax * ftm * r3
-        ft0 = ft0 * st if sl else ft0
-        ft1 = ft1 * st if sl else ft1
-        ft2 = ft2 * st if sl else ft2
-        h0 = -(ft0 + gt * vt0) * ikt if sl else h0
-        h1 = -(ft1 + gt * vt1) * ikt if sl else h1
-        h2 = -(ft2 + gt * vt2) * ikt if sl else h2
-        fr0 = fr0 * sr if rsl else fr0
-        fr1 = fr1 * sr if rsl else fr1
-        fr2 = fr2 * sr if rsl else fr2
-        ikr = ikt * ikroll
-        g0 = -(fr0 + gt * vl0) * ikr if rsl else g0
-        g1 = -(fr1 + gt * vl1) * ikr if rsl else g1
-        g2 = -(fr2 + gt * vl2) * ikr if rsl else g2
-        fr0 = fr0 if roll else 0.0
-        fr1 = fr1 if roll else 0.0
-        fr2 = fr2 if roll else 0.0
-        g0 = g0 if roll else bb[22 * _B + q]
-        g1 = g1 if roll else bb[23 * _B + q]
-        g2 = g2 if roll else bb[24 * _B + q]
+        fn, ft0, ft1, ft2, fr0, fr1, fr2, h0, h1, h2, g0, g1, g2 = _law(
+            rs - dist, n0, n1, n2, vr0, vr1, vr2, wi0 - wj0, wi1 - wj1, wi2 - wj2, r_eff, m_eff, bb[19 * _B + q],
+            bb[20 * _B + q], bb[21 * _B + q], bb[22 * _B + q], bb[23 * _B + q], bb[24 * _B + q], law, mu, mu_r, dt)
         # torques: tangential -r n x ft on both; rolling -/+ r_eff n x fr
         c0 = n1 * ft2 - n2 * ft1
         c1 = n2 * ft0 - n0 * ft2
@@ -290,6 +303,40 @@ def _law_block(m, bb, e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt):
         bb[39 * _B + q] = g2
 
 
+@numba.njit(inline="always", **JIT_HOT)
+def _wall_block(m, bb, law, dt):
+    """The wall law on the first m wall contacts of a block buffer (vectorised like
+    :func:`_pair_block`). Inputs: 0-2 unit normal toward the sphere, 3 overlap (m), 4 radius (m),
+    5 mass (kg), 6-8 contact-point velocity relative to the wall (m/s), 9-11 w (rad/s), 12-14
+    tangential and 15-17 rolling history (m), 18-19 the wall's mu and mu_r. Results: 20-22 force
+    on the sphere (N), 23-25 torque to subtract from it (N m), 26-28 and 29-31 the histories (m).
+    The wall counts as the particle's material with R* = r, m* = m.
+    """
+    for q in range(m):
+        n0 = bb[0 * _B + q]
+        n1 = bb[1 * _B + q]
+        n2 = bb[2 * _B + q]
+        ri = bb[4 * _B + q]
+        fn, ft0, ft1, ft2, fr0, fr1, fr2, h0, h1, h2, g0, g1, g2 = _law(
+            bb[3 * _B + q], n0, n1, n2, bb[6 * _B + q], bb[7 * _B + q], bb[8 * _B + q], bb[9 * _B + q],
+            bb[10 * _B + q], bb[11 * _B + q], ri, bb[5 * _B + q], bb[12 * _B + q], bb[13 * _B + q], bb[14 * _B + q],
+            bb[15 * _B + q], bb[16 * _B + q], bb[17 * _B + q], law, bb[18 * _B + q], bb[19 * _B + q], dt)
+        c0 = n1 * ft2 - n2 * ft1
+        c1 = n2 * ft0 - n0 * ft2
+        c2 = n0 * ft1 - n1 * ft0
+        bb[20 * _B + q] = fn * n0 + ft0
+        bb[21 * _B + q] = fn * n1 + ft1
+        bb[22 * _B + q] = fn * n2 + ft2
+        bb[23 * _B + q] = ri * (c0 + (n1 * fr2 - n2 * fr1))
+        bb[24 * _B + q] = ri * (c1 + (n2 * fr0 - n0 * fr2))
+        bb[25 * _B + q] = ri * (c2 + (n0 * fr1 - n1 * fr0))
+        bb[26 * _B + q] = h0
+        bb[27 * _B + q] = h1
+        bb[28 * _B + q] = h2
+        bb[29 * _B + q] = g0
+        bb[30 * _B + q] = g1
+        bb[31 * _B + q] = g2
+
 
 @numba.njit(**JIT_PARALLEL_HOT)
 def pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, e_star, g_star,
@@ -304,9 +351,9 @@ def pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontac
 
     Each chunk walks its list in blocks of up to PAIR_BLOCK touching pairs: (1) the indices of
     the touching entries are compacted without a branch, (2) their rows and histories gathered
-    into the block buffer, (3) the law runs on the block (:func:`_law_block`, vectorised), (4)
+    into the block buffer, (3) the law runs on the block (:func:`_pair_block`, vectorised), (4)
     forces, torques and histories are scattered back. The histories of the block's entries that
-    do not touch restart from zero.
+    do not touch restart from zero. (:func:`_pair_block` runs the law of :func:`_law`.)
 
     Args:
         pack: (cap, 12) rows as written by :func:`granrom.core.dem.kernels.integrate.pack_row`:
@@ -321,6 +368,7 @@ def pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontac
             int64 scratch block buffers (contents irrelevant).
     """
     nchunks = bounds.shape[0] - 1
+    law = (e_star, g_star, damp, tdamp, kroll, 1.0 / kroll)
     for c in numba.prange(nchunks):
         bb = blk[c]
         ib = blk_idx[c]
@@ -400,7 +448,7 @@ def pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontac
                 continue
             cnt += m
             # (3) the law
-            _law_block(m, bb, e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt)
+            _pair_block(m, bb, law, mu, mu_r, dt)
             # (4) scatter
             for q in range(m):
                 kk = ib[0, q]
@@ -436,75 +484,3 @@ def pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontac
                 hrol[kk, 1] = bb[38 * _B + q]
                 hrol[kk, 2] = bb[39 * _B + q]
         ncontact[c] = cnt
-
-
-@numba.njit(inline="always", **JIT)
-def row_wall_forces(i, x, v, w, radius, mass, flags, wstart, widx, hist, hrol, geom, depth, wall_mu, wall_mu_r,
-                    wall_body, body_pos, body_vel, f, tq, body_force, body_torque, law, dt):
-    """Add the wall contacts of row i to f[i], tq[i] (N, N m) and their reactions to body_force /
-    body_torque (B, 3; torque about ``body_pos``). Returns the number of touching walls.
-
-    ``geom`` = (point, normal, axis_u, axis_v, half_u, half_v, one_sided) wall arrays, ``law`` =
-    (e_star, g_star, damp, tdamp, kroll) (tuples keep the call under CPython's 30-argument limit
-    above which numba cannot inline it).
-
-    Walls move with their body's velocity ``body_vel[wall_body[w]]`` (static when -1); the wall is
-    treated as the particle's material with ``R* = r`` and ``m* = m``. Only the candidates
-    ``widx[wstart[i]:wstart[i+1]]`` (found at the neighbour build) are tested.
-    """
-    point, normal, axis_u, axis_v, half_u, half_v, one_sided = geom
-    e_star, g_star, damp, tdamp, kroll = law
-    cnt = 0
-    ri = radius[i]
-    dyn = (flags[i] & NONDYN) == 0
-    for k in range(wstart[i], wstart[i + 1]):
-        wl = widx[k]
-        gap, n0, n1, n2, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], ri, wl, point, normal, axis_u, axis_v,
-                                        half_u, half_v, one_sided, depth)
-        if not dyn or not hit or gap >= 0.0:
-            for d in range(3):
-                hist[k, d] = 0.0
-                hrol[k, d] = 0.0
-            continue
-        cnt += 1
-        b = wall_body[wl]
-        wv0 = 0.0
-        wv1 = 0.0
-        wv2 = 0.0
-        if b >= 0:
-            wv0 = body_vel[b, 0]
-            wv1 = body_vel[b, 1]
-            wv2 = body_vel[b, 2]
-        s0 = ri * w[i, 0]
-        s1 = ri * w[i, 1]
-        s2 = ri * w[i, 2]
-        vr0 = v[i, 0] - wv0 - (s1 * n2 - s2 * n1)
-        vr1 = v[i, 1] - wv1 - (s2 * n0 - s0 * n2)
-        vr2 = v[i, 2] - wv2 - (s0 * n1 - s1 * n0)
-        f0, f1, f2, ft0, ft1, ft2, fr0, fr1, fr2, _fn = contact_law(
-            -gap, n0, n1, n2, vr0, vr1, vr2, w[i, 0], w[i, 1], w[i, 2], ri, mass[i], hist, hrol, k,
-            e_star, g_star, damp, tdamp, kroll, wall_mu[wl], wall_mu_r[wl], dt)
-        c0 = n1 * ft2 - n2 * ft1
-        c1 = n2 * ft0 - n0 * ft2
-        c2 = n0 * ft1 - n1 * ft0
-        q0 = ri * (n1 * fr2 - n2 * fr1)
-        q1 = ri * (n2 * fr0 - n0 * fr2)
-        q2 = ri * (n0 * fr1 - n1 * fr0)
-        f[i, 0] += f0
-        f[i, 1] += f1
-        f[i, 2] += f2
-        tq[i, 0] -= ri * c0 + q0
-        tq[i, 1] -= ri * c1 + q1
-        tq[i, 2] -= ri * c2 + q2
-        if b >= 0:
-            # contact point and the torque of -F about the body's reference point
-            p0 = x[i, 0] - ri * n0 - body_pos[b, 0]
-            p1 = x[i, 1] - ri * n1 - body_pos[b, 1]
-            p2 = x[i, 2] - ri * n2 - body_pos[b, 2]
-            body_force[b, 0] -= f0
-            body_force[b, 1] -= f1
-            body_force[b, 2] -= f2
-            body_torque[b, 0] -= p1 * f2 - p2 * f1
-            body_torque[b, 1] -= p2 * f0 - p0 * f2
-            body_torque[b, 2] -= p0 * f1 - p1 * f0
-    return cnt

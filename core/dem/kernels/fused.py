@@ -2,25 +2,66 @@
 
 After :func:`granrom.core.dem.kernels.contacts.pair_forces` (one parallel region), one more
 region per step finishes the forces and integrates: for every row it adds the pair-force halos
-of the other chunks, its wall contacts, and applies the second half kick. Rows are split into
+of the other chunks and its wall contacts, then applies the second half kick. Rows are split into
 ``row_bounds`` chunks (one per thread, balanced by work); each chunk sums its body reactions and
 contact count into its own slot, so the pass is race-free and its result does not depend on
-the scheduling.
+the scheduling. Wall contacts are collected in blocks and run through the vectorised law
+(:func:`granrom.core.dem.kernels.contacts._wall_block`), like the pairs.
+
+:func:`run_steps` runs many whole steps in one call (scenes without bodies, operations or
+sleeping between steps), so Python is entered only at neighbour rebuilds.
 """
 from __future__ import annotations
 
 import numba
 
-from granrom.core.jitflags import JIT_PARALLEL
-from granrom.core.dem.kernels.contacts import NONDYN, row_wall_forces
-from granrom.core.dem.kernels.integrate import half_kick
+from granrom.core.jitflags import JIT, JIT_HOT, JIT_PARALLEL_HOT
+from granrom.core.dem.kernels.contacts import NONDYN, PAIR_BLOCK, _wall_block, pair_forces
+from granrom.core.dem.kernels.integrate import half_kick, kick_drift
+from granrom.core.dem.kernels.neighbours import wall_gap
+
+_B = PAIR_BLOCK
 
 
-@numba.njit(**JIT_PARALLEL)
+@numba.njit(inline="always", **JIT_HOT)
+def _flush_walls(m, bb, ib, law, dt, x, f, tq, whist, whrol, body_pos, bf, bt):
+    """Run the wall law on the m gathered contacts and add the results to rows and bodies."""
+    _wall_block(m, bb, law, dt)
+    for q in range(m):
+        k = ib[0, q]
+        i = ib[1, q]
+        b = ib[2, q]
+        f0 = bb[20 * _B + q]
+        f1 = bb[21 * _B + q]
+        f2 = bb[22 * _B + q]
+        f[i, 0] += f0
+        f[i, 1] += f1
+        f[i, 2] += f2
+        tq[i, 0] -= bb[23 * _B + q]
+        tq[i, 1] -= bb[24 * _B + q]
+        tq[i, 2] -= bb[25 * _B + q]
+        for d in range(3):
+            whist[k, d] = bb[(26 + d) * _B + q]
+            whrol[k, d] = bb[(29 + d) * _B + q]
+        if b >= 0:
+            # contact point and the torque of -F about the body's reference point
+            ri = bb[4 * _B + q]
+            p0 = x[i, 0] - ri * bb[0 * _B + q] - body_pos[b, 0]
+            p1 = x[i, 1] - ri * bb[1 * _B + q] - body_pos[b, 1]
+            p2 = x[i, 2] - ri * bb[2 * _B + q] - body_pos[b, 2]
+            bf[b, 0] -= f0
+            bf[b, 1] -= f1
+            bf[b, 2] -= f2
+            bt[b, 0] -= p1 * f2 - p2 * f1
+            bt[b, 1] -= p2 * f0 - p0 * f2
+            bt[b, 2] -= p0 * f1 - p1 * f0
+
+
+@numba.njit(**JIT_PARALLEL_HOT)
 def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, inertia, flags, wstart, widx,
                 whist, whrol, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r,
-                wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, e_star, g_star, damp, tdamp,
-                kroll, dt, g0, g1, g2, kick):
+                wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, blk, blk_idx, e_star, g_star,
+                damp, tdamp, kroll, dt, g0, g1, g2, kick):
     """Halos + walls (+ second half kick of dynamic rows when ``kick``) for rows 0..n-1.
 
     Args:
@@ -35,24 +76,34 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
         f, tq: (cap, 3) contact force N / torque N m (rows 0..n-1 overwritten with pairs + walls).
         body_fbuf, body_tbuf: (nrc, B, 3) per-chunk wall reactions on the bodies (overwritten).
         wcount: (nrc,) int64 per-chunk number of wall contacts (overwritten).
+        blk, blk_idx: (>= nrc, BLOCK_FIELDS * PAIR_BLOCK) float64 / (>= nrc, 3, PAIR_BLOCK) int64
+            scratch block buffers (as for the pair kernel).
         dt: s. g0, g1, g2: gravity, m/s^2. kick: apply the half kick ``v += (f/m + g) dt/2``,
             ``w += tq/I dt/2``.
+
+    Walls move with their body's velocity ``body_vel[wall_body[w]]`` (static when -1). Only the
+    candidates ``widx[wstart[i]:wstart[i+1]]`` (found at the neighbour build) are tested; the
+    history of a candidate that does not touch restarts from zero.
     """
     nrc = row_bounds.shape[0] - 1
     nchunks = bounds.shape[0] - 1
     nb = body_fbuf.shape[1]
     h = 0.5 * dt
-    geom = (point, normal, axis_u, axis_v, half_u, half_v, one_sided)
-    law = (e_star, g_star, damp, tdamp, kroll)
+    law = (e_star, g_star, damp, tdamp, kroll, 1.0 / kroll)
     for c in numba.prange(nrc):
         bf = body_fbuf[c]
         bt = body_tbuf[c]
+        bb = blk[c]
+        ib = blk_idx[c]
         for b in range(nb):
             for d in range(3):
                 bf[b, d] = 0.0
                 bt[b, d] = 0.0
         cnt = 0
-        for i in range(row_bounds[c], row_bounds[c + 1]):
+        m = 0
+        lo = row_bounds[c]
+        hi = row_bounds[c + 1]
+        for i in range(lo, hi):
             for d in range(3):
                 f[i, d] = ft[i, d]
                 tq[i, d] = ft[i, d + 3]
@@ -61,8 +112,88 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
                     for d in range(3):
                         f[i, d] += hbuf[q, i, d]
                         tq[i, d] += hbuf[q, i, d + 3]
-            cnt += row_wall_forces(i, x, v, w, radius, mass, flags, wstart, widx, whist, whrol, geom, depth, wall_mu,
-                                   wall_mu_r, wall_body, body_pos, body_vel, f, tq, bf, bt, law, dt)
-            if kick and (flags[i] & NONDYN) == 0:
-                half_kick(i, v, w, f, tq, mass, inertia, h, g0, g1, g2)
+            ri = radius[i]
+            dyn = (flags[i] & NONDYN) == 0
+            for k in range(wstart[i], wstart[i + 1]):
+                wl = widx[k]
+                gap, n0, n1, n2, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], ri, wl, point, normal, axis_u, axis_v,
+                                                half_u, half_v, one_sided, depth)
+                if not dyn or not hit or gap >= 0.0:
+                    for d in range(3):
+                        whist[k, d] = 0.0
+                        whrol[k, d] = 0.0
+                    continue
+                b = wall_body[wl]
+                wv0 = 0.0
+                wv1 = 0.0
+                wv2 = 0.0
+                if b >= 0:
+                    wv0 = body_vel[b, 0]
+                    wv1 = body_vel[b, 1]
+                    wv2 = body_vel[b, 2]
+                s0 = ri * w[i, 0]
+                s1 = ri * w[i, 1]
+                s2 = ri * w[i, 2]
+                bb[0 * _B + m] = n0
+                bb[1 * _B + m] = n1
+                bb[2 * _B + m] = n2
+                bb[3 * _B + m] = -gap
+                bb[4 * _B + m] = ri
+                bb[5 * _B + m] = mass[i]
+                bb[6 * _B + m] = v[i, 0] - wv0 - (s1 * n2 - s2 * n1)
+                bb[7 * _B + m] = v[i, 1] - wv1 - (s2 * n0 - s0 * n2)
+                bb[8 * _B + m] = v[i, 2] - wv2 - (s0 * n1 - s1 * n0)
+                for d in range(3):
+                    bb[(9 + d) * _B + m] = w[i, d]
+                    bb[(12 + d) * _B + m] = whist[k, d]
+                    bb[(15 + d) * _B + m] = whrol[k, d]
+                bb[18 * _B + m] = wall_mu[wl]
+                bb[19 * _B + m] = wall_mu_r[wl]
+                ib[0, m] = k
+                ib[1, m] = i
+                ib[2, m] = b
+                m += 1
+                if m == _B:
+                    _flush_walls(m, bb, ib, law, dt, x, f, tq, whist, whrol, body_pos, bf, bt)
+                    cnt += m
+                    m = 0
+        if m > 0:
+            _flush_walls(m, bb, ib, law, dt, x, f, tq, whist, whrol, body_pos, bf, bt)
+            cnt += m
+        if kick:
+            for i in range(lo, hi):
+                if (flags[i] & NONDYN) == 0:
+                    half_kick(i, v, w, f, tq, mass, inertia, h, g0, g1, g2)
         wcount[c] = cnt
+
+
+@numba.njit(**JIT)
+def run_steps(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_build, move_reduced, pack, start, nbr,
+              hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, row_bounds, wstart, widx, whist, whrol,
+              point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r, wall_body, body_pos,
+              body_vel, body_fbuf, body_tbuf, wcount, e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt, g0, g1, g2):
+    """Up to ``nsteps`` whole velocity-Verlet steps in one call (no bodies, operations, sleeping).
+
+    Each step is the same three parallel kernels as a step driven from Python:
+    :func:`~granrom.core.dem.kernels.integrate.kick_drift`, :func:`pair_forces`,
+    :func:`finish_step` (with the second half kick). The loop stops after the kick-drift of a
+    step whose state needs the caller: a non-finite row, a displacement above ``skin`` (m) in one
+    step, or a neighbour rebuild (twice the largest displacement since the build above the skin).
+    Arguments are those of the three kernels.
+
+    Returns (steps completed, m_step, m_build): when fewer than ``nsteps`` steps completed, step
+    number ``completed`` has been kicked and drifted (its squared displacements m_step, m_build in
+    m^2 are returned) and the caller finishes it (checks, rebuild, forces).
+    """
+    for s in range(nsteps):
+        m_step, m_build = kick_drift(n, x, v, w, f, tq, radius, mass, inertia, flags, dt, g0, g1, g2, x_build,
+                                     move_reduced, pack)
+        if not (m_step <= skin * skin) or 4.0 * m_build > skin * skin:
+            return s, m_step, m_build
+        pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, e_star, g_star,
+                    damp, tdamp, kroll, mu, mu_r, dt)
+        finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, inertia, flags, wstart, widx, whist,
+                    whrol, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r,
+                    wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, blk, blk_idx, e_star, g_star,
+                    damp, tdamp, kroll, dt, g0, g1, g2, True)
+    return nsteps, 0.0, 0.0
