@@ -18,7 +18,9 @@ run's occupancy (eq. 12), exit-time std/MAD, outflow-rate histograms.
 
 ``pile-fill`` (paper Fig. 8/9) adaptive: from empty, variable inflow and outflow, the outflow
 ending at 1 m/s (outside the training range). Error: mean relative surface height error E_h
-(eq. 13, relative form) over the samples with material.
+(eq. 13, relative form) over the samples with at least 20 % of the peak volume; both runs step
+in the same chunks (``ceil(dt_red / dt)`` DEM steps) and are sampled at the same instants with
+the same control values.
 
 ``blade`` (paper Fig. 12-14): the standard blade trajectory, reduced with the engine resolving
 particles that leave the co-moving grid until they are at rest. Error: E_h of the final surface;
@@ -79,13 +81,18 @@ class ExperimentResult:
 # -- helpers -----------------------------------------------------------------------------
 
 class _Timer:
+    """Wall time (``total``, s) and process CPU time (``cpu``, s, all threads) of the calls."""
+
     def __init__(self) -> None:
         self.total = 0.0
+        self.cpu = 0.0
 
     def __call__(self, fn: Callable, *a, **k):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         out = fn(*a, **k)
         self.total += time.perf_counter() - t0
+        self.cpu += time.process_time() - c0
         return out
 
 
@@ -222,11 +229,12 @@ def fill_schedule(spec, duration: float) -> Callable[[float], dict[str, float]]:
 
 
 def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.0, dt_red: float = 0.17,
-              eps: float = 0.01, surface_depth: float = 0.5, sample_dt: float = 1.0, seed: int = 0,
+              eps: float = 0.01, surface_depth: float = 0.25, sample_dt: float = 1.0, seed: int = 0,
               progress: bool = False) -> ExperimentResult:
-    """Paper Fig. 8/9 (see module doc)."""
-    from granrom.core.cg import particle_surface_height
-    from granrom.core.rom.adaptive import AdaptivePolicy
+    """Paper Fig. 8/9 (see module doc). ``surface_depth`` d_s, m: the paper's 0.5 m is for its
+    scale-1 hopper (8.4 m deep); the scale-0.25 hopper is 2.1 m deep with the same particles, and
+    0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md)."""
+    from granrom.core.rom.adaptive import AdaptivePolicy, parking_stats, release_stats
     from granrom.core.rom.reduced import ReducedSimulation
     from granrom.core.scene.scene import build_scene
     from granrom.core.scene.spec import load_scene_spec
@@ -241,18 +249,23 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     h0 = _hopper_floor(spec, grid)
     cell = float(grid.voxel_size[0] * grid.voxel_size[1])
     v0 = float(getattr(pred.model, "v0", 0.0) or 1.0)
-    # resolved
+    # resolved, in the chunks of the adaptive run's steps (ceil(dt_red / dt) DEM steps), sampled
+    # at the same instants (the first chunk end at or after each sample time) with the same
+    # control values: the surfaces change fast while filling (the stream), so surfaces a
+    # fraction of a step apart differ by more than the model error
+    import math
+
     timer = _Timer()
     sim = res_scene.sim
     h_res = []
-    t = 0.0
-    while t < duration - 1e-9:
-        res_scene.set_controls(sched(t))
-        timer(sim.run, sample_dt)
-        t += sample_dt
-        p = sim.particles
-        h_res.append(np.maximum(particle_surface_height(p.x[: p.n], p.radius[: p.n], grid), h0))
-    t_res = timer.total
+    t0 = sim.t
+    while sim.t - t0 < duration - 1e-9:
+        tt = sim.t - t0
+        res_scene.set_controls(sched(np.floor(tt / sample_dt + 1e-9) * sample_dt))
+        timer(sim.step, max(1, int(math.ceil(dt_red / sim.dt - 1e-9))))
+        while sim.t - t0 >= (len(h_res) + 1) * sample_dt - 1e-9:
+            h_res.append(_fill_surface(sim.particles, grid, h0))
+    t_res, cpu_res = timer.total, timer.cpu
     n_res = sim.particles.n
     # adaptive
     sim2 = red_scene.sim
@@ -270,13 +283,10 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         c = sched(np.floor(tt / sample_dt + 1e-9) * sample_dt)  # the resolved run's control values
         timer(rs.step, dt_red, {**c, **{n: c.get(n, 0.0) for n in names}})
         while k < len(h_res) and sim2.t - t0 >= (k + 1) * sample_dt - 1e-9:
-            p = sim2.particles
-            hr = np.maximum(particle_surface_height(p.x[: p.n], p.radius[: p.n], grid), h0)  # empty: floor
-            e = M.surface_height_error(h_res[k], hr, cell, h0=h0)
+            eh.append(M.surface_height_error(h_res[k], _fill_surface(sim2.particles, grid, h0), cell, h0=h0))
             ts.append((k + 1) * sample_dt)
-            eh.append(e)
             k += 1
-    t_red = timer.total
+    t_red, cpu_red = timer.total, timer.cpu
     # E_h is relative to the material volume: it diverges as the hopper empties (paper: "increases
     # towards the end when there is less remaining material"); the accuracy uses the samples with
     # at least 20 % of the largest resolved volume
@@ -292,9 +302,24 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         settings={"scale": scale, "dt_red": dt_red, "eps": eps, "surface_depth": surface_depth, "seed": seed,
                   "model": str(model_path)},
         extra={"E_h_median": float(np.median(finite)) if finite else None,
-               "E_h_fraction_below_10pct": float(np.mean(np.asarray(finite) < 0.1)) if finite else None},
+               "E_h_fraction_below_10pct": float(np.mean(np.asarray(finite) < 0.1)) if finite else None,
+               "samples_used": int(np.count_nonzero(keep)),
+               "cpu_res_s": cpu_res, "cpu_red_s": cpu_red, "speedup_cpu": cpu_res / cpu_red if cpu_red > 0 else None,
+               "engine_s": rs.stats.t_engine, "classify_s": rs.stats.t_classify, "advect_s": rs.stats.t_advect,
+               "cg_s": rs.stats.t_cg, "predict_s": rs.stats.t_predict, "engine_skipped": rs.stats.engine_skipped,
+               "reduced_steps": rs.stats.steps, "engine_steps": int(sim2.step_count),
+               "parking": parking_stats(rs), "release": release_stats(rs)},
         series={"t": ts, "E_h": eh, "N_A": list(map(int, rs.stats.n_resolved_samples)),
                 "N": list(map(int, rs.stats.n_total_samples))})
+
+
+def _fill_surface(p, grid, h0: np.ndarray) -> np.ndarray:
+    """Surface height (nx, ny), m, of the pile-fill experiment: per column the top of the
+    particles, not below the empty hopper's floor ``h0`` (an empty column: the floor)."""
+    from granrom.core.cg import particle_surface_height
+
+    n = p.n
+    return np.maximum(particle_surface_height(p.x[:n], p.radius[:n], grid), h0)
 
 
 # -- blade -------------------------------------------------------------------------------
