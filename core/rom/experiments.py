@@ -148,7 +148,7 @@ def _pile_discharge_resolved(res_scene, pred, grid, spec, controls, j, v0, durat
     timer = _Timer()
     res_scene.set_controls(controls)
     t_start = res_scene.sim.t
-    ts, ev, ev_w, et = [], [], [], []
+    ts, ev, ev_w, et, nocc = [], [], [], [], []
     rho0 = 0.6 * spec.material.density
     while res_scene.sim.t - t_start < duration - 1e-9:
         timer(res_scene.sim.run, sample_dt)
@@ -159,8 +159,9 @@ def _pile_discharge_resolved(res_scene, pred, grid, spec, controls, j, v0, durat
         ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=mask))
         ev_w.append(M.velocity_error(f.velocity, out.velocity, v0, rho=f.mass_density, rho0=rho0))
         et.append(M.temperature_error(f.temperature, v0, mask=mask))
+        nocc.append(int(mask.sum()))
     res_exit = {i: t - t_start for i, t in res_scene.exit_times.items()}
-    return timer.total, res_exit, ts, ev, ev_w, et
+    return timer.total, res_exit, ts, ev, ev_w, et, nocc
 
 
 def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, duration: float = 30.0,
@@ -187,7 +188,13 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
     if key not in _RESOLVED_CACHE:
         _RESOLVED_CACHE[key] = _pile_discharge_resolved(res_scene, pred, grid, spec, controls, j, v0, duration,
                                                         sample_dt)
-    t_res, res_exit, ts, ev, ev_w, et = _RESOLVED_CACHE[key]
+    t_res, res_exit, ts, ev, ev_w, et, nocc = _RESOLVED_CACHE[key]
+    live = np.asarray(nocc) > 0  # samples with material in the grid (an empty pile has E = 0)
+
+    def live_mean(series):
+        a = np.asarray(series, dtype=np.float64)[live] if len(series) else np.zeros(0)
+        return float(np.mean(a)) if a.size else None
+
     # reduced, same controls
     sim2 = red_scene.sim
     rs = ReducedSimulation(sim2.particles, pred, grid, walls=sim2.walls, outlet=red_scene.outlet,
@@ -203,8 +210,9 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
         error=float(err), error_measure="exit-time MAD / mean exit time", n_particles=n0,
         settings={"scale": scale, "j": j, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path)},
         extra={"exit": {k: v for k, v in cmp_.summary().items() if k not in ("bins", "rate_resolved", "rate_reduced")},
-               "E_v_mean": float(np.mean(ev)) if ev else None, "E_v_weighted_mean": float(np.mean(ev_w)) if ev_w else None,
-               "E_T_mean": float(np.mean(et)) if et else None, "predictions": rs.stats.predictions},
+               "E_v_mean": live_mean(ev), "E_v_weighted_mean": live_mean(ev_w), "E_T_mean": live_mean(et),
+               "error_means_over": "samples with material in the grid", "samples_with_material": int(live.sum()),
+               "predictions": rs.stats.predictions},
         series={"t": ts, "E_v": ev, "E_v_weighted": ev_w, "E_T": et, "rate_bins": cmp_.bins.tolist(),
                 "rate_resolved": cmp_.rate_resolved.tolist(), "rate_reduced": cmp_.rate_reduced.tolist(),
                 "exit_pairs": [[res_exit[i], rs.exit_times[i]] for i in sorted(set(res_exit) & set(rs.exit_times))]})
