@@ -316,6 +316,8 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
                "engine_s": rs.stats.t_engine, "classify_s": rs.stats.t_classify, "advect_s": rs.stats.t_advect,
                "cg_s": rs.stats.t_cg, "predict_s": rs.stats.t_predict, "engine_skipped": rs.stats.engine_skipped,
                "reduced_steps": rs.stats.steps, "engine_steps": int(sim2.step_count),
+               "reduction_particle_weighted": (float(np.sum(rs.stats.n_resolved_samples))
+                                               / max(float(np.sum(rs.stats.n_total_samples)), 1.0)),
                "parking": parking_stats(rs), "release": release_stats(rs)},
         series={"t": ts, "E_h": eh, "N_A": list(map(int, rs.stats.n_resolved_samples)),
                 "N": list(map(int, rs.stats.n_total_samples))})
