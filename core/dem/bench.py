@@ -3,7 +3,8 @@
 The bed: diameters uniform 0.1-0.3 m, 2500 kg/m^3, E 1e8 Pa, nu 0.3, e 0.1, mu 0.5, rolling 0.2,
 a box of five frictional walls, dt 2e-4 s. It is poured and settled once per N and cached as a
 state file; every case (engine x threads) is then timed for K steps from that same state (one
-warm-up run of 50 steps first, so JIT compilation and the first neighbour build are excluded).
+warm-up run of 50 steps first, so JIT compilation and the first neighbour build are excluded),
+followed by a shorter step-by-step run for the per-phase profile.
 With ``vs_lammps`` the same state runs in LAMMPS GRANULAR (one MPI rank, one thread) in a
 subprocess; the ratio is granrom(1 thread) / LAMMPS particle-steps/s. Each case records the
 1-minute load average when it started (the machine may be shared: read the speeds with it).
@@ -69,22 +70,39 @@ def settled_bed(n: int, cache: str, seed: int = 0, max_settle: float = 6.0, thre
     return path
 
 
-def time_granrom(path: str, threads: int, steps: int) -> dict:
+def time_granrom(path: str, threads: int, steps: int, profile_steps: int | None = None) -> dict:
+    """Time ``steps`` steps of the settled state as the engine runs them (whole steps between
+    neighbour rebuilds inside one kernel call), then ``profile_steps`` (default min(steps, 500))
+    more driven step by step from Python with the per-phase timers, for the profile fractions
+    (``profile_fraction``, of that run's wall time; its speed is ``profiled_particle_steps_per_s``).
+    """
     p, _, info = load_state(path)
     sim = Simulation(p, MATERIAL, box_walls(float(info["side"])), dt=DT, threads=threads)
     sim.step(50)
-    for k in sim.timers:
-        sim.timers[k] = 0.0
+    builds0 = sim.nlist.builds
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
     c0 = time.process_time()
     sim.step(steps)
     el = time.perf_counter() - t0
     cpu = time.process_time() - c0
-    prof = {k: round(v / el, 3) for k, v in sim.timers.items()}
+    builds = sim.nlist.builds - builds0
+    cpp = sim.contacts_per_particle()
+    # per-phase profile: the same kernels driven one step at a time from Python
+    ps = int(profile_steps) if profile_steps is not None else min(steps, 500)
+    sim.fused_steps = False
+    sim.step(10)
+    for k in sim.timers:
+        sim.timers[k] = 0.0
+    t1 = time.perf_counter()
+    sim.step(ps)
+    el1 = time.perf_counter() - t1
+    prof = {k: round(v / el1, 3) for k, v in sim.timers.items() if k != "fused_steps"}
+    prof["python_overhead"] = round(max(0.0, 1.0 - sum(prof.values())), 3)
     return {"engine": "granrom", "n": p.n, "threads": threads, "steps": steps, "seconds": el, "cpu_seconds": cpu,
-            "particle_steps_per_s": p.n * steps / el, "contacts_per_particle": sim.contacts_per_particle(),
-            "neighbour_builds": sim.nlist.builds, "profile_fraction": prof, "load_average": load}
+            "particle_steps_per_s": p.n * steps / el, "contacts_per_particle": cpp, "neighbour_builds": builds,
+            "profile_fraction": prof, "profiled_particle_steps_per_s": p.n * ps / el1 if el1 > 0 else None,
+            "load_average": load}
 
 
 LAMMPS_INPUT = """\

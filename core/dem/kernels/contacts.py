@@ -368,6 +368,8 @@ def pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontac
             int64 scratch block buffers (contents irrelevant).
     """
     nchunks = bounds.shape[0] - 1
+    if blk.shape[0] < nchunks or blk.shape[1] < BLOCK_FIELDS * _B or blk_idx.shape[2] < _B:
+        raise ValueError("pair_forces: block buffers smaller than (nchunks, BLOCK_FIELDS * PAIR_BLOCK)")
     law = (e_star, g_star, damp, tdamp, kroll, 1.0 / kroll)
     for c in numba.prange(nchunks):
         bb = blk[c]

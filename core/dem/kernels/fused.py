@@ -16,7 +16,7 @@ from __future__ import annotations
 import numba
 
 from granrom.core.jitflags import JIT, JIT_HOT, JIT_PARALLEL_HOT
-from granrom.core.dem.kernels.contacts import NONDYN, PAIR_BLOCK, _wall_block, pair_forces
+from granrom.core.dem.kernels.contacts import BLOCK_FIELDS, NONDYN, PAIR_BLOCK, _wall_block, pair_forces
 from granrom.core.dem.kernels.integrate import half_kick, kick_drift
 from granrom.core.dem.kernels.neighbours import wall_gap
 
@@ -89,6 +89,10 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
     nchunks = bounds.shape[0] - 1
     nb = body_fbuf.shape[1]
     h = 0.5 * dt
+    # PAIR_BLOCK is compiled in (also into numba's on-disk cache of this module, which does not
+    # notice a change in contacts.py): a stale build must not write past smaller buffers
+    if blk.shape[0] < nrc or blk.shape[1] < BLOCK_FIELDS * _B or blk_idx.shape[2] < _B:
+        raise ValueError("finish_step: block buffers smaller than (nrc, BLOCK_FIELDS * PAIR_BLOCK)")
     law = (e_star, g_star, damp, tdamp, kroll, 1.0 / kroll)
     for c in numba.prange(nrc):
         bf = body_fbuf[c]
