@@ -98,6 +98,55 @@ def _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, 
             start[i + 1] = k
 
 
+@numba.njit(**JIT_PARALLEL)
+def _pair_pass_capped(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, tmp, count):
+    """One pass of :func:`_pair_pass` that writes the partners of row i into ``tmp[i, :cap]``
+    (cap = tmp.shape[1]) and their number into ``count[i + 1]`` (also when it exceeds cap)."""
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    cap = tmp.shape[1]
+    for i in numba.prange(n):
+        c = cell_of[i]
+        cz = c // (nx * ny)
+        cy = (c // nx) % ny
+        cx = c % nx
+        k = 0
+        xi0, xi1, xi2, ri = x[i, 0], x[i, 1], x[i, 2], radius[i]
+        for dz in range(-1, 2):
+            z = cz + dz
+            if z < 0 or z >= nz:
+                continue
+            for dy in range(-1, 2):
+                y = cy + dy
+                if y < 0 or y >= ny:
+                    continue
+                for dx in range(-1, 2):
+                    xx = cx + dx
+                    if xx < 0 or xx >= nx:
+                        continue
+                    cc = xx + nx * (y + ny * z)
+                    for q in range(cell_start[cc], cell_start[cc + 1]):
+                        j = cell_rows[q]
+                        if j <= i:
+                            continue
+                        a = xi0 - x[j, 0]
+                        b = xi1 - x[j, 1]
+                        e = xi2 - x[j, 2]
+                        cut = ri + radius[j] + skin
+                        if a * a + b * b + e * e < cut * cut:
+                            if k < cap:
+                                tmp[i, k] = j
+                            k += 1
+        count[i + 1] = k
+
+
+@numba.njit(**JIT_PARALLEL)
+def _gather_rows(tmp, start, n, nbr):
+    for i in numba.prange(n):
+        s = start[i]
+        for k in range(start[i + 1] - s):
+            nbr[s + k] = tmp[i, k]
+
+
 @numba.njit(**JIT)
 def _prefix(start, n):
     start[0] = 0
@@ -105,10 +154,17 @@ def _prefix(start, n):
         start[i + 1] += start[i]
 
 
+_ROW_CAP = [32]
+"""Partners per row the one-pass build makes room for (adapted to the last build)."""
+
+
 def build_pairs(x: np.ndarray, radius: np.ndarray, n: int, skin: float, cell: float, max_cells: int):
     """Half pair list (start (n+1,), nbr (npairs,)) and the cell of each row (n,).
 
     ``cell`` (m) must be >= 2 r_max + skin; it is enlarged when the grid would exceed ``max_cells``.
+    One pass over the cells writes up to a few dozen partners per row into a scratch table (room
+    adapted to the largest row of the previous build); a row with more makes it fall back to
+    counting first, then filling (same list either way).
     """
     lo, dims = cell_grid(x, n, cell)
     while int(dims[0]) * int(dims[1]) * int(dims[2]) > max_cells:
@@ -116,10 +172,17 @@ def build_pairs(x: np.ndarray, radius: np.ndarray, n: int, skin: float, cell: fl
         lo, dims = cell_grid(x, n, cell)
     cell_of, cell_start, cell_rows = bin_particles(x, n, lo, dims, cell)
     start = np.zeros(n + 1, dtype=np.int64)
-    _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, start[:0], False)
+    cap = _ROW_CAP[0]
+    tmp = np.empty((n, cap), dtype=np.int64)
+    _pair_pass_capped(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, tmp, start)
+    most = int(start.max()) if n else 0
+    _ROW_CAP[0] = max(16, most + most // 2 + 4)
     _prefix(start, n)
     nbr = np.empty(int(start[n]), dtype=np.int64)
-    _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, nbr, True)
+    if most <= cap:
+        _gather_rows(tmp, start, n, nbr)
+    else:
+        _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, nbr, True)
     return start, nbr, cell_of
 
 

@@ -1,0 +1,36 @@
+"""The one-pass pair-list build gives the list of the count-then-fill build, also when a row has
+more partners than the room the one-pass table makes (fallback)."""
+import numpy as np
+
+from granrom.core.dem.kernels import neighbours as K
+
+
+def _two_pass(x, r, n, skin, cell):
+    lo, dims = K.cell_grid(x, n, cell)
+    cell_of, cs, cr = K.bin_particles(x, n, lo, dims, cell)
+    start = np.zeros(n + 1, dtype=np.int64)
+    K._pair_pass(x, r, n, skin, dims, cell_of, cs, cr, start, start[:0], False)
+    K._prefix(start, n)
+    nbr = np.empty(int(start[n]), dtype=np.int64)
+    K._pair_pass(x, r, n, skin, dims, cell_of, cs, cr, start, nbr, True)
+    return start, nbr
+
+
+def test_one_pass_build_matches_two_pass_build():
+    rng = np.random.default_rng(2)
+    n = 600
+    x = rng.uniform(0.0, 1.2, (n, 3))
+    r = rng.uniform(0.03, 0.09, n)
+    skin = 0.02
+    cell = 2 * r.max() + skin
+    ref_start, ref_nbr = _two_pass(x, r, n, skin, cell)
+    assert ref_nbr.size > 2 * n and np.diff(ref_start).max() > 4
+    saved = K._ROW_CAP[0]
+    try:
+        for cap in (2, 64):  # 2: rows overflow -> fallback; 64: one pass
+            K._ROW_CAP[0] = cap
+            start, nbr, cell_of = K.build_pairs(x, r, n, skin, cell, 64 * n)
+            assert np.array_equal(start, ref_start) and np.array_equal(nbr, ref_nbr)
+            assert K._ROW_CAP[0] >= np.diff(ref_start).max()  # room adapted to the largest row
+    finally:
+        K._ROW_CAP[0] = saved
