@@ -19,7 +19,7 @@ def _two_pass(x, r, n, skin, cell):
 def test_one_pass_build_matches_two_pass_build():
     rng = np.random.default_rng(2)
     n = 600
-    x = rng.uniform(0.0, 1.2, (n, 3))
+    x = rng.uniform(0.0, 0.8, (n, 3))
     r = rng.uniform(0.03, 0.09, n)
     skin = 0.02
     cell = 2 * r.max() + skin
