@@ -81,6 +81,9 @@ class AdaptivePolicy:
             overlaps that the reduced advection left (down to the Hertz overlap of an impact at
             the engine's ``impact_velocity``, the one its time step is sized for); if an overlap
             is still more than this many times that allowance, it stays reduced for this step.
+        wall_support: a resolved particle also counts as supported when its last contact force
+            carries at least half its weight (at rest on a wall with no particle below: a plateau;
+            without this it stays resolved for ever).
         park_far_reduced: the engine steps run without the reduced particles that no resolved
             one can reach in the meantime (they need no contact work); see ``_step_parked``.
     """
@@ -94,6 +97,7 @@ class AdaptivePolicy:
     add_contact_force: bool = False
     release_keep_ratio: float = 2.0
     park_far_reduced: bool = True
+    wall_support: bool = True
 
     def __post_init__(self) -> None:
         if not (self.eps > 0 and self.v0 > 0):
@@ -135,7 +139,7 @@ def _classify(rsim, dt: float) -> None:
     S.classify(p.x, p.v, p.w, p.f, p.mass, p.radius, p.flags, n, rsim._u, rsim._inside, org, rsim._h, rsim._shape,
                rsim._surface, use_depth, float(depth), float(threshold), float(imp), float(dt), occ3,
                rsim.mode == "adaptive", outside_rest, float(rest), _REDUCED_BITS, int(REDUCED), int(OUTLET),
-               buf["turned"])
+               buf["turned"], _support_accel(rsim))
     sim = rsim.engine
     if sim is not None:
         # particles that turned resolved inside overlaps left by the reduced advection: relax the
@@ -150,6 +154,15 @@ def _classify(rsim, dt: float) -> None:
         rel["moved"] += int(moved)
         rel["kept_reduced"] += int(kept)
         rel["max_move"] = max(rel["max_move"], float(dmax))
+
+
+def _support_accel(rsim) -> float:
+    """Upward contact acceleration (m/s^2) that counts as support for a resolved particle at rest
+    (half of the engine's downward gravity; 0 without an engine or policy)."""
+    sim, pol = rsim.engine, rsim.policy
+    if sim is None or pol is None or not pol.wall_support:
+        return 0.0
+    return 0.5 * max(0.0, -float(sim.gravity[2]))
 
 
 def _buffers(rsim) -> dict:

@@ -48,7 +48,7 @@ def classify(x: np.ndarray, v: np.ndarray, w: np.ndarray, f: np.ndarray, mass: n
              surface: np.ndarray, use_depth: bool, depth: float, threshold: float, impulse_speed: float,
              impulse_dt: float, occ: np.ndarray, need_support: bool, outside_rest: bool, rest_threshold: float,
              reduced_bits: int, reduced_bit: int,
-             outlet_bit: int, turned: np.ndarray) -> None:
+             outlet_bit: int, turned: np.ndarray, support_accel: float = 0.0) -> None:
     """Adaptive split into resolved (A) and reduced (B) sets (paper 3.5), in place on ``flags``.
 
     Per live particle ``a`` (outlet particles untouched), with ``u[a]`` the field at its
@@ -60,8 +60,10 @@ def classify(x: np.ndarray, v: np.ndarray, w: np.ndarray, f: np.ndarray, mass: n
       resolved;
     - inside, resolved: turns reduced when ``|v - u| <= threshold`` (m/s) and it is supported
       (the voxel below its lowest point is occupied in ``occ`` (nx, ny, nz), or it is in the
-      bottom layer; checked only with ``need_support``) -- a particle momentarily at rest in
-      the air stays resolved;
+      bottom layer; checked only with ``need_support``), or its last contact force carries it
+      (``f_z / m >= support_accel``, m/s^2, e.g. half of gravity; 0 disables: a particle at rest
+      on a wall with no particle below) -- a particle momentarily at rest in the air stays
+      resolved;
     - inside, reduced: turns resolved when the last contact impulse ``|f| impulse_dt / m``
       exceeds ``impulse_speed`` (m/s; <= 0 disables) and it lacks that support.
 
@@ -102,7 +104,8 @@ def classify(x: np.ndarray, v: np.ndarray, w: np.ndarray, f: np.ndarray, mass: n
                 d0 = v[a, 0] - u[a, 0]
                 d1 = v[a, 1] - u[a, 1]
                 d2 = v[a, 2] - u[a, 2]
-                to_b = supported and d0 * d0 + d1 * d1 + d2 * d2 <= threshold * threshold
+                carried = support_accel > 0.0 and mass[a] > 0.0 and f[a, 2] >= support_accel * mass[a]
+                to_b = (supported or carried) and d0 * d0 + d1 * d1 + d2 * d2 <= threshold * threshold
         if to_b:
             flags[a] = np.uint8(fl | reduced_bits)
             v[a, 0] = u[a, 0]

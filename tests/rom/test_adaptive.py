@@ -194,3 +194,21 @@ def test_parking_far_reduced_rows_changes_nothing_for_the_resolved_ones(field):
     assert xb_on.keys() == xb_off.keys()
     for i in xb_on:
         np.testing.assert_allclose(xb_on[i], xb_off[i], atol=0.01 * R)
+
+
+@pytest.mark.parametrize("wall_support", [True, False])
+def test_particle_at_rest_on_a_ledge_turns_reduced_when_the_wall_carries_it(wall_support):
+    # a lone particle on a ledge high in the grid (the voxel below its lowest point is empty):
+    # the contact force that carries its weight counts as support, so at rest it turns reduced
+    # (without that rule it stayed resolved for ever: the plateau of the pile hopper)
+    w = box_walls()
+    w.add("ledge", (0.4, 0.15, 0.45), (1, 0, 0), (0, 1, 0), half_u=0.2, half_v=0.15)
+    p = Particles.from_arrays(np.array([[0.4, 0.15, 0.45 + R]]), np.array([R]), 2500.0)
+    sim = Simulation(p, MAT, w)
+    pred = FieldPredictor(G, [uniform(G, (0.0, 0.0, 0.0))])
+    rs = ReducedSimulation(p, pred, G, mode="adaptive", engine=sim,
+                           policy=AdaptivePolicy(surface_depth=0.0, wall_support=wall_support))
+    for _ in range(15):
+        rs.step(0.02, J0)
+    assert p.x[0, 2] == pytest.approx(0.45 + R, abs=0.1 * R)  # it rests on the ledge
+    assert (rs.n_reduced == 1) == wall_support
