@@ -16,7 +16,8 @@ As in the paper (section 5):
   vertical velocity is then a second control (``controls``).
 
 Profiles (``quick`` for tests, seconds; ``standard`` sized for about 90 minutes per scene on two
-cores — see docs/campaign.md for the measured counts) set the scale, run counts and durations.
+cores — see docs/campaign.md for the measured counts; ``long-push``, blade only, an extension of
+a standard blade campaign with long pushes) set the scale, run counts and durations.
 """
 from __future__ import annotations
 
@@ -87,6 +88,16 @@ PROFILES: dict[str, dict[str, object]] = {
         # (docs/campaign.md, "Time step")
         "blade": BladeProfile(scale=0.25, runs=30, duration=1.5, dt=None,
                               controls=("blade_velocity", "blade_vertical_velocity"), trajectory_runs=150),
+    },
+    # an extension of a standard blade campaign (run it with --seed 1 into the same folder):
+    # trajectory runs around the standard trajectory's lowering and its long push (1.25 s at
+    # 1 m/s and 0.15 m), where the heap grows taller than in the standard profile's shorter pushes
+    "long-push": {
+        "blade": BladeProfile(scale=0.25, runs=0, duration=1.5, dt=None,
+                              controls=("blade_velocity", "blade_vertical_velocity"), trajectory_runs=40,
+                              start_height=(0.05, 0.15), lower_duration=(0.6, 1.2), lower_speed=(0.6, 1.2),
+                              push_depth=(0.1, 0.2), push_speed=(0.6, 1.4), push_duration=(1.0, 1.6),
+                              reverse_duration=(0.0, 0.2)),
     },
 }
 

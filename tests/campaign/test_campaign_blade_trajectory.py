@@ -68,3 +68,16 @@ def test_quick_trajectory_run(tmp_path):
     assert np.all(np.abs(ss.F) < 1e5)
     res = Campaign(tmp_path, specs).summary()
     assert res["done"] == 1
+
+
+def test_long_push_extension_adds_longer_pushes_under_new_ids():
+    std = plan("blade", profile("blade", "standard"), seed=0)
+    ext = plan("blade", profile("blade", "long-push"), seed=1)
+    assert not {s.run_id for s in std} & {s.run_id for s in ext}
+    assert not {s.params["run_index"] for s in std} & {s.params["run_index"] for s in ext}
+
+    def mean_push(specs):
+        return np.mean([s.params["phases"][1][0] for s in specs if s.kind == "blade-trajectory"])
+
+    assert mean_push(ext) > mean_push(std)
+    assert all(_forward_travel(s.params["phases"]) <= 2.7 for s in ext)
