@@ -169,6 +169,7 @@ class Simulation:
         self._halo_hi = K.chunk_halos(nl.start, nl.nbr, self._bounds)
         # chunks of the finish pass (halos + walls + kick), balanced by rows + wall candidates
         self._row_bounds = K.balance_chunks(4 * nl.wstart, n, th)
+        self._wrow = K.csr_rows(nl.wstart, n)
         if self._hbuf.shape[1] != (cap if th > 1 else 0):
             self._hbuf = np.zeros((th, cap if th > 1 else 0, 6))
         if self._pack.shape[0] != cap:
@@ -195,8 +196,8 @@ class Simulation:
             self._body_tbuf = np.zeros((self.threads, b.count, 3))
         g0, g1, g2 = self.gravity
         F.finish_step(self._row_bounds, self._bounds, self._halo_hi, self._ft, self._hbuf, p.x, p.v, p.w,
-                      p.radius, p.mass, p.inertia, p.flags, nl.wstart, nl.widx, nl.whist_t, nl.whist_r, w.point,
-                      w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, self._depth_now, w.friction,
+                      p.radius, p.mass, p.inertia, p.flags, nl.wstart, nl.widx, self._wrow, nl.whist_t, nl.whist_r,
+                      w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, self._depth_now, w.friction,
                       w.rolling_friction, w.body, b.position, b.velocity, p.f, p.tq, self._body_fbuf,
                       self._body_tbuf, self._wcount, self._blk, self._blk_idx, prm.e_star, prm.g_star, prm.damp,
                       prm.tangential_damping, prm.rolling_stiffness, self.dt, g0, g1, g2, kick)
@@ -301,7 +302,7 @@ class Simulation:
             nsteps, self.skin, p.n, p.x, p.v, p.w, p.f, p.tq, p.radius, p.mass, p.inertia, p.flags, nl.x_build,
             self.move_reduced, self._pack, nl.start, nl.nbr, nl.hist_t, nl.hist_r, self._bounds, self._halo_hi,
             self._ft, self._hbuf, self._ncontact, self._blk, self._blk_idx, self._row_bounds, nl.wstart, nl.widx,
-            nl.whist_t, nl.whist_r, w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided,
+            self._wrow, nl.whist_t, nl.whist_r, w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided,
             self._depth_now, w.friction, w.rolling_friction, w.body, b.position, b.velocity, self._body_fbuf,
             self._body_tbuf, self._wcount, prm.e_star, prm.g_star, prm.damp, prm.tangential_damping,
             prm.rolling_stiffness, prm.friction, prm.rolling_friction, self.dt, g0, g1, g2)

@@ -94,8 +94,8 @@ def test_pair_forces_independent_of_chunking(nchunks):
         w = Walls()
         z = np.zeros((1, 0, 3))
         F.finish_step(np.array([0, n]), bounds, halo, ft, hbuf, p.x, p.v, p.w, p.radius, p.mass, p.inertia, p.flags,
-                      np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, 3)),
-                      np.zeros((0, 3)), w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, 1.0,
+                      np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                      np.zeros((0, 3)), np.zeros((0, 3)), w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, 1.0,
                       w.friction, w.rolling_friction, w.body, np.zeros((0, 3)), np.zeros((0, 3)), f, tq, z, z.copy(),
                       np.zeros(1, dtype=np.int64), blk, blk_idx, prm.e_star, prm.g_star, prm.damp,
                       prm.tangential_damping, prm.rolling_stiffness, sim.dt, 0.0, 0.0, 0.0, False)

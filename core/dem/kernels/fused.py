@@ -58,7 +58,7 @@ def _flush_walls(m, bb, ib, law, dt, x, f, tq, whist, whrol, body_pos, bf, bt):
 
 
 @numba.njit(**JIT_PARALLEL_HOT)
-def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, inertia, flags, wstart, widx,
+def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, inertia, flags, wstart, widx, wrow,
                 whist, whrol, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r,
                 wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, blk, blk_idx, e_star, g_star,
                 damp, tdamp, kroll, dt, g0, g1, g2, kick):
@@ -69,7 +69,8 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
         bounds, halo_hi: the pair pass's chunks. ft: (cap, 6) its force/torque of the owned rows,
             hbuf: (nchunks, cap, 6) its halo buffers.
         x, v, w: (cap, 3) m, m/s, rad/s. radius, mass, inertia: (cap,) m, kg, kg m^2. flags: (cap,).
-        wstart, widx, whist, whrol: wall candidates (CSR) and their history (K, 3), m.
+        wstart, widx, whist, whrol: wall candidates (CSR) and their history (K, 3), m; wrow (K,)
+            int64: the row of each candidate (:func:`~granrom.core.dem.kernels.neighbours.csr_rows`).
         point ... wall_body: wall geometry arrays of :class:`~granrom.core.dem.state.Walls`;
         depth: how far behind a bounded one-sided wall a centre still counts, m.
         body_pos, body_vel: (B, 3) body positions m, velocities m/s.
@@ -116,51 +117,52 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
                     for d in range(3):
                         f[i, d] += hbuf[q, i, d]
                         tq[i, d] += hbuf[q, i, d + 3]
+        # wall candidates of the chunk's rows, in list order (one loop, no per-row trip counts)
+        for k in range(wstart[lo], wstart[hi]):
+            i = wrow[k]
+            wl = widx[k]
             ri = radius[i]
-            dyn = (flags[i] & NONDYN) == 0
-            for k in range(wstart[i], wstart[i + 1]):
-                wl = widx[k]
-                gap, n0, n1, n2, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], ri, wl, point, normal, axis_u, axis_v,
-                                                half_u, half_v, one_sided, depth)
-                if not dyn or not hit or gap >= 0.0:
-                    for d in range(3):
-                        whist[k, d] = 0.0
-                        whrol[k, d] = 0.0
-                    continue
-                b = wall_body[wl]
-                wv0 = 0.0
-                wv1 = 0.0
-                wv2 = 0.0
-                if b >= 0:
-                    wv0 = body_vel[b, 0]
-                    wv1 = body_vel[b, 1]
-                    wv2 = body_vel[b, 2]
-                s0 = ri * w[i, 0]
-                s1 = ri * w[i, 1]
-                s2 = ri * w[i, 2]
-                bb[0 * _B + m] = n0
-                bb[1 * _B + m] = n1
-                bb[2 * _B + m] = n2
-                bb[3 * _B + m] = -gap
-                bb[4 * _B + m] = ri
-                bb[5 * _B + m] = mass[i]
-                bb[6 * _B + m] = v[i, 0] - wv0 - (s1 * n2 - s2 * n1)
-                bb[7 * _B + m] = v[i, 1] - wv1 - (s2 * n0 - s0 * n2)
-                bb[8 * _B + m] = v[i, 2] - wv2 - (s0 * n1 - s1 * n0)
+            gap, n0, n1, n2, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], ri, wl, point, normal, axis_u, axis_v,
+                                            half_u, half_v, one_sided, depth)
+            if (flags[i] & NONDYN) != 0 or not hit or gap >= 0.0:
                 for d in range(3):
-                    bb[(9 + d) * _B + m] = w[i, d]
-                    bb[(12 + d) * _B + m] = whist[k, d]
-                    bb[(15 + d) * _B + m] = whrol[k, d]
-                bb[18 * _B + m] = wall_mu[wl]
-                bb[19 * _B + m] = wall_mu_r[wl]
-                ib[0, m] = k
-                ib[1, m] = i
-                ib[2, m] = b
-                m += 1
-                if m == _B:
-                    _flush_walls(m, bb, ib, law, dt, x, f, tq, whist, whrol, body_pos, bf, bt)
-                    cnt += m
-                    m = 0
+                    whist[k, d] = 0.0
+                    whrol[k, d] = 0.0
+                continue
+            b = wall_body[wl]
+            wv0 = 0.0
+            wv1 = 0.0
+            wv2 = 0.0
+            if b >= 0:
+                wv0 = body_vel[b, 0]
+                wv1 = body_vel[b, 1]
+                wv2 = body_vel[b, 2]
+            s0 = ri * w[i, 0]
+            s1 = ri * w[i, 1]
+            s2 = ri * w[i, 2]
+            bb[0 * _B + m] = n0
+            bb[1 * _B + m] = n1
+            bb[2 * _B + m] = n2
+            bb[3 * _B + m] = -gap
+            bb[4 * _B + m] = ri
+            bb[5 * _B + m] = mass[i]
+            bb[6 * _B + m] = v[i, 0] - wv0 - (s1 * n2 - s2 * n1)
+            bb[7 * _B + m] = v[i, 1] - wv1 - (s2 * n0 - s0 * n2)
+            bb[8 * _B + m] = v[i, 2] - wv2 - (s0 * n1 - s1 * n0)
+            for d in range(3):
+                bb[(9 + d) * _B + m] = w[i, d]
+                bb[(12 + d) * _B + m] = whist[k, d]
+                bb[(15 + d) * _B + m] = whrol[k, d]
+            bb[18 * _B + m] = wall_mu[wl]
+            bb[19 * _B + m] = wall_mu_r[wl]
+            ib[0, m] = k
+            ib[1, m] = i
+            ib[2, m] = b
+            m += 1
+            if m == _B:
+                _flush_walls(m, bb, ib, law, dt, x, f, tq, whist, whrol, body_pos, bf, bt)
+                cnt += m
+                m = 0
         if m > 0:
             _flush_walls(m, bb, ib, law, dt, x, f, tq, whist, whrol, body_pos, bf, bt)
             cnt += m
@@ -173,7 +175,7 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
 
 @numba.njit(**JIT)
 def run_steps(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_build, move_reduced, pack, start, nbr,
-              hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, row_bounds, wstart, widx, whist, whrol,
+              hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, row_bounds, wstart, widx, wrow, whist, whrol,
               point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r, wall_body, body_pos,
               body_vel, body_fbuf, body_tbuf, wcount, e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt, g0, g1, g2):
     """Up to ``nsteps`` whole velocity-Verlet steps in one call (no bodies, operations, sleeping).
@@ -196,8 +198,8 @@ def run_steps(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_b
             return s, m_step, m_build
         pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, e_star, g_star,
                     damp, tdamp, kroll, mu, mu_r, dt)
-        finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, inertia, flags, wstart, widx, whist,
-                    whrol, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r,
+        finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, inertia, flags, wstart, widx, wrow,
+                    whist, whrol, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r,
                     wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, blk, blk_idx, e_star, g_star,
                     damp, tdamp, kroll, dt, g0, g1, g2, True)
     return nsteps, 0.0, 0.0

@@ -306,6 +306,16 @@ def transfer_wall_history(old_wstart, old_widx, old_ids, old_ht, old_hr, row_of_
 
 
 @numba.njit(**JIT)
+def csr_rows(start, n):
+    """Row of every entry of a CSR list (start (n+1,)): (start[n],) int64."""
+    rows = np.empty(start[n], dtype=np.int64)
+    for i in range(n):
+        for k in range(start[i], start[i + 1]):
+            rows[k] = i
+    return rows
+
+
+@numba.njit(**JIT)
 def row_of_id_map(ids, n, size):
     """Array (size,) mapping particle id -> row (-1 where absent)."""
     m = np.full(size, -1, dtype=np.int64)
