@@ -212,3 +212,18 @@ def test_particle_at_rest_on_a_ledge_turns_reduced_when_the_wall_carries_it(wall
         rs.step(0.02, J0)
     assert p.x[0, 2] == pytest.approx(0.45 + R, abs=0.1 * R)  # it rests on the ledge
     assert (rs.n_reduced == 1) == wall_support
+
+
+def test_pile_fill_samples_both_runs_at_the_same_instants(tmp_path):
+    # the resolved run steps in the adaptive run's chunks and both are sampled at the same
+    # instants: while everything falls (all resolved) the two runs are the same simulation, so
+    # their surfaces agree exactly (sampled 0.17 s apart they did not: the stream moves)
+    from granrom.core.rom import experiments as X
+    from granrom.core.scene.spec import load_scene_spec
+
+    grid = load_scene_spec("pile", scale=0.25).grid()
+    model = X.synthetic_model_for("pile", grid, tmp_path / "pile.h5", seed=0)
+    r = X.pile_fill(model, scale=0.25, duration=0.8, sample_dt=0.4)
+    assert r.series["t"] == pytest.approx([0.4, 0.8])
+    assert r.series["E_h"][0] == 0.0 and r.series["E_h"][1] == 0.0
+    assert r.series["N"][-1] > 0 and len(r.series["N_A"]) == len(r.series["N"])
