@@ -126,3 +126,86 @@ def test_pairs_of_non_dynamic_rows_are_ignored():
     i = np.repeat(np.arange(p.n), np.diff(nl.start))
     other = (i != 0) & (nl.nbr != 0)
     assert np.all(nl.hist_t[other] == 0.0) and np.all(nl.hist_r[other] == 0.0)
+
+
+def test_wall_block_matches_scalar_law():
+    """Wall contacts in the finish pass (blocks through the vectorised law) against the scalar
+    law per candidate: a frictionless wall (mu = mu_r = 0), a moving two-sided plate body and
+    frictional walls, more contacts than one block."""
+    from granrom.core.dem.kernels import fused as F
+    from granrom.core.dem.kernels.neighbours import wall_gap
+    from granrom.core.dem.state import KinematicBodies
+
+    rng = np.random.default_rng(11)
+    k, side = 12, 12 * 0.15
+    g = np.stack(np.meshgrid(np.arange(k), np.arange(k), [0], indexing="ij"), -1).reshape(-1, 3)
+    x = (g + 0.5) * 0.15 + rng.uniform(-0.01, 0.01, g.shape)
+    x[:, 2] = rng.uniform(0.06, 0.08, len(x))  # sunk into the floor by up to ~2 cm
+    r = rng.uniform(0.07, 0.085, len(x))
+    p = Particles.from_arrays(x, r, MAT.density, v=rng.normal(0.0, 0.3, x.shape))
+    p.w[: p.n] = rng.normal(0.0, 3.0, x.shape)
+    p.flags[5] = KINEMATIC
+    w = Walls()
+    w.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0), friction=0.4, rolling_friction=0.1)
+    w.add("x0", (0.05, 0, 0), (0, 1, 0), (0, 0, 1), friction=0.0, rolling_friction=0.0)
+    bodies = KinematicBodies()
+    bodies.add("plate", (0.9, 0.9, 0.1), 20.0, velocity=(0.3, 0.0, -0.2))
+    w.add("plate", (0.9, 0.9, 0.1), (1, 0, 0), (0, 1, 0), half_u=0.4, half_v=0.4, one_sided=False, body=0,
+          body_position=bodies.position[0])
+    sim = Simulation(p, MAT, w, bodies, dt=5e-5, threads=1)
+    sim.step(5)  # histories built up
+    nl, prm, n = sim.nlist, sim.params, p.n
+    wh, wr = nl.whist_t.copy(), nl.whist_r.copy()
+    wh[::4] = 0.0  # fresh contacts too
+    # reference
+    ref_f = np.zeros((n, 3))
+    ref_t = np.zeros((n, 3))
+    ref_h, ref_r = wh.copy(), wr.copy()
+    ref_bf = np.zeros(3)
+    touching = 0
+    per_wall = np.zeros(w.count, dtype=int)
+    for i in range(n):
+        dyn = p.flags[i] == 0
+        for kk in range(nl.wstart[i], nl.wstart[i + 1]):
+            wl = nl.widx[kk]
+            gap, n0, n1, n2, hit = wall_gap(p.x[i, 0], p.x[i, 1], p.x[i, 2], p.radius[i], wl, w.point, w.normal,
+                                            w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, sim._depth_now)
+            if not dyn or not hit or gap >= 0.0:
+                ref_h[kk] = 0.0
+                ref_r[kk] = 0.0
+                continue
+            touching += 1
+            per_wall[wl] += 1
+            nrm = np.array([n0, n1, n2])
+            wv = bodies.velocity[w.body[wl]] if w.body[wl] >= 0 else np.zeros(3)
+            ri = p.radius[i]
+            vr = p.v[i] - wv - np.cross(ri * p.w[i], nrm)
+            out = C.contact_law(-gap, n0, n1, n2, vr[0], vr[1], vr[2], p.w[i, 0], p.w[i, 1], p.w[i, 2], ri, p.mass[i],
+                                ref_h, ref_r, kk, prm.e_star, prm.g_star, prm.damp, prm.tangential_damping,
+                                prm.rolling_stiffness, w.friction[wl], w.rolling_friction[wl], sim.dt)
+            f, ftan, froll = np.array(out[0:3]), np.array(out[3:6]), np.array(out[6:9])
+            ref_f[i] += f
+            ref_t[i] -= ri * np.cross(nrm, ftan) + ri * np.cross(nrm, froll)
+            if w.body[wl] >= 0:
+                ref_bf -= f
+    assert touching > C.PAIR_BLOCK and np.all(per_wall > 0)
+    wcount = np.zeros(1, dtype=np.int64)
+    bf = np.zeros((1, 1, 3))
+    bt = np.zeros((1, 1, 3))
+    f = np.full_like(p.f, np.nan)
+    tq = np.full_like(p.tq, np.nan)
+    blk = np.full((1, C.BLOCK_FIELDS * C.PAIR_BLOCK), np.nan)
+    blk_idx = np.full((1, 3, C.PAIR_BLOCK), -1, dtype=np.int64)
+    zero = np.zeros((p.capacity, 6))
+    F.finish_step(np.array([0, n]), np.array([0, n]), np.array([n]), zero, np.zeros((1, 0, 6)), p.x, p.v, p.w,
+                  p.radius, p.mass, p.inertia, p.flags, nl.wstart, nl.widx, K.csr_rows(nl.wstart, n), wh, wr, w.point,
+                  w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, sim._depth_now, w.friction,
+                  w.rolling_friction, w.body, bodies.position, bodies.velocity, f, tq, bf, bt, wcount, blk, blk_idx,
+                  prm.e_star, prm.g_star, prm.damp, prm.tangential_damping, prm.rolling_stiffness, sim.dt, 0.0, 0.0,
+                  0.0, False)
+    assert wcount[0] == touching
+    assert np.all(np.abs(f[:n] - ref_f) <= 1e-11 * np.abs(ref_f).max())
+    assert np.all(np.abs(tq[:n] - ref_t) <= 1e-11 * np.abs(ref_t).max())
+    assert np.all(np.abs(wh - ref_h) <= 1e-11 * np.abs(ref_h).max())
+    assert np.all(np.abs(wr - ref_r) <= 1e-11 * np.abs(ref_r).max())
+    assert np.abs(ref_bf).max() > 0 and np.allclose(bf[0, 0], ref_bf, rtol=1e-11, atol=0)
