@@ -125,11 +125,12 @@ def test_packed_rows_follow_flag_and_state_changes():
     assert np.array_equal(p.v[: p.n], v0)
 
 
-def test_fused_steps_match_python_driven_steps():
+@pytest.mark.parametrize("threads", [1, 2])
+def test_fused_steps_match_python_driven_steps(threads):
     """Whole steps inside one kernel call (no bodies, operations, sleeping) follow exactly the
     trajectory of steps driven one by one from Python, across neighbour rebuilds."""
     def bed(fused: bool) -> Simulation:
-        sim = _scene(1)
+        sim = _scene(threads)
         sim.bodies = KinematicBodies()
         sim.walls = Walls()
         sim.walls.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0))
