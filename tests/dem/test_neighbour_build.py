@@ -25,12 +25,14 @@ def test_one_pass_build_matches_two_pass_build():
     cell = 2 * r.max() + skin
     ref_start, ref_nbr = _two_pass(x, r, n, skin, cell)
     assert ref_nbr.size > 2 * n and np.diff(ref_start).max() > 4
-    saved = K._ROW_CAP[0]
+    saved = K._ROW_CAP[0], K._TABLE_BYTES
     try:
-        for cap in (2, 64):  # 2: rows overflow -> fallback; 64: one pass
+        # 2: rows overflow -> fill pass; 64: one pass; table limit below the table: count first
+        for cap, limit in ((2, 1 << 28), (64, 1 << 28), (64, 1000)):
             K._ROW_CAP[0] = cap
+            K._TABLE_BYTES = limit
             start, nbr, cell_of = K.build_pairs(x, r, n, skin, cell, 64 * n)
             assert np.array_equal(start, ref_start) and np.array_equal(nbr, ref_nbr)
             assert K._ROW_CAP[0] >= np.diff(ref_start).max()  # room adapted to the largest row
     finally:
-        K._ROW_CAP[0] = saved
+        K._ROW_CAP[0], K._TABLE_BYTES = saved

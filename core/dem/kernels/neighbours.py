@@ -157,6 +157,9 @@ def _prefix(start, n):
 _ROW_CAP = [32]
 """Partners per row the one-pass build makes room for (adapted to the last build)."""
 
+_TABLE_BYTES = 1 << 28
+"""Largest one-pass scratch table (int32, n x row room); above it the build counts first."""
+
 
 def build_pairs(x: np.ndarray, radius: np.ndarray, n: int, skin: float, cell: float, max_cells: int):
     """Half pair list (start (n+1,), nbr (npairs,)) and the cell of each row (n,).
@@ -173,9 +176,14 @@ def build_pairs(x: np.ndarray, radius: np.ndarray, n: int, skin: float, cell: fl
     cell_of, cell_start, cell_rows = bin_particles(x, n, lo, dims, cell)
     start = np.zeros(n + 1, dtype=np.int64)
     cap = _ROW_CAP[0]
-    tmp = np.empty((n, cap), dtype=np.int64)
-    _pair_pass_capped(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, tmp, start)
-    most = int(start.max()) if n else 0
+    if n * cap * 4 > _TABLE_BYTES:  # a huge table (many rows, or one crowded row last time): two passes
+        _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, start[:0], False)
+        most = int(start.max()) if n else 0
+        cap = -1
+    else:
+        tmp = np.empty((n, cap), dtype=np.int32)
+        _pair_pass_capped(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, tmp, start)
+        most = int(start.max()) if n else 0
     _ROW_CAP[0] = max(16, most + most // 2 + 4)
     _prefix(start, n)
     nbr = np.empty(int(start[n]), dtype=np.int64)
