@@ -75,10 +75,15 @@ def time_granrom(path: str, threads: int, steps: int, profile_steps: int | None 
     neighbour rebuilds inside one kernel call), then ``profile_steps`` (default min(steps, 500))
     more driven step by step from Python with the per-phase timers, for the profile fractions
     (``profile_fraction``, of that run's wall time; its speed is ``profiled_particle_steps_per_s``).
+    ``neighbour_builds`` counts the builds during the timed steps.
     """
     p, _, info = load_state(path)
     sim = Simulation(p, MATERIAL, box_walls(float(info["side"])), dt=DT, threads=threads)
-    sim.step(50)
+    sim.step(1)
+    # rows in the engine's cell order from the start (it reorders every ``sort_every`` builds,
+    # i.e. only every ~2000 steps in this bed; the state file keeps the order of the pour)
+    p.permute(np.argsort(sim.nlist.cell_of, kind="stable"))
+    sim.step(49)
     builds0 = sim.nlist.builds
     load = os.getloadavg()[0]
     t0 = time.perf_counter()

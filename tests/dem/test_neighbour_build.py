@@ -7,7 +7,9 @@ from granrom.core.dem.kernels import neighbours as K
 
 def _two_pass(x, r, n, skin, cell):
     lo, dims = K.cell_grid(x, n, cell)
-    cell_of, cs, cr = K.bin_particles(x, n, lo, dims, cell)
+    order = np.argsort(dims, kind="stable")
+    cell_of, cs, cr = K.bin_particles(x, n, lo, dims, cell, order)
+    dims = np.ascontiguousarray(dims[order])
     start = np.zeros(n + 1, dtype=np.int64)
     K._pair_pass(x, r, n, skin, dims, cell_of, cs, cr, start, start[:0], False)
     K._prefix(start, n)
@@ -36,3 +38,26 @@ def test_one_pass_build_matches_two_pass_build():
             assert K._ROW_CAP[0] >= np.diff(ref_start).max()  # room adapted to the largest row
     finally:
         K._ROW_CAP[0], K._TABLE_BYTES = saved
+
+
+def test_pair_list_is_every_pair_within_the_cutoff():
+    """Brute force: the half list holds exactly the pairs i < j closer than r_i + r_j + skin, for
+    a flat cloud (cells numbered along its short axis first) and either numbering."""
+    rng = np.random.default_rng(4)
+    n = 400
+    x = rng.uniform(0.0, 1.0, (n, 3)) * (2.0, 1.2, 0.3)
+    r = rng.uniform(0.03, 0.06, n)
+    skin = 0.02
+    d = np.linalg.norm(x[:, None] - x[None], axis=2)
+    ii, jj = np.nonzero(np.triu(d < r[:, None] + r[None] + skin, 1))
+    want = set(zip(ii.tolist(), jj.tolist()))
+    saved = K.SHORT_AXIS_FASTEST
+    try:
+        for flag in (True, False):
+            K.SHORT_AXIS_FASTEST = flag
+            start, nbr, _ = K.build_pairs(x, r, n, skin, 2 * r.max() + skin, 64 * n)
+            rows = np.repeat(np.arange(n), np.diff(start))
+            got = set(zip(rows.tolist(), nbr.tolist()))
+            assert got == want and len(want) > n
+    finally:
+        K.SHORT_AXIS_FASTEST = saved

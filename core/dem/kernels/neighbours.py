@@ -34,16 +34,21 @@ def cell_grid(x, n, cell):
 
 
 @numba.njit(**JIT)
-def bin_particles(x, n, lo, dims, cell):
-    """Counting sort of rows into cells: (cell_of (n,), cell_start (ncell+1,), cell_rows (n,))."""
+def bin_particles(x, n, lo, dims, cell, order):
+    """Counting sort of rows into cells: (cell_of (n,), cell_start (ncell+1,), cell_rows (n,)).
+
+    The cell index runs fastest along axis ``order[0]`` and slowest along ``order[2]``
+    (``c = i[o0] + d[o0] (i[o1] + d[o1] i[o2])``); :func:`_pair_pass` takes ``dims[order]``.
+    """
     nc = dims[0] * dims[1] * dims[2]
+    o0, o1, o2 = order[0], order[1], order[2]
     cell_of = np.empty(n, dtype=np.int64)
     counts = np.zeros(nc + 1, dtype=np.int64)
     for i in range(n):
-        ix = min(int((x[i, 0] - lo[0]) / cell), dims[0] - 1)
-        iy = min(int((x[i, 1] - lo[1]) / cell), dims[1] - 1)
-        iz = min(int((x[i, 2] - lo[2]) / cell), dims[2] - 1)
-        c = ix + dims[0] * (iy + dims[1] * iz)
+        i0 = min(int((x[i, o0] - lo[o0]) / cell), dims[o0] - 1)
+        i1 = min(int((x[i, o1] - lo[o1]) / cell), dims[o1] - 1)
+        i2 = min(int((x[i, o2] - lo[o2]) / cell), dims[o2] - 1)
+        c = i0 + dims[o0] * (i1 + dims[o1] * i2)
         cell_of[i] = c
         counts[c + 1] += 1
     for c in range(nc):
@@ -154,6 +159,9 @@ def _prefix(start, n):
         start[i + 1] += start[i]
 
 
+SHORT_AXIS_FASTEST = True
+"""Number cells along the shortest grid extent fastest (False: x fastest, z slowest)."""
+
 _ROW_CAP = [32]
 """Partners per row the one-pass build makes room for (adapted to the last build)."""
 
@@ -173,7 +181,11 @@ def build_pairs(x: np.ndarray, radius: np.ndarray, n: int, skin: float, cell: fl
     while int(dims[0]) * int(dims[1]) * int(dims[2]) > max_cells:
         cell *= 1.26
         lo, dims = cell_grid(x, n, cell)
-    cell_of, cell_start, cell_rows = bin_particles(x, n, lo, dims, cell)
+    # cells numbered with the shortest extent fastest, the longest slowest: rows sorted by cell
+    # then have the narrowest band of partner rows (better cache reuse, smaller chunk halos)
+    order = np.argsort(dims, kind="stable") if SHORT_AXIS_FASTEST else np.arange(3)
+    cell_of, cell_start, cell_rows = bin_particles(x, n, lo, dims, cell, order)
+    dims = np.ascontiguousarray(dims[order])
     start = np.zeros(n + 1, dtype=np.int64)
     cap = _ROW_CAP[0]
     if n * cap * 4 > _TABLE_BYTES:  # a huge table (many rows, or one crowded row last time): two passes
