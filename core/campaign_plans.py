@@ -16,8 +16,9 @@ As in the paper (section 5):
   vertical velocity is then a second control (``controls``).
 
 Profiles (``quick`` for tests, seconds; ``standard`` sized for about 90 minutes per scene on two
-cores — see docs/campaign.md for the measured counts; ``long-push``, blade only, an extension of
-a standard blade campaign with long pushes) set the scale, run counts and durations.
+cores — see docs/campaign.md for the measured counts; ``long-push`` and ``near-standard``, blade
+only, extensions of a standard blade campaign with long pushes, the second at the standard
+trajectory's conditions) set the scale, run counts and durations.
 """
 from __future__ import annotations
 
@@ -71,6 +72,7 @@ class BladeProfile:
     reverse_speed: tuple[float, float] = (0.2, 1.5)     # m/s backwards after the raise
     reverse_duration: tuple[float, float] = (0.0, 0.4)  # s
     travel_max: float | None = None  # m of forward travel; None = up to 0.1 m before the grid meets the end wall
+    raise_forward_fraction: float = 0.5  # of the raises moving forward (the others straight up, as the standard)
 
 
 PROFILES: dict[str, dict[str, object]] = {
@@ -98,6 +100,17 @@ PROFILES: dict[str, dict[str, object]] = {
                               start_height=(0.05, 0.15), lower_duration=(0.6, 1.2), lower_speed=(0.6, 1.2),
                               push_depth=(0.1, 0.2), push_speed=(0.6, 1.4), push_duration=(1.0, 1.6),
                               reverse_duration=(0.0, 0.2)),
+    },
+    # a second extension (run it with --seed 2 into the same folder): trajectory runs at the
+    # standard trajectory's own conditions (lowering about 1 s at about 1 m/s from 0.1 m above
+    # the bed, push at 0.8-1.2 m/s and 0.1-0.2 m depth for 1.0-1.6 s, raise at about 0.5 m/s),
+    # so the model sees more heaps as large as the standard push builds
+    "near-standard": {
+        "blade": BladeProfile(scale=0.25, runs=0, duration=1.5, dt=None,
+                              controls=("blade_velocity", "blade_vertical_velocity"), trajectory_runs=50,
+                              start_height=(0.05, 0.15), lower_duration=(0.8, 1.2), lower_speed=(0.8, 1.2),
+                              push_depth=(0.1, 0.2), push_speed=(0.8, 1.2), push_duration=(1.0, 1.6),
+                              raise_speed=(0.4, 0.6), raise_forward_fraction=0.0, reverse_duration=(0.0, 0.2)),
     },
 }
 
@@ -216,8 +229,10 @@ def plan_blade(prof: BladeProfile, seed: int = 0) -> list[RunSpec]:
                                prof.push_speed, prof.push_duration, prof.raise_speed, (0.0, 1.0),
                                prof.reverse_speed, prof.reverse_duration], seed=seed + 2)
         for i, (h0, tl, vl, d, vp, tp, vr, u, vb, tb) in enumerate(lhs):
-            # half of the raises straight up (as in the standard trajectory), half moving on
-            raise_vx = vp * max(0.0, 2.0 * u - 1.0)
+            # raises straight up (as in the standard trajectory) or, a fraction
+            # ``raise_forward_fraction`` of them (default half), moving on
+            f = float(prof.raise_forward_fraction)
+            raise_vx = vp * max(0.0, (u - (1.0 - f)) / f) if f > 0 else 0.0
             ph = trajectory_phases(h0, tl, vl, d, vp, tp, vr, raise_vx, prof.raise_height, vb, tb, travel)
             k = len(rows) + i
             specs.append(RunSpec(run_id=f"{pre}trajectory-{i:04d}", kind="blade-trajectory", phase=0,

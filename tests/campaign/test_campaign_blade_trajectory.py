@@ -81,3 +81,28 @@ def test_long_push_extension_adds_longer_pushes_under_new_ids():
 
     assert mean_push(ext) > mean_push(std)
     assert all(_forward_travel(s.params["phases"]) <= 2.7 for s in ext)
+
+
+def test_near_standard_extension_stays_at_the_standard_trajectorys_conditions():
+    """The ``near-standard`` runs (seed 2) have new ids, push at 0.8-1.2 m/s and 0.1-0.2 m depth
+    (around the standard trajectory's 1 m/s and 0.15 m), lower at 0.8-1.2 m/s and raise straight up."""
+    prof = profile("blade", "near-standard")
+    ext = plan("blade", prof, seed=2)
+    others = plan("blade", profile("blade", "standard"), seed=0) + plan("blade", profile("blade", "long-push"), seed=1)
+    assert len(ext) == prof.trajectory_runs > 0 and all(s.kind == "blade-trajectory" for s in ext)
+    assert not {s.run_id for s in others} & {s.run_id for s in ext}
+    assert not {s.params["run_index"] for s in others} & {s.params["run_index"] for s in ext}
+    for s in ext:
+        (tl, vl, vzl), (tp, vp, vzp), (tr, vxr, vzr) = s.params["phases"][:3]
+        assert 0.8 <= vp <= 1.2 and 0.1 <= s.params["push_depth"] <= 0.2 and vzp == 0.0
+        assert 0.8 <= tl <= 1.2 and vl <= 1.2 and vzl < 0.0
+        assert vxr == 0.0 and 0.4 <= vzr <= 0.6
+        assert _forward_travel(s.params["phases"]) <= 2.7
+    long_push = [s for s in plan("blade", profile("blade", "long-push"), seed=1)]
+    assert np.mean([s.params["phases"][1][0] for s in ext]) > np.mean([s.params["phases"][1][0] for s in long_push])
+
+
+def test_raise_forward_fraction_default_keeps_half_of_the_raises_moving():
+    traj = [s for s in plan("blade", profile("blade", "standard"), seed=0) if s.kind == "blade-trajectory"]
+    moving = np.mean([s.params["phases"][2][1] > 0 for s in traj])
+    assert 0.35 < moving < 0.65
