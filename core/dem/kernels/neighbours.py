@@ -280,8 +280,10 @@ def build_wall_candidates(x, radius, n, skin, depth, point, normal, axis_u, axis
 def transfer_pair_history(old_start, old_nbr, old_ids, old_ht, old_hr, row_of_id, start, nbr, ht, hr):
     """Copy non-zero contact history from the old list to the new one, matched by particle id.
 
-    ``row_of_id[id]`` is the new row of a particle (-1 if gone). Pairs whose order flips are
-    stored with negated history (it is the displacement of the lower row relative to the other).
+    ``row_of_id[id]`` is the new row of a particle (-1 if gone). Pairs whose order flips get
+    the negated tangential history (the displacement of the lower row relative to the other) and
+    the same rolling history (``r_eff n x (w_i - w_j) dt`` accumulated: ``n`` and ``w_i - w_j``
+    both flip with the order).
     """
     n_old = old_start.shape[0] - 1
     for i in range(n_old):
@@ -301,7 +303,7 @@ def transfer_pair_history(old_start, old_nbr, old_ids, old_ht, old_hr, row_of_id
                 if nbr[q] == b:
                     for d in range(3):
                         ht[q, d] = sg * old_ht[k, d]
-                        hr[q, d] = sg * old_hr[k, d]
+                        hr[q, d] = old_hr[k, d]
                     break
 
 

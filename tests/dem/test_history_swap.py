@@ -1,0 +1,29 @@
+"""Contact history survives a reordering of the rows: the tangential history (displacement of
+the lower row relative to the other) flips sign with the pair's order, the rolling history
+(r_eff n x (w_i - w_j) dt accumulated: n and w_i - w_j both flip) does not."""
+import numpy as np
+
+from granrom.core.dem.simulation import Simulation
+from granrom.core.dem.state import Material, Particles
+
+
+def _pair(order) -> Particles:
+    # two spheres pressed together (a central attraction would be cleaner; a small overlap
+    # and no gravity keep them in contact for the few steps needed), sliding and rolling
+    x = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0999]])
+    p = Particles.from_arrays(x, np.array([0.05, 0.05]), 2500.0)
+    p.v[:2] = [[0.01, 0.0, 0.0], [-0.01, 0.0, 0.0]]
+    p.w[:2] = [[0.0, 2.0, 0.0], [0.0, -3.0, 1.0]]
+    sim = Simulation(p, Material(), gravity=(0.0, 0.0, 0.0), dt=2e-6, threads=1, sort_every=0)
+    sim.step(40)
+    p.permute(np.array(order))  # [0, 1] rebuilds the list the same way without swapping
+    sim.step(40)
+    return p
+
+
+def test_histories_follow_a_row_swap():
+    a = _pair([0, 1])
+    b = _pair([1, 0])
+    order = np.argsort(b.ids[:2])
+    for name in ("x", "v", "w"):
+        np.testing.assert_allclose(getattr(b, name)[:2][order], getattr(a, name)[:2], rtol=1e-12, atol=1e-15)
