@@ -177,17 +177,23 @@ class Simulation:
             self._ft = np.zeros((cap, 6))
         self.timers["neighbours"] += time.perf_counter() - t0
 
-    def _compute_forces(self, kick: bool = False, packed: bool = False) -> None:
+    def _compute_forces(self, kick: bool = False, packed: bool = False, advance_history: bool = True) -> None:
         """Contact forces into ``particles.f``/``tq`` (and the body reactions); with ``kick`` the
         second half kick of the step is applied in the same pass. ``packed``: the pair kernel's
-        row copy is fresh (``kick_drift`` wrote it and no reorder happened since)."""
+        row copy is fresh (``kick_drift`` wrote it and no reorder happened since).
+        ``advance_history=False`` evaluates the forces of the current springs without advancing
+        them by ``v_t dt`` (a re-evaluation at a configuration whose step already advanced them:
+        after rows were added, removed or reordered)."""
         p, nl, prm = self.particles, self.nlist, self.params
+        dt = self.dt if advance_history else 0.0
+        if not advance_history and kick:
+            raise ValueError("the half kick needs the step's dt")
         t0 = time.perf_counter()
         if not packed:
             I.pack_state(p.n, p.x, p.v, p.w, p.radius, p.mass, p.flags, self._pack)
         C.pair_forces(self._pack, nl.start, nl.nbr, nl.hist_t, nl.hist_r, self._bounds, self._halo_hi, self._ft,
                       self._hbuf, self._ncontact, self._blk, self._blk_idx, prm.e_star, prm.g_star, prm.damp,
-                      prm.tangential_damping, prm.rolling_stiffness, prm.friction, prm.rolling_friction, self.dt)
+                      prm.tangential_damping, prm.rolling_stiffness, prm.friction, prm.rolling_friction, dt)
         t1 = time.perf_counter()
         self.timers["pairs"] += t1 - t0
         w, b = self.walls, self.bodies
@@ -200,7 +206,7 @@ class Simulation:
                       w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, self._depth_now, w.friction,
                       w.rolling_friction, w.body, b.position, b.velocity, p.f, p.tq, self._body_fbuf,
                       self._body_tbuf, self._wcount, self._blk, self._blk_idx, prm.e_star, prm.g_star, prm.damp,
-                      prm.tangential_damping, prm.rolling_stiffness, self.dt, g0, g1, g2, kick)
+                      prm.tangential_damping, prm.rolling_stiffness, dt, g0, g1, g2, kick)
         self._n_pair_contacts = int(self._ncontact.sum())
         self._n_wall_contacts = int(self._wcount.sum())
         if b.count:
@@ -219,7 +225,9 @@ class Simulation:
         self._place_body_walls()
         if self.particles.n:
             self._rebuild()
-            self._compute_forces()
+            # the springs of this configuration were advanced by the step that reached it
+            # (none yet at the very start: then they are zero and stay so)
+            self._compute_forces(advance_history=False)
         self._forces_ok = True
 
     # ------------------------------------------------------------------ stepping

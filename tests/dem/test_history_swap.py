@@ -27,3 +27,25 @@ def test_histories_follow_a_row_swap():
     order = np.argsort(b.ids[:2])
     for name in ("x", "v", "w"):
         np.testing.assert_allclose(getattr(b, name)[:2][order], getattr(a, name)[:2], rtol=1e-12, atol=1e-15)
+
+
+def test_a_rebuild_does_not_advance_the_springs_again():
+    """Re-evaluating forces after a change of the particle set (here an identity permutation)
+    must not advance the tangential/rolling springs a second time for the same step: the
+    trajectory then stays within the damping's half-step velocity difference of the undisturbed
+    one (spin 5e-7 rad/s here; advancing the springs again gave 2e-5)."""
+    def run(perm: bool) -> Particles:
+        x = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0999]])
+        p = Particles.from_arrays(x, np.array([0.05, 0.05]), 2500.0)
+        p.v[:2] = [[0.01, 0.0, 0.0], [-0.01, 0.0, 0.0]]
+        p.w[:2] = [[0.0, 2.0, 0.0], [0.0, -3.0, 1.0]]
+        sim = Simulation(p, Material(), gravity=(0.0, 0.0, 0.0), dt=2e-6, threads=1, sort_every=0)
+        sim.step(40)
+        if perm:
+            p.permute(np.array([0, 1]))
+        sim.step(40)
+        return p
+
+    a, b = run(False), run(True)
+    assert np.abs(a.w[:2] - b.w[:2]).max() < 2e-6
+    assert np.abs(a.x[:2] - b.x[:2]).max() < 4e-12
