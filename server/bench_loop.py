@@ -119,7 +119,7 @@ def main(args) -> int:
     names = list(model.control_names)
     print(f"bench loop: scene {args.scene}, model {path} ({origin}), {args.rate:g} Hz, {args.seconds:g} s per case")
     cases, all_lat = [], []
-    plan = [("predict", 0, 1.0)]
+    plan = [] if getattr(args, "no_predict", False) else [("predict", 0, 1.0)]
     for n in counts:
         plan.append(("reduced", n, fit_diameter_scale(model, n)))
     if args.adaptive != 0:
