@@ -197,18 +197,35 @@ def time_lammps(path: str, steps: int) -> dict:
             "particle_steps_per_s": n * steps / secs, "contacts_per_particle": None, "load_average": load}
 
 
+def _best(runs: list[dict]) -> dict:
+    """The fastest of repeated runs of one case, with every run's rate in ``repeats``."""
+    best = dict(max(runs, key=lambda c: c["particle_steps_per_s"]))
+    if len(runs) > 1:
+        best["repeats"] = [c["particle_steps_per_s"] for c in runs]
+    return best
+
+
 def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
-        cache: str = ".cache/bench_dem") -> dict:
-    """All cases; returns {"cases": [...], "ratio_vs_lammps_1thread": float|None}."""
+        cache: str = ".cache/bench_dem", repeat: int = 1) -> dict:
+    """All cases; returns {"cases": [...], "ratio_vs_lammps_1thread": float|None}.
+
+    ``repeat`` > 1 times every case that many times, the engines interleaved (granrom, LAMMPS,
+    granrom, ...), and keeps the fastest run of each (the one least disturbed by other load on
+    a shared machine; both engines get the same treatment); all rates are in ``repeats``."""
     if steps < 1:
         raise ValueError("steps must be >= 1")
+    if repeat < 1:
+        raise ValueError("repeat must be >= 1")
     cases = []
     for n in ns:
         path = settled_bed(n, cache)
-        for th in threads:
-            cases.append(time_granrom(path, th, steps))
-        if vs_lammps:
-            cases.append(time_lammps(path, steps))
+        runs: dict[tuple, list[dict]] = {}
+        for _ in range(repeat):
+            for th in threads:
+                runs.setdefault(("granrom", th), []).append(time_granrom(path, th, steps))
+            if vs_lammps:
+                runs.setdefault(("lammps", 1), []).append(time_lammps(path, steps))
+        cases.extend(_best(r) for r in runs.values())
     ratio = None
     if vs_lammps:
         ratios = []

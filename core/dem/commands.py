@@ -41,13 +41,15 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=2000, help="timed steps per case")
     p.add_argument("--vs-lammps", action="store_true", help="also time LAMMPS GRANULAR on the same states")
     p.add_argument("--cache", default=".cache/bench_dem", help="folder for the settled beds")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="time each case this many times (engines interleaved) and keep the fastest run")
     p.add_argument("--json", metavar="FILE", help="write the results here")
 
 
 def _bench(args: argparse.Namespace) -> int:
     from granrom.core.dem import bench
 
-    res = bench.run(_ints(args.n), _ints(args.threads), args.steps, args.vs_lammps, args.cache)
+    res = bench.run(_ints(args.n), _ints(args.threads), args.steps, args.vs_lammps, args.cache, args.repeat)
     print(bench.format_table(res))
     if args.json:
         with open(args.json, "w") as f:
