@@ -34,7 +34,7 @@ def _model_path(args, tmp: str):
         "synthetic (no shipped model yet)"
 
 
-def run_case(runtime, seconds: float, rate: float, controls_names, envelope) -> dict:
+def run_case(runtime, seconds: float, rate: float, controls_names, envelope, threads: int = 0) -> dict:
     """Run the loop with ``runtime`` for ``seconds``; returns timing stats and latencies (ms)."""
     from granrom.core import wire
     from granrom.server.loop import Loop, LoopConfig
@@ -45,7 +45,8 @@ def run_case(runtime, seconds: float, rate: float, controls_names, envelope) -> 
     ep = f"tcp/127.0.0.1:{free_port()}"
     bridge = ZenohBridge(keys, make_config("peer", listen=(ep,)))
     n_window = int(math.ceil(seconds * rate)) + 100
-    loop = Loop(LoopConfig(rate_hz=rate, stats_window=n_window, watchdog_s=1.0), runtime, io=bridge)
+    loop = Loop(LoopConfig(rate_hz=rate, stats_window=n_window, watchdog_s=1.0, threads=threads), runtime,
+                io=bridge)
     zc = ZenohTestClient(keys, ep)
     sent: dict[int, float] = {}
     got: dict[int, float] = {}
@@ -104,6 +105,12 @@ def run_case(runtime, seconds: float, rate: float, controls_names, envelope) -> 
 
 
 def main(args) -> int:
+    import sys
+
+    from granrom.server.settings import Settings
+
+    # the service's process-wide GIL switch interval (Service.start sets it the same way)
+    sys.setswitchinterval(Settings.model_fields["gil_switch_interval_ms"].default / 1e3)
     from granrom.server.modelinfo import envelope_of
     from granrom.server.scene_runtime import fit_diameter_scale
     from granrom.server.runtime import PredictRuntime
@@ -138,7 +145,7 @@ def main(args) -> int:
             n = rt.particles.n
             print(f"  {mode} {n}: {rt.initial_source}, diameters x{dscale:.3g}, scale {rt.spec.scale:g}, "
                   f"initial state in {rt.initial_seconds:.2f} s")
-        r = run_case(rt, args.seconds, args.rate, names, (lo, hi))
+        r = run_case(rt, args.seconds, args.rate, names, (lo, hi), getattr(args, "threads", 0))
         lat = r.pop("latency_ms")
         all_lat.extend(lat)
         case = {"particles": n, "mode": mode, "seconds": args.seconds, **r, "diameter_scale": dscale,
@@ -156,7 +163,7 @@ def main(args) -> int:
               f"{c['work_ms_p99']:8.2f} {c['work_ms_max']:8.2f} {f(c['latency_ms_p50'])} {f(c['latency_ms_p99'])}")
     out = {"cases": cases, "latency_ms_p50": float(np.percentile(all_lat, 50)) if all_lat else None,
            "latency_ms_p99": float(np.percentile(all_lat, 99)) if all_lat else None,
-           "model": str(path), "model_origin": origin, "rate_hz": args.rate,
+           "model": str(path), "model_origin": origin, "rate_hz": args.rate, "loop_threads": getattr(args, "threads", 0),
            "note": "predict = sensor-driven predictor runtime; reduced = SceneRuntime fully reduced on the "
                    "model's scene (walls, outlet, packed pile of N particles; diameters scaled down only when N "
                    "does not fit the hopper); adaptive = SceneRuntime with the resolved engine"}

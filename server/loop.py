@@ -45,7 +45,8 @@ class LoopConfig:
     def __init__(self, *, rate_hz: float = 60.0, status_hz: float = 5.0, stats_window: int = 600,
                  lockstep: bool = False, watchdog_s: float = 0.5, watchdog_action: str = "hold",
                  out_of_range: str = "reject", height_map_fresh_s: float = 1.0,
-                 ranges: dict[str, tuple[float, float]] | None = None, scene: str = "pile") -> None:
+                 ranges: dict[str, tuple[float, float]] | None = None, scene: str = "pile",
+                 threads: int = 0) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
         if watchdog_action not in ("hold", "zero"):
@@ -62,13 +63,16 @@ class LoopConfig:
         self.height_map_fresh_s = float(height_map_fresh_s)
         self.ranges = dict(ranges or {})
         self.scene = scene
+        if threads < 0:
+            raise ValueError(f"threads must be >= 0, got {threads}")
+        self.threads = int(threads)
 
     @classmethod
     def from_settings(cls, s) -> "LoopConfig":
         return cls(rate_hz=s.rate_hz, status_hz=s.status_hz, stats_window=s.stats_window,
                    lockstep=s.lockstep, watchdog_s=s.watchdog_s, watchdog_action=s.watchdog_action,
                    out_of_range=s.out_of_range, height_map_fresh_s=s.height_map_fresh_s,
-                   ranges=dict(s.control_limits), scene=s.scene)
+                   ranges=dict(s.control_limits), scene=s.scene, threads=getattr(s, "loop_threads", 0))
 
 
 class Loop:
@@ -269,6 +273,10 @@ class Loop:
 
     # -- the thread ------------------------------------------------------------------------
     def _run(self) -> None:
+        if self.cfg.threads:
+            from granrom.core.jitflags import set_num_threads
+
+            set_num_threads(self.cfg.threads)  # numba's count is per thread: this loop thread only
         try:
             if self.cfg.lockstep:
                 self._run_lockstep()

@@ -112,6 +112,7 @@ def _configure_bench(p: argparse.ArgumentParser) -> None:
     p.add_argument("--adaptive", type=int, default=0, metavar="N",
                    help="also run the adaptive runtime with N pile particles (-1: its natural size, the packed "
                         "half-full hopper of the model's scene; default 0 = skip)")
+    p.add_argument("--threads", type=int, default=0, help="numba threads of the loop thread (0: all)")
     p.add_argument("--no-predict", action="store_true",
                    help="skip the predict-runtime case (e.g. a 10-minute run of the reduced cases only)")
     p.add_argument("--json", help="write the results here")

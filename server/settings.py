@@ -83,6 +83,9 @@ class Settings(BaseSettings):
     status_hz: float = Field(5.0, gt=0, le=100)
     stats_window: int = Field(600, ge=10, description="ticks in the timing-percentile window")
     lockstep: bool = False
+    loop_threads: int = Field(0, ge=0, description="numba threads for the loop thread's kernels (0: all "
+                              "cores). 1 keeps a tick from waiting on a second core that REST, zenoh or "
+                              "another process holds")
     gil_switch_interval_ms: float = Field(
         0.1, gt=0, le=100, description="Python's thread switch interval for the whole service process "
         "(sys.setswitchinterval, ms). The loop thread needs the GIL between its nogil kernels; with "

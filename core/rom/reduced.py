@@ -7,8 +7,11 @@ voxel occupancy and the control signals:
 - **Predictor period.** The field is re-predicted from the current occupancy (Heaviside
   coarse-graining, :func:`granrom.core.cg.coarse_grain`, or a surface height map) every
   ``predict_period`` seconds of simulated time (default 0.17 s for a world grid, the pile; 1/6 s
-  for a co-moving grid, the blade) and whenever the controls change by more than
-  ``control_tolerance``. Between predictions the field is frozen.
+  for a co-moving grid, the blade). When only the controls change (by more than
+  ``control_tolerance``) in between, the predictor is re-evaluated at the occupancy of the last
+  prediction (no coarse-graining: eq. 19 is linear in the controls for a given occupancy), so an
+  operator moving a lever every tick costs a predictor call (~0.1 ms), not a pass over the
+  particles. Between predictions the field is frozen.
 - **Interpolation.** Trilinear between voxel centres; clamped to the outermost centre in the
   half voxel next to the grid faces. Outside the grid: ``outside="clamp"`` keeps the nearest
   boundary value (pile: the material under the grid keeps flowing to the outlet),
@@ -243,6 +246,7 @@ class ReducedSimulation:
         self._J = np.zeros(len(self.control_names))
         self._J_pred = np.full(len(self.control_names), np.nan)
         self._t_pred = -np.inf
+        self._t_occ = -np.inf  # time of the occupancy of the last prediction, s
         self._umax = 0.0
         self._zero3 = np.zeros(3)
         self._surface = np.zeros((nx, ny))
@@ -339,16 +343,22 @@ class ReducedSimulation:
                      occupancy_threshold=self.occupancy_threshold, temperature=False, out=self._cg)
         self.stats.t_cg += time.perf_counter() - t0
 
-    def predict(self, height_map: np.ndarray | None = None) -> None:
+    def predict(self, height_map: np.ndarray | None = None, occupancy_fresh: bool = True) -> None:
         """Re-evaluate the field now from the particles' occupancy (or ``height_map`` (nx, ny),
-        world z in m, turned into occupancy under the surface)."""
-        self._coarse_grain()
-        if height_map is not None:
-            from granrom.core.cg import occupancy_from_height
+        world z in m, turned into occupancy under the surface).
 
-            self._occ[:] = occupancy_from_height(height_map, self.grid, origin=self.grid_origin())
-        else:
-            self._occ[:] = self._cg.occupancy
+        ``occupancy_fresh=False`` keeps the occupancy of the last prediction and only applies the
+        current controls (the model is linear in the controls for a given occupancy, eq. 19, so
+        this is what a full prediction at the last occupancy gives; no coarse-graining)."""
+        if occupancy_fresh or not np.isfinite(self._t_occ):
+            self._coarse_grain()
+            if height_map is not None:
+                from granrom.core.cg import occupancy_from_height
+
+                self._occ[:] = occupancy_from_height(height_map, self.grid, origin=self.grid_origin())
+            else:
+                self._occ[:] = self._cg.occupancy
+            self._t_occ = self.t
         t0 = time.perf_counter()
         out = self._predictor.predict(self._occ, self._J)
         self.stats.t_predict += time.perf_counter() - t0
@@ -369,10 +379,14 @@ class ReducedSimulation:
         self._umax = max(K.max_speed(self._field), K.max_speed(self._field - g))
         self.stats.predictions += 1
 
-    def _need_prediction(self) -> bool:
-        if self.t - self._t_pred >= self.predict_period - 1e-12:
-            return True
-        return bool(np.any(np.abs(self._J - self._J_pred) > self.control_tolerance))
+    def _need_prediction(self) -> str | None:
+        """``"full"`` when the predictor period is over (new occupancy), ``"controls"`` when only
+        the controls changed (beyond ``control_tolerance``) since the last prediction, else None."""
+        if self.t - self._t_occ >= self.predict_period - 1e-12:
+            return "full"
+        if np.any(np.abs(self._J - self._J_pred) > self.control_tolerance):
+            return "controls"
+        return None
 
     # -- stepping --------------------------------------------------------------------------
     def step(self, dt: float, controls: dict, height_map: np.ndarray | None = None) -> ReducedFields:
@@ -386,13 +400,14 @@ class ReducedSimulation:
             raise ValueError(f"dt must be positive and finite, got {dt}")
         if self._pending_predictor is not None:
             self._predictor, self._pending_predictor = self._pending_predictor, None
-            self._t_pred = -np.inf
+            self._t_pred = self._t_occ = -np.inf
         self.controls_vector(controls)
         if self.on_controls is not None:
             self.on_controls(controls)
         self._ensure_capacity()
-        if self._need_prediction():
-            self.predict(height_map)
+        need = self._need_prediction()
+        if need is not None:
+            self.predict(height_map, occupancy_fresh=need == "full")
         if self.engine is None:
             self._step_no_engine(dt)
         else:

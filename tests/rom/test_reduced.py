@@ -151,6 +151,27 @@ def test_predict_period_and_control_change():
         rs.step(0.1, {"outlet_velocity": float("nan")})
 
 
+def test_control_change_reuses_the_last_occupancy():
+    """Between periods a control change re-runs only the predictor, at the occupancy of the
+    last full prediction (no coarse-graining); the next period takes a fresh occupancy."""
+    p = particles([[1.0, 0.5, 0.5]])
+    pred = FieldPredictor(G, [uniform(G, (0.01, 0, 0))], occupied_only=True)
+    rs = ReducedSimulation(p, pred, G, predict_period=0.5)
+    rs.step(0.1, J1)
+    occ0 = pred.last_occupancy.copy()
+    p.x[0] = (3.5, 0.5, 0.5)  # a jump into another voxel, seen only at the next period
+    t_cg = rs.stats.t_cg
+    rs.step(0.1, {"outlet_velocity": 0.5})
+    assert pred.calls == 2 and rs.stats.t_cg == t_cg
+    np.testing.assert_array_equal(pred.last_occupancy, occ0)
+    for _ in range(3):
+        rs.step(0.1, {"outlet_velocity": 0.5})
+    assert pred.calls == 2
+    rs.step(0.1, {"outlet_velocity": 0.5})  # t = 0.5: period over, new occupancy
+    assert pred.calls == 3 and rs.stats.t_cg > t_cg
+    assert not np.array_equal(pred.last_occupancy, occ0)
+
+
 def test_set_predictor_is_atomic_and_checked():
     p = particles([[1.0, 0.5, 0.5]])
     a = FieldPredictor(G, [uniform(G, (0.1, 0, 0))])
