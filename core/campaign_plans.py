@@ -73,6 +73,7 @@ class BladeProfile:
     reverse_duration: tuple[float, float] = (0.0, 0.4)  # s
     travel_max: float | None = None  # m of forward travel; None = up to 0.1 m before the grid meets the end wall
     raise_forward_fraction: float = 0.5  # of the raises moving forward (the others straight up, as the standard)
+    lower_at_push_speed: bool = False  # lower at the push's horizontal speed (as the standard trajectory: no vx step)
 
 
 PROFILES: dict[str, dict[str, object]] = {
@@ -111,6 +112,17 @@ PROFILES: dict[str, dict[str, object]] = {
                               start_height=(0.05, 0.15), lower_duration=(0.8, 1.2), lower_speed=(0.8, 1.2),
                               push_depth=(0.1, 0.2), push_speed=(0.8, 1.2), push_duration=(1.0, 1.6),
                               raise_speed=(0.4, 0.6), raise_forward_fraction=0.0, reverse_duration=(0.0, 0.2)),
+    },
+    # the same with the lowering's horizontal speed equal to the push's, as in the standard
+    # trajectory (--seed 4): a horizontal velocity step at the start of the push, even 0.05 m/s,
+    # lowers the push force by about a quarter (models/README.md), and near-standard has one
+    "matched-push": {
+        "blade": BladeProfile(scale=0.25, runs=0, duration=1.5, dt=None,
+                              controls=("blade_velocity", "blade_vertical_velocity"), trajectory_runs=40,
+                              start_height=(0.05, 0.15), lower_duration=(0.8, 1.2), lower_speed=(0.8, 1.2),
+                              push_depth=(0.1, 0.2), push_speed=(0.8, 1.2), push_duration=(1.0, 1.6),
+                              raise_speed=(0.4, 0.6), raise_forward_fraction=0.0, reverse_duration=(0.0, 0.2),
+                              lower_at_push_speed=True),
     },
 }
 
@@ -233,6 +245,8 @@ def plan_blade(prof: BladeProfile, seed: int = 0) -> list[RunSpec]:
             # ``raise_forward_fraction`` of them (default half), moving on
             f = float(prof.raise_forward_fraction)
             raise_vx = vp * max(0.0, (u - (1.0 - f)) / f) if f > 0 else 0.0
+            if prof.lower_at_push_speed:
+                vl = vp
             ph = trajectory_phases(h0, tl, vl, d, vp, tp, vr, raise_vx, prof.raise_height, vb, tb, travel)
             k = len(rows) + i
             specs.append(RunSpec(run_id=f"{pre}trajectory-{i:04d}", kind="blade-trajectory", phase=0,

@@ -106,3 +106,16 @@ def test_raise_forward_fraction_default_keeps_half_of_the_raises_moving():
     traj = [s for s in plan("blade", profile("blade", "standard"), seed=0) if s.kind == "blade-trajectory"]
     moving = np.mean([s.params["phases"][2][1] > 0 for s in traj])
     assert 0.35 < moving < 0.65
+
+
+def test_matched_push_lowers_at_the_push_speed():
+    """``matched-push`` (seed 4): as near-standard, but the lowering's vx equals the push's (no
+    horizontal velocity step at the start of the push, as in the standard trajectory)."""
+    prof = profile("blade", "matched-push")
+    ext = plan("blade", prof, seed=4)
+    others = plan("blade", profile("blade", "near-standard"), seed=2) + plan("blade", profile("blade", "near-standard"), seed=3)
+    assert len(ext) == prof.trajectory_runs > 0
+    assert not {s.run_id for s in others} & {s.run_id for s in ext}
+    assert all(s.params["phases"][0][1] == pytest.approx(s.params["phases"][1][1]) for s in ext)
+    near = plan("blade", profile("blade", "near-standard"), seed=4)
+    assert any(abs(s.params["phases"][0][1] - s.params["phases"][1][1]) > 0.05 for s in near)
