@@ -114,8 +114,9 @@ PROFILES: dict[str, dict[str, object]] = {
                               raise_speed=(0.4, 0.6), raise_forward_fraction=0.0, reverse_duration=(0.0, 0.2)),
     },
     # the same with the lowering's horizontal speed equal to the push's, as in the standard
-    # trajectory (--seed 4): a horizontal velocity step at the start of the push, even 0.05 m/s,
-    # lowers the push force by about a quarter (models/README.md), and near-standard has one
+    # trajectory (--seed 4): a test of whether near-standard's horizontal velocity step at the
+    # start of the push is why its pushes are weaker than the standard trajectory's (it is not:
+    # models/README.md)
     "matched-push": {
         "blade": BladeProfile(scale=0.25, runs=0, duration=1.5, dt=None,
                               controls=("blade_velocity", "blade_vertical_velocity"), trajectory_runs=40,
