@@ -19,6 +19,7 @@ Everything in the loop thread is non-blocking; REST threads talk to it only thro
 """
 from __future__ import annotations
 
+import gc
 import logging
 import queue
 import threading
@@ -129,6 +130,12 @@ class Loop:
             raise RuntimeError("loop already started")
         if self.runtime is not None:
             self.runtime.warmup()
+        # Everything alive now (modules, numba dispatchers, the runtime) moves to the collector's
+        # permanent generation: a full collection over it took 50-70 ms (133k objects), the
+        # longest ticks of a 10-minute run at 1e5 particles; later collections only see what
+        # the process allocates from here on.
+        gc.collect()
+        gc.freeze()
         self._thread = threading.Thread(target=self._run, name="granrom-loop", daemon=True)
         self._thread.start()
 
@@ -147,6 +154,7 @@ class Loop:
                 fut = item[-1]
                 if not fut.done():
                     fut.set_exception(RuntimeError("loop stopped"))
+        gc.unfreeze()  # the frozen objects go back to the collector (a restarted loop freezes anew)
 
     @property
     def running(self) -> bool:

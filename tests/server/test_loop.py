@@ -173,6 +173,21 @@ def test_no_model_loop_rejects_inputs():
     assert "no model" in loop.status()["inputs"]["last_error"]
 
 
+def test_start_freezes_the_startup_heap(model_files):
+    """Loop.start moves the startup objects out of the collector's reach (no 50-70 ms full
+    collections over them while ticking)."""
+    import gc
+
+    loop = Loop(LoopConfig(lockstep=True), _runtime(model_files["pile"]), io=MemoryIO())
+    gc.unfreeze()
+    loop.start()
+    try:
+        assert gc.get_freeze_count() > 1000
+    finally:
+        loop.stop()
+    assert gc.get_freeze_count() == 0
+
+
 def test_oversized_inputs_are_rejected_by_length(model_files):
     """A payload over its key's limit is refused with the size in the reason (the bridge passes
     such payloads as Oversized without copying them); a good control still applies after."""
