@@ -7,23 +7,24 @@ from granrom.core.dem.simulation import Simulation
 from granrom.core.dem.state import Material, Particles
 
 
-def _pair(order) -> Particles:
-    # two spheres pressed together (a central attraction would be cleaner; a small overlap
-    # and no gravity keep them in contact for the few steps needed), sliding and rolling
+def _run(order=None) -> Particles:
+    """Two spheres pressed together (a small overlap, no gravity), sliding and rolling on each
+    other: 40 steps, then ``p.permute(order)`` (None: nothing), then 40 steps."""
     x = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0999]])
     p = Particles.from_arrays(x, np.array([0.05, 0.05]), 2500.0)
     p.v[:2] = [[0.01, 0.0, 0.0], [-0.01, 0.0, 0.0]]
     p.w[:2] = [[0.0, 2.0, 0.0], [0.0, -3.0, 1.0]]
     sim = Simulation(p, Material(), gravity=(0.0, 0.0, 0.0), dt=2e-6, threads=1, sort_every=0)
     sim.step(40)
-    p.permute(np.array(order))  # [0, 1] rebuilds the list the same way without swapping
+    if order is not None:
+        p.permute(np.array(order))  # [0, 1] rebuilds the list the same way without swapping
     sim.step(40)
     return p
 
 
 def test_histories_follow_a_row_swap():
-    a = _pair([0, 1])
-    b = _pair([1, 0])
+    a = _run([0, 1])
+    b = _run([1, 0])
     order = np.argsort(b.ids[:2])
     for name in ("x", "v", "w"):
         np.testing.assert_allclose(getattr(b, name)[:2][order], getattr(a, name)[:2], rtol=1e-12, atol=1e-15)
@@ -34,18 +35,6 @@ def test_a_rebuild_does_not_advance_the_springs_again():
     must not advance the tangential/rolling springs a second time for the same step: the
     trajectory then stays within the damping's half-step velocity difference of the undisturbed
     one (spin 5e-7 rad/s here; advancing the springs again gave 2e-5)."""
-    def run(perm: bool) -> Particles:
-        x = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0999]])
-        p = Particles.from_arrays(x, np.array([0.05, 0.05]), 2500.0)
-        p.v[:2] = [[0.01, 0.0, 0.0], [-0.01, 0.0, 0.0]]
-        p.w[:2] = [[0.0, 2.0, 0.0], [0.0, -3.0, 1.0]]
-        sim = Simulation(p, Material(), gravity=(0.0, 0.0, 0.0), dt=2e-6, threads=1, sort_every=0)
-        sim.step(40)
-        if perm:
-            p.permute(np.array([0, 1]))
-        sim.step(40)
-        return p
-
-    a, b = run(False), run(True)
+    a, b = _run(None), _run([0, 1])
     assert np.abs(a.w[:2] - b.w[:2]).max() < 2e-6
     assert np.abs(a.x[:2] - b.x[:2]).max() < 4e-12
