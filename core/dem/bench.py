@@ -8,9 +8,17 @@ followed by a shorter step-by-step run for the per-phase profile.
 With ``vs_lammps`` the same state runs in LAMMPS GRANULAR (one MPI rank, one thread) in a
 subprocess; the ratio is granrom(1 thread) / LAMMPS particle-steps/s. Each case records the
 1-minute load average when it started (the machine may be shared: read the speeds with it).
+
+Each granrom case runs in its own process (``python -m granrom.core.dem.bench CASE.json``) with
+``NUMBA_NUM_THREADS`` set to the case's thread count, so no idle worker thread exists, and with
+the OpenMP wait policy of ``wait_policy``. The default for the benchmark is ``ACTIVE``: the
+benchmark times a batch job on dedicated cores, where waiting threads may spin between the three
+parallel regions of a step. granrom's own default (``granrom.core.jitflags``) stays ``PASSIVE``,
+which is what a shared machine and the service need; both can be measured (``--wait-policy``).
 """
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -197,6 +205,29 @@ def time_lammps(path: str, steps: int) -> dict:
             "particle_steps_per_s": n * steps / secs, "contacts_per_particle": None, "load_average": load}
 
 
+WAIT_POLICIES = ("active", "passive")
+
+
+def time_granrom_isolated(path: str, threads: int, steps: int, wait_policy: str = "active") -> dict:
+    """:func:`time_granrom` in a fresh process with exactly ``threads`` numba threads and
+    ``OMP_WAIT_POLICY=wait_policy``; the result carries ``wait_policy``."""
+    if wait_policy not in WAIT_POLICIES:
+        raise ValueError(f"wait_policy must be one of {WAIT_POLICIES}, got {wait_policy!r}")
+    env = dict(os.environ, NUMBA_NUM_THREADS=str(int(threads)), OMP_WAIT_POLICY=wait_policy.upper())
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = os.path.join(tmp, "case.json")
+        with open(spec, "w") as f:
+            json.dump({"path": os.path.abspath(path), "threads": int(threads), "steps": int(steps)}, f)
+        out = subprocess.run([sys.executable, "-m", "granrom.core.dem.bench", spec], capture_output=True,
+                             text=True, env=env, timeout=3600)
+        if out.returncode != 0:
+            raise RuntimeError(f"granrom bench case failed (threads={threads}):\n{out.stderr[-3000:]}")
+        with open(spec) as f:
+            res = json.load(f)
+    res["wait_policy"] = wait_policy
+    return res
+
+
 def _best(runs: list[dict]) -> dict:
     """The fastest of repeated runs of one case, with every run's rate in ``repeats``."""
     best = dict(max(runs, key=lambda c: c["particle_steps_per_s"]))
@@ -206,12 +237,13 @@ def _best(runs: list[dict]) -> dict:
 
 
 def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
-        cache: str = ".cache/bench_dem", repeat: int = 1) -> dict:
+        cache: str = ".cache/bench_dem", repeat: int = 1, wait_policy: str = "active") -> dict:
     """All cases; returns {"cases": [...], "ratio_vs_lammps_1thread": float|None}.
 
     ``repeat`` > 1 times every case that many times, the engines interleaved (granrom, LAMMPS,
     granrom, ...), and keeps the fastest run of each (the one least disturbed by other load on
-    a shared machine; both engines get the same treatment); all rates are in ``repeats``."""
+    a shared machine; both engines get the same treatment); all rates are in ``repeats``.
+    Every granrom case runs in its own process with ``wait_policy`` (see the module docstring)."""
     if steps < 1:
         raise ValueError("steps must be >= 1")
     if repeat < 1:
@@ -222,7 +254,7 @@ def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
         runs: dict[tuple, list[dict]] = {}
         for _ in range(repeat):
             for th in threads:
-                runs.setdefault(("granrom", th), []).append(time_granrom(path, th, steps))
+                runs.setdefault(("granrom", th), []).append(time_granrom_isolated(path, th, steps, wait_policy))
             if vs_lammps:
                 runs.setdefault(("lammps", 1), []).append(time_lammps(path, steps))
         cases.extend(_best(r) for r in runs.values())
@@ -235,7 +267,7 @@ def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
             if g and lm:
                 ratios.append(g[0]["particle_steps_per_s"] / lm[0]["particle_steps_per_s"])
         ratio = float(min(ratios)) if ratios else None
-    return {"cases": cases, "ratio_vs_lammps_1thread": ratio}
+    return {"cases": cases, "ratio_vs_lammps_1thread": ratio, "wait_policy": wait_policy}
 
 
 def format_table(res: dict) -> str:
@@ -250,3 +282,16 @@ def format_table(res: dict) -> str:
     if res.get("ratio_vs_lammps_1thread") is not None:
         out.append(f"ratio granrom(1 thread) / LAMMPS: {res['ratio_vs_lammps_1thread']:.2f}")
     return "\n".join(out)
+
+
+def _main(spec_path: str) -> None:
+    """Run one case described by the JSON file ``spec_path`` and write the result over it."""
+    with open(spec_path) as f:
+        spec = json.load(f)
+    res = time_granrom(spec["path"], spec["threads"], spec["steps"])
+    with open(spec_path, "w") as f:
+        json.dump(res, f)
+
+
+if __name__ == "__main__":
+    _main(sys.argv[1])

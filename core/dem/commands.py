@@ -43,13 +43,17 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache", default=".cache/bench_dem", help="folder for the settled beds")
     p.add_argument("--repeat", type=int, default=1,
                    help="time each case this many times (engines interleaved) and keep the fastest run")
+    p.add_argument("--wait-policy", choices=("active", "passive"), default="active",
+                   help="OpenMP wait policy of the timed granrom processes (default active: the bench "
+                        "times dedicated cores; granrom itself defaults to passive)")
     p.add_argument("--json", metavar="FILE", help="write the results here")
 
 
 def _bench(args: argparse.Namespace) -> int:
     from granrom.core.dem import bench
 
-    res = bench.run(_ints(args.n), _ints(args.threads), args.steps, args.vs_lammps, args.cache, args.repeat)
+    res = bench.run(_ints(args.n), _ints(args.threads), args.steps, args.vs_lammps, args.cache, args.repeat,
+                    args.wait_policy)
     print(bench.format_table(res))
     if args.json:
         with open(args.json, "w") as f:
