@@ -34,7 +34,8 @@ def _model_path(args, tmp: str):
         "synthetic (no shipped model yet)"
 
 
-def run_case(runtime, seconds: float, rate: float, controls_names, envelope, threads: int = 0) -> dict:
+def run_case(runtime, seconds: float, rate: float, controls_names, envelope, threads: int = 0,
+             priority: int = 0) -> dict:
     """Run the loop with ``runtime`` for ``seconds``; returns timing stats and latencies (ms)."""
     from granrom.core import wire
     from granrom.server.loop import Loop, LoopConfig
@@ -45,7 +46,8 @@ def run_case(runtime, seconds: float, rate: float, controls_names, envelope, thr
     ep = f"tcp/127.0.0.1:{free_port()}"
     bridge = ZenohBridge(keys, make_config("peer", listen=(ep,)))
     n_window = int(math.ceil(seconds * rate)) + 100
-    loop = Loop(LoopConfig(rate_hz=rate, stats_window=n_window, watchdog_s=1.0, threads=threads), runtime,
+    loop = Loop(LoopConfig(rate_hz=rate, stats_window=n_window, watchdog_s=1.0, threads=threads,
+                                 priority=priority), runtime,
                 io=bridge)
     zc = ZenohTestClient(keys, ep)
     sent: dict[int, float] = {}
@@ -101,6 +103,7 @@ def run_case(runtime, seconds: float, rate: float, controls_names, envelope, thr
     w = st["work_ms"]
     return {"ticks": ticks, "missed": missed, "work_ms_p50": w["p50"], "work_ms_p99": w["p99"],
             "work_ms_max": w["max"], "lateness_ms_p99": st["lateness_ms"]["p99"],
+            "scheduling": st["scheduling"],
             "latency_ms": lat, "controls_sent": len(sent), "controls_echoed": len(lat)}
 
 
@@ -111,6 +114,12 @@ def main(args) -> int:
 
     # the service's process-wide GIL switch interval (Service.start sets it the same way)
     sys.setswitchinterval(Settings.model_fields["gil_switch_interval_ms"].default / 1e3)
+    memory = "not locked"
+    if getattr(args, "lock_memory", False):
+        from granrom.server.realtime import lock_memory
+
+        memory = lock_memory()
+        print(f"memory: {memory}")
     from granrom.server.modelinfo import envelope_of
     from granrom.server.scene_runtime import fit_diameter_scale
     from granrom.server.runtime import PredictRuntime
@@ -145,7 +154,8 @@ def main(args) -> int:
             n = rt.particles.n
             print(f"  {mode} {n}: {rt.initial_source}, diameters x{dscale:.3g}, scale {rt.spec.scale:g}, "
                   f"initial state in {rt.initial_seconds:.2f} s")
-        r = run_case(rt, args.seconds, args.rate, names, (lo, hi), getattr(args, "threads", 0))
+        r = run_case(rt, args.seconds, args.rate, names, (lo, hi), getattr(args, "threads", 0),
+                     getattr(args, "priority", 0))
         lat = r.pop("latency_ms")
         all_lat.extend(lat)
         case = {"particles": n, "mode": mode, "seconds": args.seconds, **r, "diameter_scale": dscale,
@@ -164,6 +174,7 @@ def main(args) -> int:
     out = {"cases": cases, "latency_ms_p50": float(np.percentile(all_lat, 50)) if all_lat else None,
            "latency_ms_p99": float(np.percentile(all_lat, 99)) if all_lat else None,
            "model": str(path), "model_origin": origin, "rate_hz": args.rate, "loop_threads": getattr(args, "threads", 0),
+           "loop_priority": getattr(args, "priority", 0), "memory": memory,
            "note": "predict = sensor-driven predictor runtime; reduced = SceneRuntime fully reduced on the "
                    "model's scene (walls, outlet, packed pile of N particles; diameters scaled down only when N "
                    "does not fit the hopper); adaptive = SceneRuntime with the resolved engine"}

@@ -47,7 +47,7 @@ class LoopConfig:
                  lockstep: bool = False, watchdog_s: float = 0.5, watchdog_action: str = "hold",
                  out_of_range: str = "reject", height_map_fresh_s: float = 1.0,
                  ranges: dict[str, tuple[float, float]] | None = None, scene: str = "pile",
-                 threads: int = 0) -> None:
+                 threads: int = 0, priority: int = 0) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
         if watchdog_action not in ("hold", "zero"):
@@ -67,13 +67,17 @@ class LoopConfig:
         if threads < 0:
             raise ValueError(f"threads must be >= 0, got {threads}")
         self.threads = int(threads)
+        if not 0 <= priority <= 99:
+            raise ValueError(f"priority must be 0-99 (0: normal scheduling), got {priority}")
+        self.priority = int(priority)
 
     @classmethod
     def from_settings(cls, s) -> "LoopConfig":
         return cls(rate_hz=s.rate_hz, status_hz=s.status_hz, stats_window=s.stats_window,
                    lockstep=s.lockstep, watchdog_s=s.watchdog_s, watchdog_action=s.watchdog_action,
                    out_of_range=s.out_of_range, height_map_fresh_s=s.height_map_fresh_s,
-                   ranges=dict(s.control_limits), scene=s.scene, threads=getattr(s, "loop_threads", 0))
+                   ranges=dict(s.control_limits), scene=s.scene, threads=getattr(s, "loop_threads", 0),
+                   priority=getattr(s, "loop_priority", 0))
 
 
 class Loop:
@@ -121,6 +125,7 @@ class Loop:
         self._last_status_pub = 0.0
         self._scene_state: dict | None = None  # runtime status, refreshed by the loop thread
         self._ticking = threading.Event()
+        self.scheduling = "other"  # the loop thread's policy, set when it starts (realtime.py)
         self.last_outputs: Outputs | None = None
         self.on_tick: Callable[["Loop", Outputs], None] | None = None
 
@@ -250,6 +255,7 @@ class Loop:
                 "work_ms": self.work.summary(),
                 "lateness_ms": self.late.summary(),
                 "missed_deadlines": self.missed,
+                "scheduling": self.scheduling,
                 "runtime_errors": self.runtime_errors,
                 "inputs": {"received": dict(inp.received), "rejected": dict(inp.rejected),
                            "clamped": inp.clamped, "last_error": inp.last_error,
@@ -281,6 +287,13 @@ class Loop:
 
     # -- the thread ------------------------------------------------------------------------
     def _run(self) -> None:
+        from granrom.server.realtime import set_thread_realtime
+
+        # before the thread's first parallel kernel, so numba's workers for it inherit the policy
+        self.scheduling = set_thread_realtime(self.cfg.priority)
+        if self.cfg.priority and not self.scheduling.startswith("fifo"):
+            log.warning("loop thread keeps normal scheduling: SCHED_FIFO %d %s", self.cfg.priority,
+                        self.scheduling.removeprefix("other "))
         if self.cfg.threads:
             from granrom.core.jitflags import set_num_threads
 

@@ -82,11 +82,19 @@ class Service:
         self.predictor = None
         self.startup_message: str | None = None
         self._swap_lock = threading.Lock()
+        self.memory = "not locked"  # "locked" after mlockall (Settings.lock_memory)
 
     # -- lifecycle -----------------------------------------------------------------------
     def start(self) -> None:
         s = self.settings
         sys.setswitchinterval(s.gil_switch_interval_ms / 1e3)  # process-wide (see Settings)
+        self.memory = "not locked"
+        if s.lock_memory:
+            from granrom.server.realtime import lock_memory
+
+            self.memory = lock_memory()
+            if self.memory != "locked":
+                log.warning("lock_memory: %s", self.memory)
         self.registry = Registry(s.model_dir, s.scene, grid=scene_grid(s.scene) if s.check_scene_grid else None, max_bytes=s.max_upload_bytes)
         active = self._initial_model()
         runtime = None
@@ -162,6 +170,7 @@ class Service:
         st = self.loop.status() if self.loop is not None else {}
         st["zenoh"] = {"open": self.zenoh_open, "mode": self.settings.zenoh_mode, "key_prefix": self.keys.base}
         st["ready"] = self.readiness()["ready"]
+        st["memory"] = self.memory
         return st
 
     def activate(self, name: str, version: str, timeout: float = 30.0) -> dict:

@@ -86,6 +86,12 @@ class Settings(BaseSettings):
     loop_threads: int = Field(0, ge=0, description="numba threads for the loop thread's kernels (0: all "
                               "cores). 1 keeps a tick from waiting on a second core that REST, zenoh or "
                               "another process holds")
+    loop_priority: int = Field(
+        0, ge=0, le=99, description="SCHED_FIFO priority of the loop thread and its numba workers (0: normal "
+        "scheduling). Needs root or CAP_SYS_NICE; refused, the loop runs with normal scheduling, logs a "
+        "warning and /status says so (server/realtime.py)")
+    lock_memory: bool = Field(False, description="mlockall the service process at start, so a tick never "
+                              "waits on page reclaim (needs CAP_IPC_LOCK or a large ulimit -l)")
     gil_switch_interval_ms: float = Field(
         0.1, gt=0, le=100, description="Python's thread switch interval for the whole service process "
         "(sys.setswitchinterval, ms). The loop thread needs the GIL between its nogil kernels; with "

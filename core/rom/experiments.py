@@ -204,10 +204,11 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
         timer(rs.step, min(dt_red, duration - rs.t), controls)
     t_red = timer.total
     cmp_ = M.compare_exit_times(res_exit, dict(rs.exit_times), bin_width=1.0, t_max=duration)
-    err = cmp_.relative_mad if np.isfinite(cmp_.relative_mad) else 1.0
+    # the paper's base (metrics.ExitTimeComparison.duration_relative_mad); per mean exit time in extra
+    err = cmp_.duration_relative_mad if np.isfinite(cmp_.duration_relative_mad) else 1.0
     return ExperimentResult(
         name="pile-discharge", mode="reduced", t_real=duration, t_res=t_res, t_red=t_red, reduction=0.0,
-        error=float(err), error_measure="exit-time MAD / mean exit time", n_particles=n0,
+        error=float(err), error_measure="exit-time MAD / discharge duration", n_particles=n0,
         settings={"scale": scale, "j": j, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path)},
         extra={"exit": {k: v for k, v in cmp_.summary().items() if k not in ("bins", "rate_resolved", "rate_reduced")},
                "E_v_mean": live_mean(ev), "E_v_weighted_mean": live_mean(ev_w), "E_T_mean": live_mean(et),

@@ -153,6 +153,10 @@ class ExitTimeComparison:
         mad: mean absolute deviation mean |t_red - t_res| (about the identity line), s.
         mean_exit_time: mean resolved exit time of the common particles, s (relative scale).
         relative_mad: mad / mean_exit_time.
+        discharge_duration: last minus first resolved exit time of the common particles, s.
+        duration_relative_mad: mad / discharge_duration. This is the base of the paper's "relative
+            error around 10%" (section 4.1): its MAD 2.1 s and std 3.4 s are 7-11% of its 30 s
+            discharge, while against its mean exit time (about half of that) they would be 14-23%.
         bins: (nb + 1,) histogram bin edges, s.
         rate_resolved / rate_reduced: (nb,) outflow rate, particles per second per bin.
     """
@@ -166,6 +170,8 @@ class ExitTimeComparison:
     mad: float
     mean_exit_time: float
     relative_mad: float
+    discharge_duration: float
+    duration_relative_mad: float
     bins: np.ndarray
     rate_resolved: np.ndarray
     rate_reduced: np.ndarray
@@ -195,8 +201,9 @@ def compare_exit_times(resolved: dict[int, float], reduced: dict[int, float], bi
         bias, std = float(d.mean()), float(d.std())
         rms, mad = float(np.sqrt(np.mean(d * d))), float(np.mean(np.abs(d)))
         mean_t = float(tr.mean())
+        span = float(tr.max() - tr.min())
     else:
-        bias = std = rms = mad = mean_t = float("nan")
+        bias = std = rms = mad = mean_t = span = float("nan")
     all_t = list(resolved.values()) + list(reduced.values())
     top = t_max if t_max is not None else (max(all_t) if all_t else bin_width)
     nb = max(1, int(np.ceil(top / bin_width)))
@@ -207,6 +214,7 @@ def compare_exit_times(resolved: dict[int, float], reduced: dict[int, float], bi
         n_common=len(common), n_only_resolved=len(set(resolved) - set(reduced)),
         n_only_reduced=len(set(reduced) - set(resolved)), bias=bias, std=std, rms=rms, mad=mad,
         mean_exit_time=mean_t, relative_mad=(mad / mean_t if mean_t and np.isfinite(mean_t) else float("nan")),
+        discharge_duration=span, duration_relative_mad=(mad / span if span and np.isfinite(span) else float("nan")),
         bins=bins, rate_resolved=rres, rate_reduced=rred)
 
 

@@ -63,6 +63,9 @@ def test_exit_times():
     assert c.std == pytest.approx(1.0)
     assert c.mad == pytest.approx(1.0)
     assert c.mean_exit_time == pytest.approx(14.5)
+    assert c.discharge_duration == pytest.approx(9.0)  # resolved exits 10..19 s
+    assert c.duration_relative_mad == pytest.approx(1.0 / 9.0)
+    assert c.relative_mad == pytest.approx(1.0 / 14.5)
     assert c.rate_resolved.sum() * 5.0 == 10
     assert c.rate_reduced.sum() * 5.0 == 11
     assert c.summary()["n_common"] == 10
@@ -85,7 +88,7 @@ def test_experiment_table_and_json(tmp_path):
     from granrom.core.rom.experiments import ExperimentResult, table, write_json
 
     r = ExperimentResult(name="pile-discharge", mode="reduced", t_real=70.0, t_res=271.0, t_red=13.0,
-                         reduction=0.0, error=0.1, error_measure="exit-time MAD / mean exit time", n_particles=1700)
+                         reduction=0.0, error=0.1, error_measure="exit-time MAD / discharge duration", n_particles=1700)
     assert r.speedup == pytest.approx(271 / 13) and r.accuracy == pytest.approx(0.9)
     txt = table([r])
     assert "pile-discharge" in txt and "90.0%" in txt
