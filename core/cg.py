@@ -88,6 +88,8 @@ class CGFields:
     _acc: np.ndarray | None = None
     _t: np.ndarray | None = None
     _s: np.ndarray | None = None
+    # per-chunk sums of the parallel Heaviside deposit, (threads, nv, 5); made on first use
+    _part: np.ndarray | None = None
 
     @classmethod
     def empty(cls, grid: GridSpec, stress: bool = False) -> "CGFields":
@@ -163,6 +165,22 @@ def _as_particles(x, v, mass, radius, need_radius: bool = True, check: bool = Tr
     return x, v, mass, radius
 
 
+PARALLEL_MIN_PARTICLES = 20_000
+"""Heaviside deposits of at least this many particles run in parallel over numba's threads
+(the calling thread's ``numba.get_num_threads()``): 95,000 particles 2.0 -> 1.6 ms on this VM's two
+cores (waking the second thread costs about 0.5 ms of that).
+Below it the serial kernel is as fast and the sums keep one order for any thread count."""
+
+
+def _deposit_threads(n: int) -> int:
+    """Chunks for the Heaviside deposit of n particles (1 = serial kernel)."""
+    if n < PARALLEL_MIN_PARTICLES:
+        return 1
+    import numba
+
+    return max(1, int(numba.get_num_threads()))
+
+
 def _origin(grid: GridSpec, origin) -> np.ndarray:
     if origin is None:
         if grid.body is not None:
@@ -228,7 +246,13 @@ def coarse_grain(x: np.ndarray, v: np.ndarray, mass: np.ndarray, radius: np.ndar
     out.origin[:] = o
     acc = out._acc
     if method == "heaviside":
-        K.heaviside_deposit(x, v, mass, radius, o, h, nx, ny, nz, acc)
+        nt = _deposit_threads(x.shape[0])
+        if nt > 1:
+            if out._part is None or out._part.shape[0] != nt or out._part.shape[1] != acc.shape[0]:
+                out._part = np.zeros((nt,) + acc.shape)
+            K.heaviside_deposit_parallel(x, v, mass, radius, o, h, nx, ny, nz, acc, out._part)
+        else:
+            K.heaviside_deposit(x, v, mass, radius, o, h, nx, ny, nz, acc)
     else:
         R = default_R(grid) if R is None else float(R)
         if not (R > 0 and np.isfinite(R)):

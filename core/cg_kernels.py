@@ -1,9 +1,10 @@
 """Numba kernels for coarse-graining particles onto a regular voxel grid.
 
 Pure functions on arrays; the orchestration (validation, workspaces, fields) is in
-:mod:`granrom.core.cg`. Every kernel is serial and ``nogil`` (the 60 Hz loop calls the
-Heaviside kernel from its own thread) and writes into caller-provided output arrays, so a
-call allocates nothing (the Gaussian kernel allocates three tiny per-axis scratch arrays).
+:mod:`granrom.core.cg`. Every kernel is ``nogil`` (the 60 Hz loop calls the Heaviside kernel
+from its own thread) and writes into caller-provided output arrays, so a call allocates nothing
+(the Gaussian kernel allocates three tiny per-axis scratch arrays). All are serial except
+:func:`heaviside_deposit_parallel` (per-chunk scratch sums, for large particle counts).
 
 Conventions (see :mod:`granrom.core.grid`): the grid's world lower corner is ``o`` (3,) m, the
 voxel size ``h`` (3,) m, the shape ``(nx, ny, nz)``, and the flat voxel index is
@@ -32,7 +33,7 @@ import math
 import numba
 import numpy as np
 
-from granrom.core.jitflags import JIT
+from granrom.core.jitflags import JIT, JIT_PARALLEL
 
 
 @numba.njit(**JIT)
@@ -86,21 +87,9 @@ def _frac(lo, hi, i):
 
 
 @numba.njit(**JIT)
-def heaviside_deposit(x, v, mass, radius, o, h, nx, ny, nz, acc):
-    """Single pass of the Heaviside scheme: per-voxel sums of mass, momentum and m |v|^2.
-
-    Args:
-        x: (n, 3) positions, m. v: (n, 3) velocities, m/s.
-        mass: (n,) kg. radius: (n,) m (>= 0).
-        o: (3,) world lower corner, m. h: (3,) voxel size, m. nx, ny, nz: grid shape.
-        acc: (nv, 5) output, overwritten: columns sum_a w_ai m_a (kg), sum_a w_ai m_a v_a
-            (3 columns, kg m/s), sum_a w_ai m_a |v_a|^2 (kg m^2/s^2).
-    """
-    acc[:] = 0.0
-    ihx = 1.0 / h[0]
-    ihy = 1.0 / h[1]
-    ihz = 1.0 / h[2]
-    for a in range(x.shape[0]):
+def _deposit_rows(x, v, mass, radius, o, ihx, ihy, ihz, nx, ny, nz, a0, a1, acc):
+    """Add particles a0..a1-1 to ``acc`` (see :func:`heaviside_deposit`); ih* = 1 / voxel size."""
+    for a in range(a0, a1):
         r = radius[a]
         lx, hx, i0, i1 = _box(x[a, 0], r, o[0], ihx, nx)
         if i0 > i1:
@@ -129,6 +118,44 @@ def heaviside_deposit(x, v, mass, radius, o, h, nx, ny, nz, acc):
                     acc[f, 2] += w * vy
                     acc[f, 3] += w * vz
                     acc[f, 4] += w * e
+
+
+@numba.njit(**JIT)
+def heaviside_deposit(x, v, mass, radius, o, h, nx, ny, nz, acc):
+    """Single pass of the Heaviside scheme: per-voxel sums of mass, momentum and m |v|^2.
+
+    Args:
+        x: (n, 3) positions, m. v: (n, 3) velocities, m/s.
+        mass: (n,) kg. radius: (n,) m (>= 0).
+        o: (3,) world lower corner, m. h: (3,) voxel size, m. nx, ny, nz: grid shape.
+        acc: (nv, 5) output, overwritten: columns sum_a w_ai m_a (kg), sum_a w_ai m_a v_a
+            (3 columns, kg m/s), sum_a w_ai m_a |v_a|^2 (kg m^2/s^2).
+    """
+    acc[:] = 0.0
+    _deposit_rows(x, v, mass, radius, o, 1.0 / h[0], 1.0 / h[1], 1.0 / h[2], nx, ny, nz, 0, x.shape[0], acc)
+
+
+@numba.njit(**JIT_PARALLEL)
+def heaviside_deposit_parallel(x, v, mass, radius, o, h, nx, ny, nz, acc, part):
+    """:func:`heaviside_deposit` over ``part.shape[0]`` contiguous chunks of the particles in
+    parallel (``prange``), each into its own slice of ``part`` (nt, nv, 5) (scratch, overwritten),
+    then summed into ``acc`` in chunk order. No two chunks write the same memory; the result
+    differs from the serial kernel only by the order of the sums (round-off), and is the same for
+    the same chunk count."""
+    nt = part.shape[0]
+    n = x.shape[0]
+    ihx = 1.0 / h[0]
+    ihy = 1.0 / h[1]
+    ihz = 1.0 / h[2]
+    for t in numba.prange(nt):
+        pt = part[t]
+        pt[:] = 0.0
+        _deposit_rows(x, v, mass, radius, o, ihx, ihy, ihz, nx, ny, nz, (n * t) // nt, (n * (t + 1)) // nt, pt)
+    acc[:] = 0.0
+    for t in range(nt):
+        for f in range(acc.shape[0]):
+            for c in range(5):
+                acc[f, c] += part[t, f, c]
 
 
 @numba.njit(**JIT)
@@ -367,13 +394,23 @@ def particle_top(x, radius, o, h, nx, ny, lz_top, out):
 @numba.njit(**JIT)
 def check_particles(x, v, mass, radius):
     """One-pass input check: 0 = fine, 1 = non-finite x or v, 2 = mass < 0 or non-finite,
-    3 = radius < 0 or non-finite (NaN fails every comparison, so ``not (m >= 0)`` catches it)."""
+    3 = radius < 0 or non-finite.
+
+    Branch-free or-reductions of one comparison per value (``abs(q) < inf`` is False for NaN and
+    +-inf, ``0 <= q < inf`` also for negative values), so LLVM vectorises the loop (2.2x faster than the
+    early-exit form's 1.05 ms: 0.47 ms for 95,000 particles)."""
+    bad_xv = False
+    bad_m = False
+    bad_r = False
     for a in range(x.shape[0]):
-        for c in range(3):
-            if not (math.isfinite(x[a, c]) and math.isfinite(v[a, c])):
-                return 1
-        if not (mass[a] >= 0.0 and mass[a] < math.inf):
-            return 2
-        if not (radius[a] >= 0.0 and radius[a] < math.inf):
-            return 3
+        bad_xv |= not ((abs(x[a, 0]) < math.inf) & (abs(x[a, 1]) < math.inf) & (abs(x[a, 2]) < math.inf)
+                       & (abs(v[a, 0]) < math.inf) & (abs(v[a, 1]) < math.inf) & (abs(v[a, 2]) < math.inf))
+        bad_m |= not ((mass[a] >= 0.0) & (mass[a] < math.inf))
+        bad_r |= not ((radius[a] >= 0.0) & (radius[a] < math.inf))
+    if bad_xv:
+        return 1
+    if bad_m:
+        return 2
+    if bad_r:
+        return 3
     return 0

@@ -114,6 +114,8 @@ def main(args) -> int:
 
     # the service's process-wide GIL switch interval (Service.start sets it the same way)
     sys.setswitchinterval(Settings.model_fields["gil_switch_interval_ms"].default / 1e3)
+    if getattr(args, "priority", None) is None:  # the service's default real-time priority
+        args.priority = Settings.model_fields["loop_priority"].default
     memory = "not locked"
     if getattr(args, "lock_memory", False):
         from granrom.server.realtime import lock_memory

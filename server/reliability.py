@@ -997,11 +997,16 @@ def fault_campaign_worker(root: Path, n_runs: int = 8, log=print) -> Case:
 
 # ------------------------------------------------------------------------------ load
 def load_case(root: Path, model: Path, seconds: float, rate: float = 200.0, particles: int | None = None,
-              swap_every_s: float = 10.0, threads: int = 16, log=print) -> Case:
-    """REST at ``rate`` req/s (status, list, metrics) + upload/activate every ``swap_every_s``."""
+              swap_every_s: float = 10.0, threads: int = 16, service_settings: dict | None = None,
+              log=print) -> Case:
+    """REST at ``rate`` req/s (status, list, metrics) + upload/activate every ``swap_every_s``.
+
+    ``service_settings``: further Settings fields of the service under load (e.g.
+    ``{"loop_priority": 10}``)."""
     from concurrent.futures import ThreadPoolExecutor
 
     settings = {"mode": "reduced", "reduced_particles": int(particles), "diameter_scale": 0} if particles else {}
+    settings.update(service_settings or {})
     work = root / "load"
     work.mkdir(parents=True, exist_ok=True)
     n_swaps = int(seconds // swap_every_s) + 1
@@ -1076,7 +1081,8 @@ def load_case(root: Path, model: Path, seconds: float, rate: float = 200.0, part
              latency_ms={"p50": pct(allv, 50), "p90": pct(allv, 90), "p99": pct(allv, 99), "max": pct(allv, 100)},
              latency_ms_by_path={p: {"p50": pct(v, 50), "p99": pct(v, 99)} for p, v in lat.items()},
              swaps=swaps, ticks=st1["tick"] - st0["tick"], missed_deadlines=st1["missed_deadlines"] - st0["missed_deadlines"],
-             work_ms=st1.get("work_ms"), rss_mb_before=round(rss0, 1), rss_mb_after=round(rss1, 1))
+             work_ms=st1.get("work_ms"), scheduling=st1.get("scheduling"), memory=st1.get("memory"),
+             service_settings=dict(service_settings or {}), rss_mb_before=round(rss0, 1), rss_mb_after=round(rss1, 1))
     held = bool(not errors and swaps and all(s["upload"] == 201 and s["activate"] == 200 for s in swaps))
     log(f"  {'held' if held else 'FAILED'}  load: {d}")
     return Case("load.rest_200rps_with_swaps", "load", held, d)
@@ -1084,8 +1090,8 @@ def load_case(root: Path, model: Path, seconds: float, rate: float = 200.0, part
 
 # ------------------------------------------------------------------------------ all of it
 def run_all(quick: bool = False, seconds: float | None = None, particles: int | None = None,
-            only: set[str] | None = None, log=print) -> dict:
-    """Every case; returns ``{"cases": [...], "missed_deadlines": {...}, "held": n, "total": n}``."""
+            only: set[str] | None = None, service_settings: dict | None = None, log=print) -> dict:
+    """Every case (``service_settings``: extra Settings of the service in the load case); returns ``{"cases": [...], "missed_deadlines": {...}, "held": n, "total": n}``."""
     from granrom.core.rom.modelfile import load_model
     from granrom.server.modelinfo import allowed_ranges
     from granrom.server.testing import make_test_model
@@ -1126,7 +1132,8 @@ def run_all(quick: bool = False, seconds: float | None = None, particles: int | 
         if "load" in kinds:
             secs = seconds if seconds is not None else (20.0 if quick else 600.0)
             log(f"load: {secs:g} s")
-            cases.append(load_case(root, model_path, secs, particles=particles, log=log))
+            cases.append(load_case(root, model_path, secs, particles=particles,
+                                   service_settings=service_settings, log=log))
     finally:
         shutil.rmtree(root, ignore_errors=True)
     missed = {c.name: c.detail.get("missed_deadlines") for c in cases if c.detail.get("missed_deadlines") is not None}

@@ -11,6 +11,31 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=float, default=None,
                    help="load run in 'reduced' mode with this many particles (e.g. 1e5; default: predict mode)")
     p.add_argument("--only", default="", help="comma-separated kinds: zenoh,rest,fault,load (default all)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a service setting for the load case, e.g. loop_priority=10 (VALUE read as JSON, else "
+                        "as a string; repeatable)")
+
+
+def parse_settings(items: list[str]) -> dict:
+    """``["loop_priority=10", "lock_memory=true"]`` -> ``{"loop_priority": 10, "lock_memory": True}``;
+    each key must be a service setting."""
+    import json
+
+    from granrom.server.settings import Settings
+
+    out = {}
+    for it in items:
+        key, sep, val = it.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(f"--set expects KEY=VALUE, got {it!r}")
+        if key not in Settings.model_fields:
+            raise ValueError(f"--set {key}: not a service setting (see granrom.server.settings.Settings)")
+        try:
+            out[key] = json.loads(val)
+        except json.JSONDecodeError:
+            out[key] = val
+    return out
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -20,7 +45,8 @@ def _run(args: argparse.Namespace) -> int:
 
     only = {k.strip() for k in args.only.split(",") if k.strip()} or None
     res = run_all(quick=args.quick, seconds=args.seconds,
-                  particles=int(args.particles) if args.particles else None, only=only)
+                  particles=int(args.particles) if args.particles else None, only=only,
+                  service_settings=parse_settings(args.set))
     print(f"\n{'case':62s} {'kind':6s} held")
     for c in res["cases"]:
         print(f"{c['name'][:62]:62s} {c['kind']:6s} {'yes' if c['held'] else 'NO'}")

@@ -163,7 +163,9 @@ class SceneRuntime:
 
     SURFACE_EVERY = 6
     """The particle surface (a pass over all particles) is recomputed every 6 ticks (10 Hz at
-    60 Hz); ``Outputs.surface`` repeats the last one in between."""
+    60 Hz); ``Outputs.surface`` repeats the last one in between. A refresh that falls on a tick
+    whose step coarse-grained (the predictor period's other pass over all particles) waits one
+    tick, so the two never add up in one tick (at 1e5 particles about 1.5 ms and 2 ms)."""
 
     def __init__(self, model, predictor, settings=None, mode: str = "reduced", *, n_particles: int | None = None,
                  particles=None, spec=None, seed: int | None = None, diameter_scale: float = 1.0) -> None:
@@ -292,6 +294,8 @@ class SceneRuntime:
                                          on_controls=self._on_controls, t0=0.0, **kw)
         self._steps = 0
         self._surface: np.ndarray | None = None
+        self._surface_step = 0  # self._steps at the last surface refresh
+        self._cg_seen = 0  # the simulation's coarse-graining count at the end of the last step
         self._last: Outputs | None = None
 
     # -- controls --------------------------------------------------------------------------
@@ -364,6 +368,7 @@ class SceneRuntime:
         self.emitted_mass, self.emitted_count = old.emitted_mass, old.emitted_count
         self._steps = old._steps
         self._surface = None
+        self._cg_seen = self.sim.stats.coarse_grains
         self._last = None
 
     # -- Runtime interface -----------------------------------------------------------------
@@ -399,8 +404,12 @@ class SceneRuntime:
             self.emitted_mass = self.emitter.mass_inserted
             self.emitted_count = self.emitter.count_inserted
         force = None if f.force is None else np.asarray(f.force, dtype=np.float32)
-        if self._surface is None or self._steps % self.SURFACE_EVERY == 0:
+        cg_now = self.sim.stats.coarse_grains != self._cg_seen
+        self._cg_seen = self.sim.stats.coarse_grains
+        since = self._steps - self._surface_step
+        if self._surface is None or (since >= self.SURFACE_EVERY and not cg_now) or since > self.SURFACE_EVERY:
             self._surface = np.asarray(f.surface, dtype=np.float32)
+            self._surface_step = self._steps
         self._steps += 1
         out = Outputs(velocity=np.asarray(f.velocity, dtype=np.float32),
                       density=np.asarray(f.density, dtype=np.float32), occupancy=f.occupancy,

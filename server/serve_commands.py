@@ -113,8 +113,9 @@ def _configure_bench(p: argparse.ArgumentParser) -> None:
                    help="also run the adaptive runtime with N pile particles (-1: its natural size, the packed "
                         "half-full hopper of the model's scene; default 0 = skip)")
     p.add_argument("--threads", type=int, default=0, help="numba threads of the loop thread (0: all)")
-    p.add_argument("--priority", type=int, default=0,
-                   help="SCHED_FIFO priority of the loop thread (0: normal; as the service's loop_priority)")
+    p.add_argument("--priority", type=int, default=None,
+                   help="SCHED_FIFO priority of the loop thread (0: normal; default: the service's loop_priority "
+                        "default)")
     p.add_argument("--lock-memory", action="store_true", help="mlockall the process (as the service's lock_memory)")
     p.add_argument("--no-predict", action="store_true",
                    help="skip the predict-runtime case (e.g. a 10-minute run of the reduced cases only)")

@@ -211,6 +211,39 @@ def test_workspace_is_reused_and_matches_fresh_call():
         coarse_grain(x, v, 1.0, 0.1, GRID, out=ws, stress=True)
 
 
+@pytest.mark.parametrize("chunks", [1, 2, 3, 7])
+def test_parallel_deposit_equals_the_serial_one(chunks):
+    """heaviside_deposit_parallel: the same sums as the serial kernel up to summation order, for
+    any chunk count (chunks larger than the thread count just run in turn)."""
+    from granrom.core import cg_kernels as K
+
+    rng = np.random.default_rng(11)
+    n = 2000
+    x = np.asarray(GRID.origin) + rng.uniform(-0.1, 1.1, (n, 3)) * np.asarray(GRID.extent)
+    v, m, r = rng.normal(size=(n, 3)), rng.uniform(0.5, 2.0, n), rng.uniform(0.0, 0.4, n)
+    o, h = np.asarray(GRID.origin), np.asarray(GRID.voxel_size)
+    ref, acc = np.zeros((GRID.n_voxels, 5)), np.full((GRID.n_voxels, 5), np.nan)
+    K.heaviside_deposit(x, v, m, r, o, h, *GRID.shape, ref)
+    K.heaviside_deposit_parallel(x, v, m, r, o, h, *GRID.shape, acc, np.full((chunks, GRID.n_voxels, 5), np.nan))
+    np.testing.assert_allclose(acc, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+
+
+def test_large_inputs_take_the_parallel_deposit(monkeypatch):
+    import granrom.core.cg as C
+
+    rng = np.random.default_rng(12)
+    x = np.asarray(GRID.origin) + rng.uniform(0, 1, (500, 3)) * np.asarray(GRID.extent)
+    v = rng.normal(size=(500, 3))
+    serial = coarse_grain(x, v, 1.0, 0.1, GRID)
+    monkeypatch.setattr(C, "PARALLEL_MIN_PARTICLES", 100)
+    monkeypatch.setattr(C, "_deposit_threads", lambda n: 3 if n >= C.PARALLEL_MIN_PARTICLES else 1)
+    ws = CGFields.empty(GRID)
+    par = coarse_grain(x, v, 1.0, 0.1, GRID, out=ws)
+    assert ws._part is not None and ws._part.shape == (3, GRID.n_voxels, 5)
+    np.testing.assert_allclose(par.mass_density, serial.mass_density, rtol=1e-12)
+    np.testing.assert_allclose(par.velocity, serial.velocity, rtol=1e-10, atol=1e-12)
+
+
 def test_occupancy_threshold():
     rho = np.array([0.0, 10.0, 75.0, 76.0, 1500.0])
     assert bulk_threshold(1500.0, 0.05) == 75.0

@@ -122,6 +122,7 @@ class StepStats:
 
     steps: int = 0
     predictions: int = 0
+    coarse_grains: int = 0
     t_predict: float = 0.0
     t_cg: float = 0.0
     t_advect: float = 0.0
@@ -342,6 +343,7 @@ class ReducedSimulation:
         coarse_grain(p.x[:n], p.v[:n], p.mass[:n], p.radius[:n], self.grid, origin=self.grid_origin(),
                      occupancy_threshold=self.occupancy_threshold, temperature=False, out=self._cg)
         self.stats.t_cg += time.perf_counter() - t0
+        self.stats.coarse_grains += 1
 
     def predict(self, height_map: np.ndarray | None = None, occupancy_fresh: bool = True) -> None:
         """Re-evaluate the field now from the particles' occupancy (or ``height_map`` (nx, ny),

@@ -49,6 +49,27 @@ def test_pile_zero_outlet_nothing_moves(pile_rt):
     assert out.n_reduced == 300 and pile_rt.status()["exited_mass"] == 0.0
 
 
+def test_surface_refresh_never_shares_a_tick_with_coarse_graining(pile_rt):
+    """Both are passes over all particles: a refresh due on a coarse-graining tick waits one tick,
+    never more, and the surface still follows the particles."""
+    rt = pile_rt
+    refreshed, cg_ticks = [], []
+    cg0 = rt.sim.stats.coarse_grains
+    for k in range(120):
+        before = rt._surface_step
+        rt.step(1 / 60, {"outlet_velocity": 0.5}, None)
+        if rt.sim.stats.coarse_grains != cg0:
+            cg_ticks.append(k)
+            cg0 = rt.sim.stats.coarse_grains
+        if rt._surface_step != before or k == 0:
+            refreshed.append(k)
+    assert len(cg_ticks) >= 10 and len(refreshed) >= 15
+    assert not (set(refreshed[1:]) & set(cg_ticks))
+    gaps = np.diff(refreshed)
+    assert gaps.min() >= rt.SURFACE_EVERY and gaps.max() <= rt.SURFACE_EVERY + 1
+    assert np.array_equal(rt.step(1 / 60, {"outlet_velocity": 0.5}, None).surface, rt._surface)
+
+
 def test_pile_leaves_only_through_the_outlet_and_reset(pile_rt):
     rt, spec = pile_rt, pile_rt.spec
     walls = pile_walls(spec)
