@@ -74,6 +74,10 @@ class BladeProfile:
     travel_max: float | None = None  # m of forward travel; None = up to 0.1 m before the grid meets the end wall
     raise_forward_fraction: float = 0.5  # of the raises moving forward (the others straight up, as the standard)
     lower_at_push_speed: bool = False  # lower at the push's horizontal speed (as the standard trajectory: no vx step)
+    # runs of the standard trajectory itself (BladeSpec.trajectory_phases at the profile's scale:
+    # lower, push, raise, reverse, exact phases), one per bed, on the beds of seeds
+    # range(*standard_beds) (kind ``blade-trajectory``, ids ``standard-bed<seed>``)
+    standard_beds: tuple[int, int] = (0, 0)
 
 
 PROFILES: dict[str, dict[str, object]] = {
@@ -117,6 +121,14 @@ PROFILES: dict[str, dict[str, object]] = {
     # trajectory (--seed 4): a test of whether near-standard's horizontal velocity step at the
     # start of the push is why its pushes are weaker than the standard trajectory's (it is not:
     # models/README.md)
+    # the standard trajectory itself (exact phases, paper Fig. 13a at scale 0.25) on 30 new beds
+    # (bed seeds 10-39, none of the benchmark's beds 0-5), one run each (--seed 10 into a copy of
+    # a standard folder): the standard trajectory pushes about 30% harder than the campaign's runs
+    # around it (models/README.md), so the model sees it
+    "standard-exact": {
+        "blade": BladeProfile(scale=0.25, runs=0, duration=1.5, dt=None,
+                              controls=("blade_velocity", "blade_vertical_velocity"), standard_beds=(10, 40)),
+    },
     "matched-push": {
         "blade": BladeProfile(scale=0.25, runs=0, duration=1.5, dt=None,
                               controls=("blade_velocity", "blade_vertical_velocity"), trajectory_runs=40,
@@ -255,6 +267,22 @@ def plan_blade(prof: BladeProfile, seed: int = 0) -> list[RunSpec]:
                                  params={**base, "start_height": h0, "push_depth": d, "phases": [list(p) for p in ph],
                                          "sample_time": prof.sample_time, "snapshot_dt": prof.snapshot_dt,
                                          "run_index": seed * 10000 + k}))
+    lo, hi = (int(v) for v in prof.standard_beds)
+    if hi > lo:
+        if "blade_vertical_velocity" not in prof.controls:
+            raise ValueError("standard-trajectory runs need blade_vertical_velocity among the profile's controls")
+        from granrom.core.scene.spec import load_scene_spec
+
+        spec = load_scene_spec("blade", scale=prof.scale, **_overrides(prof))
+        ph = [list(map(float, p)) for p in spec.trajectory_phases()]
+        for i, bed in enumerate(range(lo, hi)):
+            k = len(specs)
+            specs.append(RunSpec(run_id=f"{pre}standard-bed{bed:04d}", kind="blade-trajectory", phase=0,
+                                 seed=seed * 1000 + k,
+                                 params={**base, "bed_seed": bed, "standard_trajectory": True,
+                                         "start_height": float(spec.start_height), "push_depth": float(spec.push_depth),
+                                         "phases": ph, "sample_time": prof.sample_time,
+                                         "snapshot_dt": prof.snapshot_dt, "run_index": seed * 10000 + k}))
     return specs
 
 

@@ -119,3 +119,29 @@ def test_matched_push_lowers_at_the_push_speed():
     assert all(s.params["phases"][0][1] == pytest.approx(s.params["phases"][1][1]) for s in ext)
     near = plan("blade", profile("blade", "near-standard"), seed=4)
     assert any(abs(s.params["phases"][0][1] - s.params["phases"][1][1]) > 0.05 for s in near)
+
+
+def test_standard_exact_runs_the_standard_trajectory_on_new_beds():
+    """``standard-exact`` (seed 10): the standard trajectory's own phases, one run per bed, on
+    beds that are not the benchmark's (0-5) and not another profile's."""
+    from granrom.core.scene.spec import load_scene_spec
+
+    prof = profile("blade", "standard-exact")
+    ext = plan("blade", prof, seed=10)
+    lo, hi = prof.standard_beds
+    assert len(ext) == hi - lo > 0 and all(s.kind == "blade-trajectory" for s in ext)
+    beds = [s.params["bed_seed"] for s in ext]
+    assert len(set(beds)) == len(beds) and min(beds) > 5
+    std = load_scene_spec("blade", scale=prof.scale).trajectory_phases()
+    for s in ext:
+        assert s.params["phases"] == [list(p) for p in std]
+        assert s.params["start_height"] == 0.1 and s.params["push_depth"] == 0.15
+        assert s.params["controls"] == list(CONTROLS)
+    others = (plan("blade", profile("blade", "standard"), seed=0) + plan("blade", profile("blade", "long-push"), seed=1)
+              + plan("blade", profile("blade", "near-standard"), seed=2)
+              + plan("blade", profile("blade", "near-standard"), seed=3))
+    assert not {s.run_id for s in others} & {s.run_id for s in ext}
+    assert not {s.params["run_index"] for s in others} & {s.params["run_index"] for s in ext}
+    assert not set(beds) & {s.params["bed_seed"] for s in others}
+    # the other profiles have no standard-trajectory runs
+    assert not any(s.run_id.split("-", 1)[-1].startswith("standard-") for s in others)
