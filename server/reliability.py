@@ -84,6 +84,16 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` (all its threads) in s (from /proc), or nan."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def granrom_command() -> list[str]:
     """How to run the ``granrom`` console script of this interpreter."""
     exe = Path(sys.executable).with_name("granrom")
@@ -1058,6 +1068,7 @@ def load_case(root: Path, model: Path, seconds: float, rate: float = 200.0, part
 
     st0 = svc.status()
     rss0 = svc.rss()
+    cpu_svc0, cpu_cli0 = cpu_seconds(svc.pid), time.process_time()
     sw = threading.Thread(target=swapper, daemon=True)
     sw.start()
     t_start = time.perf_counter() + 0.2
@@ -1066,6 +1077,7 @@ def load_case(root: Path, model: Path, seconds: float, rate: float = 200.0, part
         for fut in [ex.submit(one, i, t_start + i / rate) for i in range(n)]:
             fut.result()
     wall = time.perf_counter() - t_start
+    cpu_svc, cpu_cli = cpu_seconds(svc.pid) - cpu_svc0, time.process_time() - cpu_cli0
     stop.set()
     sw.join(130)
     st1 = svc.status()
@@ -1082,7 +1094,9 @@ def load_case(root: Path, model: Path, seconds: float, rate: float = 200.0, part
              latency_ms_by_path={p: {"p50": pct(v, 50), "p99": pct(v, 99)} for p, v in lat.items()},
              swaps=swaps, ticks=st1["tick"] - st0["tick"], missed_deadlines=st1["missed_deadlines"] - st0["missed_deadlines"],
              work_ms=st1.get("work_ms"), scheduling=st1.get("scheduling"), memory=st1.get("memory"),
-             service_settings=dict(service_settings or {}), rss_mb_before=round(rss0, 1), rss_mb_after=round(rss1, 1))
+             service_settings=dict(service_settings or {}),
+             cpu_share={"service": round(cpu_svc / wall, 3), "load_generator": round(cpu_cli / wall, 3)},
+             rss_mb_before=round(rss0, 1), rss_mb_after=round(rss1, 1))
     held = bool(not errors and swaps and all(s["upload"] == 201 and s["activate"] == 200 for s in swaps))
     log(f"  {'held' if held else 'FAILED'}  load: {d}")
     return Case("load.rest_200rps_with_swaps", "load", held, d)
