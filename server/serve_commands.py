@@ -128,8 +128,44 @@ def _bench(args: argparse.Namespace) -> int:
     return main(args)
 
 
+def _configure_stalls(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=float, default=60.0, help="probe duration, s")
+    p.add_argument("--rate", type=float, default=60.0, help="tick rate, Hz")
+    p.add_argument("--work-ms", type=float, default=4.0,
+                   help="fixed work per tick, ms (the fully reduced tick at 1e5 particles: about 4)")
+    p.add_argument("--priority", type=int, default=None,
+                   help="SCHED_FIFO priority of the probe thread (default: the service's loop_priority)")
+    p.add_argument("--json", help="write the result here")
+
+
+def _stalls(args: argparse.Namespace) -> int:
+    import json
+
+    from tqdm import tqdm
+
+    from granrom.server.settings import Settings
+    from granrom.server.stall_probe import format_table, run
+
+    prio = Settings.model_fields["loop_priority"].default if args.priority is None else args.priority
+    n = int(round(args.seconds * args.rate))
+    with tqdm(total=n, unit="tick", desc="stall probe", leave=False) as bar:
+        def progress(k, total):
+            bar.n = k
+            bar.refresh()
+
+        res = run(args.seconds, args.rate, args.work_ms, prio, progress=progress)
+    print(format_table(res))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(res, fh, indent=1)
+        print(f"wrote {args.json}")
+    return 0
+
+
 def register(tree) -> None:
     tree.add("serve", help="run the real-time service (REST + zenoh + 60 Hz loop)",
              configure=_configure_serve, handler=_serve)
     tree.add("bench", "loop", help="loop tick time and jitter at 60 Hz, and zenoh control-to-output latency",
              configure=_configure_bench, handler=_bench)
+    tree.add("bench", "stalls", help="can this machine hold 60 Hz? fixed work per tick, each slow tick "
+             "classified (preempted, faulting, steal, blocked, cpu_slow)", configure=_configure_stalls, handler=_stalls)
