@@ -18,7 +18,9 @@ As in the paper (section 5):
 Profiles (``quick`` for tests, seconds; ``standard`` sized for about 90 minutes per scene on two
 cores — see docs/campaign.md for the measured counts; ``long-push`` and ``near-standard``, blade
 only, extensions of a standard blade campaign with long pushes, the second at the standard
-trajectory's conditions) set the scale, run counts and durations.
+trajectory's conditions; ``matched-push``, near-standard lowering at the push's speed;
+``standard-exact``, the standard trajectory itself on new beds, one run per bed) set the scale,
+run counts and durations.
 """
 from __future__ import annotations
 
