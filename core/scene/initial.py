@@ -79,34 +79,39 @@ def bed_surface_height(particles: Particles, area: float | None = None) -> float
 
 
 # ------------------------------------------------------------------------------ blade bed
-def make_blade_bed(spec: BladeSpec, seed: int = 0, settle_time: float = 1.0, progress: bool = False):
-    """A settled bed of thickness ~``spec.bed_thickness`` filling the bed box.
+def make_blade_bed(spec: BladeSpec, seed: int = 0, settle_time: float = 1.5, progress: bool = False):
+    """A settled random bed of thickness ~``spec.bed_thickness`` filling the bed box.
 
-    A jittered simple-cubic lattice (taller than the target, as it compacts) collapses under
-    gravity into a random packing; particles above the target thickness are then removed and
-    the bed settles again. Returns (particles, surface height m).
+    Spheres of the spec's size distribution are placed without overlap at random
+    (:func:`granrom.core.scene.packing.pack_spheres`, a loose random packing about 1.9 times
+    taller than the target), collapse under gravity, the particles above the target thickness
+    are removed and the bed settles again. Returns (sim, surface height m).
+
+    (Recipe v1 started from a jittered simple-cubic lattice, which never lost its layers: the
+    settled bed kept five horizontal layers about 0.1 m apart, so the blade's push force stepped
+    with the cutting depth; see models/README.md.)
     """
     from granrom.core.scene.geometry import blade_bodies_and_walls
+    from granrom.core.scene.packing import pack_spheres
     from granrom.core.scene.scene import _make_sim
 
     rng = np.random.default_rng(seed)
     sizes = spec.sizes
-    d = sizes.d_max
     L, W, H = spec.bed_length, spec.bed_width_eff, spec.bed_thickness
-    a = 1.05 * d
-    nx, ny = int(L / a), int(W / a)
-    nz = int(math.ceil(H / (0.85 * a))) + 1
-    gx = (np.arange(nx) + 0.5) * (L / nx)
-    gy = (np.arange(ny) + 0.5) * (W / ny) - 0.5 * W
-    gz = 0.5 * a + np.arange(nz) * a
-    X = np.stack(np.meshgrid(gx, gy, gz, indexing="ij"), -1).reshape(-1, 3)
-    slack = np.array([L / nx - d, W / ny - d, a - d]) * 0.45
-    X = X + rng.uniform(-1, 1, X.shape) * slack
-    diam = sizes.sample(len(X), rng)
-    p = Particles.empty(len(X))
-    p.add(X, 0.5 * diam, spec.material.density)
+    # solid for 1.5 H at a solid fraction of 0.6 (settled beds reach about 0.52): the top is trimmed
+    target = 0.6 * L * W * 1.5 * H
+    diam = np.zeros(0)
+    while (math.pi / 6.0) * float(np.sum(diam ** 3)) < target:
+        diam = np.concatenate([diam, sizes.sample(256, rng)])
+    vol = np.cumsum((math.pi / 6.0) * diam ** 3)
+    diam = diam[: int(np.searchsorted(vol, target)) + 1]
+    _, walls = blade_bodies_and_walls(spec, np.array([spec.start_x, 0.0, 10.0 * H + 10.0]))
+    pk = pack_spheres(0.5 * diam, (0.0, -0.5 * W, 0.0), (L, 0.5 * W, 10.0 * H), walls=walls,
+                      seed=int(rng.integers(2**31)))
+    p = Particles.empty(len(diam))
+    p.add(pk.x, 0.5 * diam, spec.material.density)
     # the blade far above the bed during the preparation
-    bodies, walls = blade_bodies_and_walls(spec, np.array([spec.start_x, 0.0, H + 2.0]))
+    bodies, walls = blade_bodies_and_walls(spec, np.array([spec.start_x, 0.0, 3.0 * H + 2.0]))
     sim = _make_sim(spec, p, walls, bodies, impact_velocity=2.0)
     sim.run(settle_time, progress=progress)
     above = p.x[: p.n, 2] + p.radius[: p.n] > H
@@ -121,7 +126,7 @@ def make_blade_bed(spec: BladeSpec, seed: int = 0, settle_time: float = 1.0, pro
 
 def blade_bed(spec: BladeSpec, seed: int = 0, refresh: bool = False, progress: bool = False) -> tuple[Particles, float]:
     """The settled bed for ``spec`` (cached by spec and seed): (particles, surface height m)."""
-    recipe = {"kind": "blade_bed", "seed": int(seed), "v": 1}
+    recipe = {"kind": "blade_bed", "seed": int(seed), "v": 2}
     path = cache_dir() / f"blade-{_key(spec, recipe)}.h5"
     if not path.exists() or refresh:
         sim, surface = make_blade_bed(spec, seed=seed, progress=progress)

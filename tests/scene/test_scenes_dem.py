@@ -121,7 +121,11 @@ def test_blade_bed_inside_box(blade_spec, bed):
 
 
 def _mean_reaction(blade_spec, bed, depth, duration, avg):
-    p, surface = bed
+    from granrom.core.dem.state import Particles
+
+    src, surface = bed
+    p = Particles.empty(src.n)
+    p.copy_from(src)  # the scene moves its particles: every case starts from the settled bed
     scene = build_blade(blade_spec, particles=p, bed_surface=surface, trajectory=None)
     scene.place_blade(0.8, depth)
     scene.set_controls({"blade_velocity": 1.0})
