@@ -88,7 +88,6 @@ class Service:
     def start(self) -> None:
         s = self.settings
         sys.setswitchinterval(s.gil_switch_interval_ms / 1e3)  # process-wide (see Settings)
-        self.memory = "not locked"
         if s.lock_memory:
             from granrom.server.realtime import lock_memory
 

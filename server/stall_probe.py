@@ -22,6 +22,7 @@ The service's real tick at 1e5 particles varies with the flow; this probe isolat
 """
 from __future__ import annotations
 
+import os
 import resource
 import threading
 import time
@@ -138,13 +139,7 @@ def run(seconds: float = 60.0, rate_hz: float = 60.0, work_ms: float = 4.0, prio
         return {"p50": round(1e3 * float(np.percentile(a, 50)), 3), "p99": round(1e3 * float(np.percentile(a, 99)), 3),
                 "max": round(1e3 * float(a.max()), 3)}
 
-    hz = 100.0
-    try:
-        import os
-
-        hz = float(os.sysconf("SC_CLK_TCK"))
-    except (ValueError, OSError, AttributeError):
-        pass
+    hz = float(os.sysconf("SC_CLK_TCK")) if hasattr(os, "sysconf") else 100.0  # /proc/stat ticks per s
     return {
         "seconds": seconds, "rate_hz": rate_hz, "work_ms_target": work_ms, "iterations": n_iter,
         "scheduling": out.get("scheduling"), "ticks": n_ticks, "missed": int(out.get("missed", 0)),
