@@ -27,14 +27,23 @@ def _configure_serve(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-level", default="info")
 
 
-def shipped_model(scene: str):
-    """The newest shipped ``models/<scene>*.h5`` next to the package tree, or None."""
+def _version_key(path) -> tuple:
+    """Sort key of a model file name that orders embedded numbers by value: ``blade-10.h5``
+    after ``blade-5.h5`` (a plain string sort puts it first)."""
+    import re
+
+    return tuple((0, int(t), "") if t.isdigit() else (1, 0, t) for t in re.findall(r"\d+|\D+", path.name))
+
+
+def shipped_model(scene: str, root=None):
+    """The newest shipped ``models/<scene>*.h5`` (highest version number in its name) next to
+    the package tree (or in ``root``), or None."""
     from pathlib import Path
 
     import granrom.server as srv
 
-    root = Path(srv.__file__).resolve().parent.parent / "models"
-    files = sorted(root.glob(f"{scene}*.h5"))
+    root = Path(srv.__file__).resolve().parent.parent / "models" if root is None else Path(root)
+    files = sorted(root.glob(f"{scene}*.h5"), key=_version_key)
     return files[-1] if files else None
 
 

@@ -125,3 +125,13 @@ def test_shipped_state_is_found_beside_the_model(tmp_path):
     (tmp_path / "states").mkdir()
     (tmp_path / "states" / "pile-1.h5").write_bytes(b"")
     assert shipped_state(model) == tmp_path / "states" / "pile-1.h5"
+
+
+def test_shipped_model_is_the_highest_version_not_the_last_name(tmp_path):
+    from granrom.server.serve_commands import shipped_model
+
+    assert shipped_model("blade", root=tmp_path) is None
+    for name in ("blade-5.h5", "blade-10.h5", "blade-9.h5", "pile-1.h5"):
+        (tmp_path / name).write_bytes(b"")
+    assert shipped_model("blade", root=tmp_path) == tmp_path / "blade-10.h5"
+    assert shipped_model("pile", root=tmp_path) == tmp_path / "pile-1.h5"
