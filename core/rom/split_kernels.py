@@ -10,6 +10,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from granrom.core.dem.kernels.neighbours import neighbour_cell
 from granrom.core.jitflags import JIT, JIT_PARALLEL
 from granrom.core.rom.interp import project_walls_point
 
@@ -187,31 +188,9 @@ def _allowed_overlap(mi: float, mj: float, ri: float, rj: float, dyn_j: bool, e_
     return (15.0 * m_eff * v_design * v_design / (16.0 * e_star * np.sqrt(r_eff))) ** 0.4
 
 
-@numba.njit(**JIT, inline="always")
-def _cells_around(cx: int, cy: int, cz: int, d0: int, d1: int, d2: int, out: np.ndarray) -> int:
-    """Flat indices (``x + d0 (y + d1 z)``) of the cells of the 3 x 3 x 3 block around cell
-    ``(cx, cy, cz)`` that lie in the ``d0 x d1 x d2`` grid, into ``out`` (27,) int64; returns
-    how many."""
-    m = 0
-    for dz in range(-1, 2):
-        z = cz + dz
-        if z < 0 or z >= d2:
-            continue
-        for dy in range(-1, 2):
-            y = cy + dy
-            if y < 0 or y >= d1:
-                continue
-            for dx in range(-1, 2):
-                xx = cx + dx
-                if 0 <= xx < d0:
-                    out[m] = xx + d0 * (y + d1 * z)
-                    m += 1
-    return m
-
-
 @numba.njit(inline="always", **JIT)
 def _excess(i: int, x, radius, mass, flags, turned, cof, cstart, rows, d0: int, d1: int, d2: int, e_star: float,
-            v_design: float, nondyn_bits: int, outlet_bit: int, cells: np.ndarray):
+            v_design: float, nondyn_bits: int, outlet_bit: int):
     """For row i: the correction (3 values, m) that brings every overlap with a live non-outlet
     neighbour down to its allowed overlap (a turned neighbour takes half), and the largest
     ``overlap / allowed overlap`` (0 without contact). Neighbours from the cell list."""
@@ -224,8 +203,10 @@ def _excess(i: int, x, radius, mass, flags, turned, cof, cstart, rows, d0: int, 
     p1 = 0.0
     p2 = 0.0
     worst = 0.0
-    for t in range(_cells_around(cx, cy, cz, d0, d1, d2, cells)):
-        cc = cells[t]
+    for t in range(27):
+        cc = neighbour_cell(cx, cy, cz, t, d0, d1, d2)
+        if cc < 0:
+            continue
         for q in range(cstart[cc], cstart[cc + 1]):
             j = rows[q]
             if j == i or (int(flags[j]) & outlet_bit) != 0:
@@ -317,7 +298,6 @@ def release_overlaps(x: np.ndarray, v: np.ndarray, radius: np.ndarray, mass: np.
     nc = d0 * d1 * d2
     cstart = np.zeros(nc + 1, dtype=np.int64)
     cof = np.empty(n, dtype=np.int64)
-    cells = np.empty(27, dtype=np.int64)
     for a in range(n):
         c = (min(int((x[a, 0] - lo0) / cell), d0 - 1)
              + d0 * (min(int((x[a, 1] - lo1) / cell), d1 - 1) + d1 * min(int((x[a, 2] - lo2) / cell), d2 - 1)))
@@ -341,7 +321,7 @@ def release_overlaps(x: np.ndarray, v: np.ndarray, radius: np.ndarray, mass: np.
             if turned[i] == 0:
                 continue
             p0, p1, p2, _w = _excess(i, x, radius, mass, flags, turned, cof, cstart, rows, d0, d1, d2, e_star,
-                                     v_design, nondyn_bits, outlet_bit, cells)
+                                     v_design, nondyn_bits, outlet_bit)
             if p0 == 0.0 and p1 == 0.0 and p2 == 0.0:
                 continue
             ri = radius[i]
@@ -369,7 +349,7 @@ def release_overlaps(x: np.ndarray, v: np.ndarray, radius: np.ndarray, mass: np.
         if turned[i] == 0:
             continue
         _p0, _p1, _p2, worst = _excess(i, x, radius, mass, flags, turned, cof, cstart, rows, d0, d1, d2, e_star,
-                                       v_design, nondyn_bits, outlet_bit, cells)
+                                       v_design, nondyn_bits, outlet_bit)
         if worst > keep_ratio:
             x[i, 0] = x0[i, 0]
             x[i, 1] = x0[i, 1]
@@ -439,7 +419,6 @@ def mark_far_reduced(x: np.ndarray, v: np.ndarray, radius: np.ndarray, flags: np
     nc = d0 * d1 * d2
     cstart = np.zeros(nc + 1, dtype=np.int64)
     cof = np.full(n, -1, dtype=np.int64)
-    cells = np.empty(27, dtype=np.int64)
     for a in range(n):
         if (int(flags[a]) & (reduced_bit | outlet_bit)) == 0:
             c = (min(int((x[a, 0] - lo0) / cell), d0 - 1)
@@ -464,8 +443,10 @@ def mark_far_reduced(x: np.ndarray, v: np.ndarray, radius: np.ndarray, flags: np
         cy = int(np.floor((x[a, 1] - lo1) / cell))
         cz = int(np.floor((x[a, 2] - lo2) / cell))
         near = False
-        for t in range(_cells_around(cx, cy, cz, d0, d1, d2, cells)):
-            cc = cells[t]
+        for t in range(27):
+            cc = neighbour_cell(cx, cy, cz, t, d0, d1, d2)
+            if cc < 0:
+                continue
             for q in range(cstart[cc], cstart[cc + 1]):
                 i = rows[q]
                 e0 = x[a, 0] - x[i, 0]

@@ -62,6 +62,20 @@ def bin_particles(x, n, lo, dims, cell, order):
     return cell_of, counts, rows
 
 
+@numba.njit(inline="always", **JIT)
+def neighbour_cell(cx, cy, cz, t, nx, ny, nz):
+    """Flat index ``x + nx (y + ny z)`` of cell number ``t`` (0..26) of the 3 x 3 x 3 block
+    around cell ``(cx, cy, cz)`` in an ``nx x ny x nz`` grid, or -1 when it lies outside.
+    ``t`` runs z slowest and x fastest (``t = 9 (dz + 1) + 3 (dy + 1) + (dx + 1)``), so a loop
+    over t visits the cells in the order of a z-y-x triple loop."""
+    z = cz + t // 9 - 1
+    y = cy + (t // 3) % 3 - 1
+    x = cx + t % 3 - 1
+    if z < 0 or z >= nz or y < 0 or y >= ny or x < 0 or x >= nx:
+        return -1
+    return x + nx * (y + ny * z)
+
+
 @numba.njit(**JIT_PARALLEL)
 def _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, nbr, fill):
     nx, ny, nz = dims[0], dims[1], dims[2]
@@ -74,31 +88,22 @@ def _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, 
         if fill:
             k = start[i]
         xi0, xi1, xi2, ri = x[i, 0], x[i, 1], x[i, 2], radius[i]
-        for dz in range(-1, 2):
-            z = cz + dz
-            if z < 0 or z >= nz:
+        for t in range(27):
+            cc = neighbour_cell(cx, cy, cz, t, nx, ny, nz)
+            if cc < 0:
                 continue
-            for dy in range(-1, 2):
-                y = cy + dy
-                if y < 0 or y >= ny:
+            for q in range(cell_start[cc], cell_start[cc + 1]):
+                j = cell_rows[q]
+                if j <= i:
                     continue
-                for dx in range(-1, 2):
-                    xx = cx + dx
-                    if xx < 0 or xx >= nx:
-                        continue
-                    cc = xx + nx * (y + ny * z)
-                    for q in range(cell_start[cc], cell_start[cc + 1]):
-                        j = cell_rows[q]
-                        if j <= i:
-                            continue
-                        a = xi0 - x[j, 0]
-                        b = xi1 - x[j, 1]
-                        e = xi2 - x[j, 2]
-                        cut = ri + radius[j] + skin
-                        if a * a + b * b + e * e < cut * cut:
-                            if fill:
-                                nbr[k] = j
-                            k += 1
+                a = xi0 - x[j, 0]
+                b = xi1 - x[j, 1]
+                e = xi2 - x[j, 2]
+                cut = ri + radius[j] + skin
+                if a * a + b * b + e * e < cut * cut:
+                    if fill:
+                        nbr[k] = j
+                    k += 1
         if not fill:
             start[i + 1] = k
 
@@ -116,31 +121,22 @@ def _pair_pass_capped(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, 
         cx = c % nx
         k = 0
         xi0, xi1, xi2, ri = x[i, 0], x[i, 1], x[i, 2], radius[i]
-        for dz in range(-1, 2):
-            z = cz + dz
-            if z < 0 or z >= nz:
+        for t in range(27):
+            cc = neighbour_cell(cx, cy, cz, t, nx, ny, nz)
+            if cc < 0:
                 continue
-            for dy in range(-1, 2):
-                y = cy + dy
-                if y < 0 or y >= ny:
+            for q in range(cell_start[cc], cell_start[cc + 1]):
+                j = cell_rows[q]
+                if j <= i:
                     continue
-                for dx in range(-1, 2):
-                    xx = cx + dx
-                    if xx < 0 or xx >= nx:
-                        continue
-                    cc = xx + nx * (y + ny * z)
-                    for q in range(cell_start[cc], cell_start[cc + 1]):
-                        j = cell_rows[q]
-                        if j <= i:
-                            continue
-                        a = xi0 - x[j, 0]
-                        b = xi1 - x[j, 1]
-                        e = xi2 - x[j, 2]
-                        cut = ri + radius[j] + skin
-                        if a * a + b * b + e * e < cut * cut:
-                            if k < cap:
-                                tmp[i, k] = j
-                            k += 1
+                a = xi0 - x[j, 0]
+                b = xi1 - x[j, 1]
+                e = xi2 - x[j, 2]
+                cut = ri + radius[j] + skin
+                if a * a + b * b + e * e < cut * cut:
+                    if k < cap:
+                        tmp[i, k] = j
+                    k += 1
         count[i + 1] = k
 
 
