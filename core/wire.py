@@ -320,7 +320,8 @@ def decode_control(payload: bytes | bytearray | memoryview, names=None,
         msg = json.loads(bytes(payload).decode("utf-8"), parse_constant=_reject_constant)
     except WireError:
         raise
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        # ValueError covers JSONDecodeError and integers past Python's digit limit
         raise WireError(f"control message is not UTF-8 JSON: {exc}") from None
     if not isinstance(msg, dict):
         raise WireError("control message must be a JSON object with 'seq' and 'controls'")
@@ -337,15 +338,25 @@ def decode_control(payload: bytes | bytearray | memoryview, names=None,
     for k, v in ctl.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise WireError(f"control {k!r} must be a number, got {type(v).__name__}")
-        if not math.isfinite(float(v)):
-            raise WireError(f"control {k!r} is not finite ({v})")
         if names is not None and k not in names:
             raise WireError(f"unknown control {k!r}; this scene has {sorted(names)}")
-        out[k] = float(v)
+        out[k] = _finite_float(v, f"control {k!r}")
     t_sent = msg.get("t_sent")
     if t_sent is not None and (isinstance(t_sent, bool) or not isinstance(t_sent, (int, float))):
         raise WireError("'t_sent' must be a number")
-    return ControlMessage(seq, out, None if t_sent is None else float(t_sent))
+    return ControlMessage(seq, out, None if t_sent is None else _finite_float(t_sent, "'t_sent'"))
+
+
+def _finite_float(v: int | float, what: str) -> float:
+    """``float(v)`` for a JSON number, or WireError when it is not a finite float64 (a
+    400-digit integer raises OverflowError in ``float``)."""
+    try:
+        f = float(v)
+    except OverflowError:
+        raise WireError(f"{what} is out of the float64 range (an integer of {int(v).bit_length()} bits)") from None
+    if not math.isfinite(f):
+        raise WireError(f"{what} is not finite ({f})")
+    return f
 
 
 # -- JSON helpers (status, error, step) ------------------------------------------------------
@@ -363,7 +374,7 @@ def decode_json(payload: bytes | bytearray | memoryview, max_bytes: int = MAX_CO
         return json.loads(bytes(payload).decode("utf-8") or "null", parse_constant=_reject_constant)
     except WireError:
         raise
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise WireError(f"payload is not UTF-8 JSON: {exc}") from None
 
 

@@ -112,6 +112,8 @@ class Loop:
         self.n_resolved = 0
         self.n_reduced = 0
         self.errors_published = 0
+        self.internal_errors = 0   # exceptions caught by _guard (a stage of a tick failed)
+        self.restarts = 0          # times the loop's run function was restarted after a failure
         self.swaps: list[dict] = []
         self.work = Window(config.stats_window)
         self.late = Window(config.stats_window)
@@ -164,6 +166,24 @@ class Loop:
     @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def dead(self) -> bool:
+        """True when the loop was started, not stopped, and its thread is gone."""
+        return self._thread is not None and not self._thread.is_alive() and not self._stop.is_set()
+
+    def revive(self) -> bool:
+        """Start a new loop thread if the old one died (the service's supervisor calls this);
+        True if it was restarted. The state (tick, runtime, inputs) carries over."""
+        if not self.dead:
+            return False
+        log.error("loop thread is gone at tick %d; starting a new one", self.tick)
+        with self._lock:
+            self.restarts += 1
+        self._ticking.clear()
+        self._thread = threading.Thread(target=self._run, name="granrom-loop", daemon=True)
+        self._thread.start()
+        return True
 
     @property
     def ticking(self) -> bool:
@@ -257,6 +277,8 @@ class Loop:
                 "missed_deadlines": self.missed,
                 "scheduling": self.scheduling,
                 "runtime_errors": self.runtime_errors,
+                "internal_errors": self.internal_errors,
+                "loop_restarts": self.restarts,
                 "inputs": {"received": dict(inp.received), "rejected": dict(inp.rejected),
                            "clamped": inp.clamped, "last_error": inp.last_error,
                            "control_seq": inp.control_seq, "controls": dict(inp.controls)},
@@ -298,16 +320,21 @@ class Loop:
             from granrom.core.jitflags import set_num_threads
 
             set_num_threads(self.cfg.threads)  # numba's count is per thread: this loop thread only
-        try:
-            if self.cfg.lockstep:
-                self._run_lockstep()
-            else:
-                self._run_realtime()
-        except Exception:  # pragma: no cover - a bug; keep the reason in the log and status
-            log.exception("loop thread died")
-            with self._lock:
-                self.inputs.last_error = "loop thread died (see log)"
-            self._ticking.clear()
+        # Supervision inside the thread: every stage of a tick is guarded (_guard), so an
+        # exception here is a bug in the loop itself; log it, report it, and run again.
+        while not self._stop.is_set():
+            try:
+                if self.cfg.lockstep:
+                    self._run_lockstep()
+                else:
+                    self._run_realtime()
+                return
+            except Exception as exc:
+                log.exception("loop thread failed; restarting it")
+                with self._lock:
+                    self.restarts += 1
+                self._report_internal("loop", exc)
+                self._stop.wait(self.period)
 
     def _run_realtime(self) -> None:
         period = self.period
@@ -321,12 +348,12 @@ class Loop:
                     break
             wake = time.perf_counter()
             self.late.add(max(0.0, wake - nxt))
-            self._run_commands()
-            self._drain_inputs(wake)
-            self._watchdog(wake)
-            self._tick(period, wake)
-            self._answer_queries()
-            self._maybe_status(wake)
+            self._guard("commands", self._run_commands)
+            self._guard("inputs", self._drain_inputs, wake)
+            self._guard("watchdog", self._watchdog, wake)
+            self._guard("tick", self._tick, period, wake)
+            self._guard("queries", self._answer_queries)
+            self._guard("status", self._maybe_status, wake)
             end = time.perf_counter()
             self.work.add(end - wake)
             nxt += period
@@ -340,18 +367,19 @@ class Loop:
         self._ticking.set()
         while not self._stop.is_set():
             now = time.perf_counter()
-            self._run_commands()
-            self._drain_inputs(now)
+            self._guard("commands", self._run_commands)
+            self._guard("inputs", self._drain_inputs, now)
             try:
                 n, fut = self._steps.get_nowait()
             except queue.Empty:
-                self._answer_queries()
-                self._maybe_status(now)
+                self._guard("queries", self._answer_queries)
+                self._guard("status", self._maybe_status, now)
                 self._stop.wait(_IDLE_POLL_S)
                 continue
             try:
                 res = self._do_steps(n)
-            except Exception as exc:  # pragma: no cover
+            except Exception as exc:
+                self._report_internal("step", exc)
                 fut.set_exception(exc)
             else:
                 fut.set_result(res)
@@ -359,9 +387,9 @@ class Loop:
     def _do_steps(self, n: int) -> dict:
         for _ in range(n):
             t0 = time.perf_counter()
-            self._run_commands()
-            self._drain_inputs(t0)
-            self._tick(self.period, t0)
+            self._guard("commands", self._run_commands)
+            self._guard("inputs", self._drain_inputs, t0)
+            self._guard("tick", self._tick, self.period, t0)
             self.work.add(time.perf_counter() - t0)
         self._maybe_status(time.perf_counter(), force=True)
         return {"tick": self.tick, "sim_time": self.sim_time}
@@ -393,40 +421,70 @@ class Loop:
         except Exception:  # pragma: no cover - publishing must never stop the loop
             log.exception("publishing out/error failed")
 
+    def _guard(self, stage: str, fn: Callable, *args) -> None:
+        """Run one stage of a tick; an exception is reported on out/error and counted, and the
+        loop goes on with the next stage (no input and no bug in one stage ends the loop)."""
+        try:
+            fn(*args)
+        except Exception as exc:
+            log.exception("loop stage %r failed at tick %d", stage, self.tick)
+            self._report_internal(stage, exc)
+
+    def _report_internal(self, stage: str, exc: BaseException) -> None:
+        with self._lock:
+            self.internal_errors += 1
+        try:
+            self._error("internal", f"{stage}: {type(exc).__name__}: {exc}"[:500], f"loop/{stage}")
+        except Exception:  # pragma: no cover - reporting must never raise
+            log.exception("reporting an internal error failed")
+
     def _drain_inputs(self, now: float) -> None:
         for rel, payload in self.io.poll_inputs():
-            limit = wire.INPUT_LIMITS.get(rel)
-            if limit is not None:
-                n = payload.nbytes if isinstance(payload, Oversized) else len(payload)
-                if n > limit:
-                    kind = rel.split("/", 1)[-1]
-                    self.inputs.received[kind] += 1
-                    self._error(kind, f"payload of {n} bytes exceeds the {limit}-byte limit of {rel}", rel)
-                    continue
-            if rel == "in/control":
-                self.inputs.received["control"] += 1
-                if self.runtime is None:
-                    self._error("control", "no model is active; controls are ignored", rel)
-                    continue
-                try:
-                    with self._lock:
-                        accept_control(self.inputs, payload, self.runtime.control_names, self.cfg.ranges,
-                                       self.cfg.out_of_range, now)
-                except InputRejected as exc:
-                    self._error(exc.kind, exc.reason, rel)
-            elif rel == "in/height_map":
-                self.inputs.received["height_map"] += 1
-                if self.runtime is None:
-                    self._error("height_map", "no model is active; height maps are ignored", rel)
-                    continue
-                origin = self.last_outputs.grid_origin if self.last_outputs is not None else None
-                try:
-                    accept_height_map(self.inputs, payload, self.runtime.grid, now, origin)
-                except InputRejected as exc:
-                    self._error(exc.kind, exc.reason, rel)
-            else:
-                self.inputs.received["other"] += 1
-                self._error("other", f"unknown input key {rel!r}; inputs are in/control and in/height_map", rel)
+            try:
+                self._handle_input(rel, payload, now)
+            except Exception as exc:
+                # a decoder or validator bug on one message: that message is refused, the
+                # others (and the tick) go on
+                log.exception("handling input %r failed", rel)
+                kind = rel.split("/", 1)[-1] if rel in ("in/control", "in/height_map") else "other"
+                with self._lock:
+                    self.internal_errors += 1
+                self._error(kind, f"input could not be handled ({type(exc).__name__}: {exc})"[:500], rel)
+
+    def _handle_input(self, rel: str, payload, now: float) -> None:
+        """Validate one input message and merge it into the latest-value state."""
+        limit = wire.INPUT_LIMITS.get(rel)
+        if limit is not None:
+            n = payload.nbytes if isinstance(payload, Oversized) else len(payload)
+            if n > limit:
+                kind = rel.split("/", 1)[-1]
+                self.inputs.received[kind] += 1
+                self._error(kind, f"payload of {n} bytes exceeds the {limit}-byte limit of {rel}", rel)
+                return
+        if rel == "in/control":
+            self.inputs.received["control"] += 1
+            if self.runtime is None:
+                self._error("control", "no model is active; controls are ignored", rel)
+                return
+            try:
+                with self._lock:
+                    accept_control(self.inputs, payload, self.runtime.control_names, self.cfg.ranges,
+                                   self.cfg.out_of_range, now)
+            except InputRejected as exc:
+                self._error(exc.kind, exc.reason, rel)
+        elif rel == "in/height_map":
+            self.inputs.received["height_map"] += 1
+            if self.runtime is None:
+                self._error("height_map", "no model is active; height maps are ignored", rel)
+                return
+            origin = self.last_outputs.grid_origin if self.last_outputs is not None else None
+            try:
+                accept_height_map(self.inputs, payload, self.runtime.grid, now, origin)
+            except InputRejected as exc:
+                self._error(exc.kind, exc.reason, rel)
+        else:
+            self.inputs.received["other"] += 1
+            self._error("other", f"unknown input key {rel!r}; inputs are in/control and in/height_map", rel)
 
     def _watchdog(self, now: float) -> None:
         t = self.inputs.control_time

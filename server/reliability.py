@@ -394,6 +394,10 @@ def bad_inputs(grid, names: list[str], ranges: dict[str, tuple[float, float]]) -
         ("control.deep_nesting", "in/control", "control", ctl("[" * 2000 + "]" * 2000)),
         ("control.too_long", "in/control", "control", ctl('{"seq": 5, "controls": {}, "t_sent": ' + "1" * 5000 + "}")),
         ("control.array_payload", "in/control", "control", lambda: good),
+        # a valid JSON integer too large for a float64 (OverflowError in float(); killed the loop)
+        ("control.400_digit_int", "in/control", "control", ctl(f'{{"seq": 5, "controls": {{"{name}": {"9" * 400}}}}}')),
+        ("control.400_digit_t_sent", "in/control", "control", ctl('{"seq": 5, "controls": {}, "t_sent": ' + "9" * 400 + "}")),
+        ("control.5000_digit_int", "in/control", "control", ctl(f'{{"seq": 5, "controls": {{"{name}": {"9" * 5000}}}}}')),
         ("unknown_key.in_foo", "in/foo", "other", lambda: b"hello"),
         ("unknown_key.in_control_sub", "in/control/extra", "other", ctl('{"seq": 1, "controls": {}}')),
     ]

@@ -83,6 +83,8 @@ class Service:
         self.startup_message: str | None = None
         self._swap_lock = threading.Lock()
         self.memory = "not locked"  # "locked" after mlockall (Settings.lock_memory)
+        self._supervisor: threading.Thread | None = None
+        self._supervisor_stop = threading.Event()
 
     # -- lifecycle -----------------------------------------------------------------------
     def start(self) -> None:
@@ -117,6 +119,20 @@ class Service:
             cfg.ranges = allowed_ranges(self.model, s.control_margin, dict(s.control_limits))
         self.loop = Loop(cfg, runtime, io=self.bridge, model_info=info)
         self.loop.start()
+        self._supervisor_stop.clear()
+        self._supervisor = threading.Thread(target=self._supervise, name="granrom-supervisor", daemon=True)
+        self._supervisor.start()
+
+    def _supervise(self, every_s: float = 0.5) -> None:
+        """Restart the loop thread if it ever dies (the loop itself catches what its stages
+        raise; this covers what escapes, e.g. a BaseException)."""
+        while not self._supervisor_stop.wait(every_s):
+            loop = self.loop
+            if loop is not None:
+                try:
+                    loop.revive()
+                except Exception:  # pragma: no cover
+                    log.exception("restarting the loop thread failed")
 
     def _initial_model(self) -> str | None:
         s, reg = self.settings, self.registry
@@ -139,6 +155,10 @@ class Service:
         return None
 
     def stop(self) -> None:
+        self._supervisor_stop.set()
+        if self._supervisor is not None:
+            self._supervisor.join(2.0)
+            self._supervisor = None
         if self.loop is not None:
             self.loop.stop()
         if self.bridge is not None:
@@ -152,6 +172,15 @@ class Service:
     @property
     def zenoh_open(self) -> bool:
         return bool(self.bridge is not None and self.bridge.is_open)
+
+    def liveness(self) -> dict:
+        """Live while the loop thread runs (a loop that was never started is not dead)."""
+        loop = self.loop
+        alive = loop is None or not loop.dead
+        out = {"live": alive}
+        if not alive:
+            out["reason"] = "the loop thread is gone (the supervisor restarts it)"
+        return out
 
     def readiness(self) -> dict:
         loop = self.loop

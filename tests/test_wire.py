@@ -193,3 +193,17 @@ def test_keys():
     for bad in ("", "a*", "a/b", "x?"):
         with pytest.raises(ValueError):
             wire.Keys(bad)
+
+
+def test_decode_control_refuses_integers_beyond_float64():
+    """A JSON integer past float64 (OverflowError in float()) or past Python's digit limit
+    (ValueError in json) is a WireError like any other bad control."""
+    for text in ('{"seq": 1, "controls": {"a": ' + "9" * 400 + "}}",
+                 '{"seq": 1, "controls": {"a": -' + "9" * 400 + "}}",
+                 '{"seq": 1, "controls": {}, "t_sent": ' + "9" * 400 + "}",
+                 '{"seq": 1, "controls": {"a": ' + "9" * 5000 + "}}"):
+        with pytest.raises(wire.WireError):
+            wire.decode_control(text.encode(), max_bytes=10_000)
+    with pytest.raises(wire.WireError):
+        wire.decode_json(("[" + "9" * 5000 + "]").encode(), max_bytes=10_000)
+    assert wire.decode_control(b'{"seq": 1, "controls": {"a": 12345678901234567890}}').controls["a"] == pytest.approx(1.2345678901234567e19)

@@ -9,9 +9,10 @@ from granrom.server.deps import get_service
 router = APIRouter(prefix="/health", tags=["health"])
 
 
-@router.get("/live", summary="the process is up")
-def live() -> dict:
-    return {"live": True}
+@router.get("/live", summary="the process is up and its loop thread runs (503 otherwise)")
+def live(svc=Depends(get_service)):
+    r = svc.liveness()
+    return JSONResponse(r, status_code=200 if r["live"] else 503)
 
 
 @router.get("/ready", summary="model active, loop ticking, zenoh open (503 otherwise)")

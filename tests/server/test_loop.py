@@ -241,3 +241,102 @@ def test_a_failing_runtime_step_never_stops_the_loop(model_files):
     errs = [wire.decode_json(p) for p in io.of("out/error")]
     assert any(e["kind"] == "runtime" and "moved 0.03 m" in e["reason"] for e in errs)
     assert loop.tick == 4  # 5 steps asked, the failed one produced no tick
+
+
+@pytest.mark.parametrize("text", [
+    '{"seq": 5, "controls": {"outlet_velocity": ' + "9" * 400 + "}}",
+    '{"seq": 5, "controls": {}, "t_sent": ' + "9" * 400 + "}",
+    '{"seq": 5, "controls": {"outlet_velocity": -' + "9" * 400 + "}}",
+    '{"seq": 5, "controls": {"outlet_velocity": ' + "9" * 3000 + "}}",
+])
+def test_huge_integer_control_is_rejected_and_the_loop_goes_on(model_files, text):
+    """A valid JSON integer beyond float64 (OverflowError in float()) once killed the loop
+    thread: it is a rejected control now, and the next good control applies."""
+    io = MemoryIO()
+    loop = Loop(LoopConfig(lockstep=True), _runtime(model_files["pile"]), io=io)
+    loop.start()
+    try:
+        io.feed("in/control", text.encode())
+        assert loop.step(1).result(10)["tick"] == 1
+        io.feed("in/control", wire.encode_control(7, {"outlet_velocity": 0.2}))
+        assert loop.step(1).result(10)["tick"] == 2
+        assert loop.running
+    finally:
+        loop.stop()
+    st = loop.status()
+    assert st["inputs"]["rejected"]["control"] == 1
+    assert "float64" in st["inputs"]["last_error"] or "JSON" in st["inputs"]["last_error"]
+    assert st["inputs"]["controls"]["outlet_velocity"] == 0.2 and st["inputs"]["control_seq"] == 7
+    errs = [json.loads(p) for p in io.of("out/error")]
+    assert [e["kind"] for e in errs] == ["control"]
+
+
+def test_a_failing_stage_is_reported_and_the_loop_ticks_on(model_files, monkeypatch):
+    """Any exception while handling input or a tick goes to out/error and is counted; the loop
+    thread keeps running (real-time mode)."""
+    io = MemoryIO()
+    loop = Loop(LoopConfig(rate_hz=200.0), _runtime(model_files["pile"]), io=io)
+    import granrom.server.loop as loop_mod
+
+    def broken(*a, **k):
+        raise RuntimeError("validator bug")
+
+    monkeypatch.setattr(loop_mod, "accept_control", broken)
+    calls = {"n": 0}
+    real_answer = loop._answer_queries
+
+    def flaky_queries():
+        calls["n"] += 1
+        if calls["n"] % 3 == 0:
+            raise KeyError("query bug")
+        real_answer()
+
+    loop._answer_queries = flaky_queries
+    loop.start()
+    try:
+        io.feed("in/control", wire.encode_control(1, {"outlet_velocity": 0.2}))
+        t0 = time.monotonic()
+        while loop.tick < 30 and time.monotonic() - t0 < 10:
+            time.sleep(0.01)
+        assert loop.running
+    finally:
+        loop.stop()
+    st = loop.status()
+    assert loop.tick >= 30
+    assert st["internal_errors"] >= 1 + 30 // 3 - 1
+    errs = [json.loads(p) for p in io.of("out/error")]
+    assert any(e["kind"] == "control" and "validator bug" in e["reason"] for e in errs)
+    assert any(e["kind"] == "internal" and "query bug" in e["reason"] for e in errs)
+
+
+class _Die(BaseException):
+    """Escapes every `except Exception` (stands in for whatever could end a thread)."""
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_a_dead_loop_thread_is_seen_and_revived(model_files):
+    loop = Loop(LoopConfig(rate_hz=100.0), _runtime(model_files["pile"]), io=MemoryIO())
+    real = loop._run_realtime
+    state = {"first": True}
+
+    def dies_once():
+        if state["first"]:
+            state["first"] = False
+            raise _Die()
+        real()
+
+    loop._run_realtime = dies_once
+    loop.start()
+    try:
+        t0 = time.monotonic()
+        while not loop.dead and time.monotonic() - t0 < 5:
+            time.sleep(0.01)
+        assert loop.dead and not loop.ticking
+        assert loop.revive() and not loop.revive()
+        t0 = time.monotonic()
+        while loop.tick < 5 and time.monotonic() - t0 < 10:
+            time.sleep(0.01)
+        assert loop.ticking and loop.tick >= 5
+    finally:
+        loop.stop()
+    assert loop.status()["loop_restarts"] == 1 and not loop.dead

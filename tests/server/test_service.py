@@ -222,3 +222,47 @@ def test_flood_on_other_keys_keeps_latest_control(lockstep):
     assert st["inputs"]["control_seq"] == 9 and st["inputs"]["rejected"]["control"] == 0
     assert st["inputs"]["rejected"]["other"] >= 1 and st["inputs"]["rejected"]["height_map"] >= 1
     assert h.zc.wait_for("out/velocity", lambda f: f.tick == 1).control_seq == 9
+
+
+def test_400_digit_control_over_zenoh_keeps_the_loop(realtime):
+    """The control that once ended the loop thread: rejected on out/error, outputs go on."""
+    h = realtime
+    h.zc.publish("in/control", ('{"seq": 9, "controls": {"outlet_velocity": ' + "9" * 400 + "}}").encode())
+    err = h.zc.wait_for("out/error", lambda e: e["kind"] == "control" and "float64" in e["reason"])
+    assert err["key"] == "in/control"
+    tick = h.client.get("/status").json()["tick"]
+    h.wait_until(lambda: h.client.get("/status").json()["tick"] > tick + 5)
+    assert h.client.get("/health/live").status_code == 200
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_dead_loop_fails_liveness_and_is_restarted(realtime):
+    h = realtime
+    loop = h.service.loop
+
+    class Die(BaseException):
+        pass
+
+    real = loop._tick
+    state = {"armed": True}
+
+    def tick_once_deadly(*a):
+        if state["armed"]:
+            state["armed"] = False
+            raise Die()
+        real(*a)
+
+    h.service._supervisor_stop.set()  # hold the supervisor so the dead state can be seen
+    h.service._supervisor.join(2.0)
+    loop._tick = tick_once_deadly
+    h.wait_until(lambda: loop.dead)
+    r = h.client.get("/health/live")
+    assert r.status_code == 503 and r.json()["live"] is False
+    h.service._supervisor_stop.clear()
+    import threading
+    h.service._supervisor = threading.Thread(target=h.service._supervise, args=(0.05,), daemon=True)
+    h.service._supervisor.start()
+    h.wait_until(lambda: h.client.get("/health/live").status_code == 200)
+    tick = loop.tick
+    h.wait_until(lambda: loop.tick > tick + 3)
+    assert h.client.get("/status").json()["loop_restarts"] == 1
