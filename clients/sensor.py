@@ -99,7 +99,7 @@ class RecordedSurface:
     (looping when ``loop``). Heights are computed once per frame at start."""
 
     def __init__(self, path, cols: ColumnGrid, loop: bool = True, max_frames: int | None = None) -> None:
-        from granrom.core.cg import particle_surface_height
+        from granrom.core.cg.fields import particle_surface_height
         from granrom.core.dem.snapshot import read_snapshots
 
         grid = cols.as_grid()

@@ -10,10 +10,10 @@ from granrom.core.cli import CommandTree, register_modules
 MODULES = (
     "granrom.core.dem.commands",
     "granrom.core.scene.commands",
-    "granrom.core.cg_commands",
-    "granrom.core.campaign_commands",
+    "granrom.core.cg.commands",
+    "granrom.core.campaign.commands",
     "granrom.core.rom.commands",
-    "granrom.core.rom.bench_commands",
+    "granrom.core.experiments.commands",
 )
 
 

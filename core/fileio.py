@@ -1,15 +1,21 @@
 """Crash-safe file writes: a temporary sibling, fsync, then ``os.replace``.
 
 A reader (or a process restarted after SIGKILL) sees either the old file or the whole new one,
-never a partial file; temporaries start with ``.`` and end in ``.tmp`` + the file's suffix so
-folder scans can skip them.
+never a partial file; temporaries are named ``.<name>.<pid>.<ns>.tmp`` (a leading ``.`` and a
+trailing ``.tmp``) so folder scans can skip them and clean-ups can find them.
+
+Every atomic write goes through :func:`atomic_path` (write the temporary, then it replaces the
+target): :func:`atomic_write_bytes` / :func:`atomic_write_text` for small files, and the HDF5
+writers (samples, model files, state files, campaign runs) with their own writer inside.
 """
 from __future__ import annotations
 
 import os
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 
 def fsync_dir(directory: str | os.PathLike) -> None:
@@ -25,9 +31,10 @@ def fsync_dir(directory: str | os.PathLike) -> None:
 
 
 def temp_sibling(path: str | os.PathLike) -> Path:
-    """A unique temporary name in ``path``'s folder (so ``os.replace`` onto ``path`` is atomic)."""
+    """A unique temporary name in ``path``'s folder (so ``os.replace`` onto ``path`` is atomic);
+    the file is not created."""
     path = Path(path)
-    return path.with_name(f".{path.stem}.{os.getpid()}.{time.monotonic_ns()}.tmp{path.suffix}")
+    return path.with_name(f".{path.name}.{os.getpid()}.{time.monotonic_ns()}.tmp")
 
 
 def _umask() -> int:
@@ -47,20 +54,32 @@ def mkstemp_shared(dir: str | os.PathLike, prefix: str, suffix: str = ".tmp") ->
     return fd, tmp
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically and durably."""
+@contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Write ``path`` atomically and durably: yields a temporary sibling (not yet created) to
+    write; when the block ends without an exception the temporary is fsynced, replaces ``path``
+    and the folder is fsynced; on an exception it is removed and the exception propagates.
+
+        with atomic_path(out) as tmp:
+            with h5py.File(tmp, "w") as f: ...
+    """
     path = Path(path)
-    fd, tmp = mkstemp_shared(path.parent, prefix=f".{path.name}.")
+    tmp = temp_sibling(path)
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
+        yield tmp
+        with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
         fsync_dir(path.parent)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically and durably."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:

@@ -53,19 +53,9 @@ def occupancy_under(surface: np.ndarray, grid: GridSpec, grid_origin: np.ndarray
 
     ``surface`` is (nx, ny) in m (world z); delegates to granrom.core.cg.occupancy_from_height.
     """
-    from granrom.core.cg import occupancy_from_height
+    from granrom.core.cg.fields import occupancy_from_height
 
     s = np.asarray(surface, dtype=np.float64)
     if s.shape != grid.shape[:2]:
         raise ValueError(f"surface shape {s.shape} != grid columns {grid.shape[:2]}")
     return np.asarray(occupancy_from_height(s, grid, origin=grid_origin), dtype=bool).reshape(-1)
-
-
-def surface_from_occupancy(occ: np.ndarray, grid: GridSpec, grid_origin: np.ndarray | None = None) -> np.ndarray:
-    """(nx, ny) float32: top of the highest occupied voxel per column (grid bottom if empty), m."""
-    o = np.asarray(occ, dtype=bool).reshape(grid.shape)
-    go = np.asarray(grid.origin if grid_origin is None else grid_origin, dtype=np.float64)
-    dz = grid.voxel_size[2]
-    any_ = o.any(axis=2)
-    top = grid.shape[2] - np.argmax(o[:, :, ::-1], axis=2)  # index of highest occupied + 1
-    return (go[2] + np.where(any_, top, 0) * dz).astype(np.float32)

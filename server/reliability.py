@@ -974,12 +974,12 @@ def _children(pid: int) -> list[int]:
 
 def fault_campaign_worker(root: Path, n_runs: int = 8, log=print) -> Case:
     """Kill one worker process of a local campaign; rerun; every file complete and verified."""
-    from granrom.core.campaign import Campaign, RunSpec, sha256_file
+    from granrom.core.campaign.runner import Campaign, RunSpec, sha256_file
 
     out = root / "campaign"
     kind = "granrom.server.reliability:slow_write_run"
     specs = [RunSpec(f"r{i:02d}", kind, params={"value": i, "sleep": 0.6}, seed=i) for i in range(n_runs)]
-    code = ("import sys; from granrom.core.campaign import Campaign, RunSpec; "
+    code = ("import sys; from granrom.core.campaign.runner import Campaign, RunSpec; "
             f"specs=[RunSpec(f'r{{i:02d}}', {kind!r}, params={{'value': i, 'sleep': 0.6}}, seed=i) for i in range({n_runs})]; "
             f"print(Campaign({str(out)!r}, specs).run(workers=2, progress=False))")
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

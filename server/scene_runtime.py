@@ -213,11 +213,11 @@ class SceneRuntime:
         s = self.settings
         path = getattr(s, "initial_state", None)
         if path is not None:
-            from granrom.core.scene.initial import load_state
+            from granrom.core.scene.statefile import load_state
 
             p, _t, extra = load_state(path)
             if self.scene_name == "blade":
-                from granrom.core.scene.initial import bed_surface_height
+                from granrom.core.scene.geometry import bed_surface_height
 
                 self.bed_surface = float(extra.get("bed_surface") or bed_surface_height(p))
                 self._edge0 = self._blade_edge(self.bed_surface)
@@ -430,7 +430,7 @@ class SceneRuntime:
         self.emitted_count = self.emitter.count_inserted
         if new.size == 0:
             return
-        from granrom.core.cg import particle_surface_height
+        from granrom.core.cg.fields import particle_surface_height
         from granrom.core.scene.geometry import inside_hopper
 
         g = self.grid

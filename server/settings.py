@@ -63,7 +63,7 @@ class Settings(BaseSettings):
                                   "reduced/adaptive mode; 0 = shrink just enough that reduced_particles "
                                   "fit the pile's hopper (load tests at 1e5 particles)")
     initial_state: Path | None = Field(None, description="start the reduced/adaptive runtime from this "
-                                       "state file (granrom.core.scene.initial format) instead of packing")
+                                       "state file (granrom.core.scene.statefile format) instead of packing")
     scene_scale: float | None = Field(None, gt=0, description="scene scale when the model carries no "
                                       "scene spec (None: the scale whose grid matches the model's, else 1)")
     scene_spec: Path | None = Field(None, description="scene spec file (JSON/TOML) overriding the model's")

@@ -7,10 +7,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from granrom.core.cg import (
-    TRUNCATED_GAUSSIAN_MASS, CGFields, bulk_threshold, coarse_grain, fill_height,
-    inside_fraction, occupancy, occupancy_from_height, particle_surface_height, surface_height,
-)
+from granrom.core.cg.fields import (TRUNCATED_GAUSSIAN_MASS, CGFields, bulk_threshold, coarse_grain, fill_height,
+                                    inside_fraction, occupancy, occupancy_from_height, particle_surface_height,
+                                    surface_height)
 from granrom.core.grid import GridSpec
 
 GRID = GridSpec((-1.0, 0.5, 0.0), (3.0, 1.2, 2.0), (6, 3, 4))
@@ -215,7 +214,7 @@ def test_workspace_is_reused_and_matches_fresh_call():
 def test_parallel_deposit_equals_the_serial_one(chunks):
     """heaviside_deposit_parallel: the same sums as the serial kernel up to summation order, for
     any chunk count (chunks larger than the thread count just run in turn)."""
-    from granrom.core import cg_kernels as K
+    from granrom.core.cg import kernels as K
 
     rng = np.random.default_rng(11)
     n = 2000
@@ -229,7 +228,7 @@ def test_parallel_deposit_equals_the_serial_one(chunks):
 
 
 def test_large_inputs_take_the_parallel_deposit(monkeypatch):
-    import granrom.core.cg as C
+    import granrom.core.cg.fields as C
 
     rng = np.random.default_rng(12)
     x = np.asarray(GRID.origin) + rng.uniform(0, 1, (500, 3)) * np.asarray(GRID.extent)

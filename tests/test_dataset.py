@@ -8,11 +8,9 @@ import h5py
 import numpy as np
 import pytest
 
-from granrom.core.cg import coarse_grain
-from granrom.core.dataset import (
-    SampleAccumulator, SampleSet, append_samples, dataset_hash, iter_chunks, open_samples,
-    read_samples, write_samples,
-)
+from granrom.core.cg.fields import coarse_grain
+from granrom.core.samples import (SampleAccumulator, SampleSet, append_samples, dataset_hash, iter_chunks,
+                                  open_samples, read_samples, write_samples)
 from granrom.core.grid import GridSpec
 
 GRID = GridSpec((0.0, 0.0, 0.0), (2.0, 1.0, 1.0), (4, 2, 2))

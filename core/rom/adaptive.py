@@ -9,7 +9,7 @@ particle set, :class:`~granrom.core.rom.reduced.ReducedSimulation` splits the pa
   kinematic spheres; B does not respond to contacts); their positions are advanced by the
   reduced step (CFL sub-stepped field advection with wall projection), not by the engine.
 
-The split (:func:`granrom.core.rom.split_kernels.classify`) is re-evaluated at every reduced step with
+The split (:func:`granrom.core.rom.kernels.split.classify`) is re-evaluated at every reduced step with
 the thresholds of :class:`AdaptivePolicy` (paper defaults for the pile).
 
 One reduced step ``step(dt)`` does: re-predict if due; classify; set B velocities to the field;
@@ -29,7 +29,7 @@ Stability at the A/B interface (the 40 s pile-fill run aborted with ``UnstableTi
   advection left (no contacts among B), down to the Hertz overlap of an impact at the engine's
   ``impact_velocity``, so the engine does not see elastic energy that no impact stored; if that
   is not possible (``AdaptivePolicy.release_keep_ratio``) it stays reduced for this step
-  (:func:`granrom.core.rom.split_kernels.release_overlaps`, counters in :func:`release_stats`).
+  (:func:`granrom.core.rom.kernels.split.release_overlaps`, counters in :func:`release_stats`).
 
 Blade force in adaptive mode: :attr:`ReducedSimulation.force` is the force model's prediction
 only. The contact force of the resolved particles on the blade is in the engine's
@@ -47,8 +47,8 @@ import numpy as np
 
 from granrom.core.dem import state as _state
 from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED, SLEEPING
-from granrom.core.rom import interp as K
-from granrom.core.rom import split_kernels as S
+from granrom.core.rom.kernels import interp as K
+from granrom.core.rom.kernels import split as S
 
 _REDUCED_BITS = int(REDUCED | KINEMATIC)
 _ROW_NAMES = tuple(getattr(_state, "_ROW_ARRAYS", ("x", "v", "w", "f", "tq", "radius", "mass", "inertia", "ids",
@@ -56,7 +56,7 @@ _ROW_NAMES = tuple(getattr(_state, "_ROW_ARRAYS", ("x", "v", "w", "f", "tq", "ra
 """The per-row arrays of :class:`~granrom.core.dem.state.Particles` (parked and put back)."""
 _NONDYN_BITS = int(KINEMATIC | SLEEPING | REDUCED | OUTLET)
 RELEASE_SWEEPS = 8
-"""Gauss-Seidel sweeps of :func:`granrom.core.rom.split_kernels.release_overlaps`."""
+"""Gauss-Seidel sweeps of :func:`granrom.core.rom.kernels.split.release_overlaps`."""
 
 
 @dataclass(frozen=True)
@@ -180,7 +180,7 @@ def _buffers(rsim) -> dict:
 
 def release_stats(rsim) -> dict:
     """Counters of the overlap release at reduced -> resolved turns (see
-    :func:`granrom.core.rom.split_kernels.release_overlaps`): ``moved`` (particles moved out of
+    :func:`granrom.core.rom.kernels.split.release_overlaps`): ``moved`` (particles moved out of
     excess overlaps), ``kept_reduced`` (turns postponed because the excess could not be
     removed), ``max_move`` (largest move, m)."""
     return dict(_buffers(rsim)["release"])
@@ -273,7 +273,7 @@ def _step_parked(rsim, n_dem: int) -> None:
     The engine does full work for every live row (neighbour lists, pair loops, integration),
     though B-B pairs need no force and B rows are moved by the field anyway. So the steps run
     in epochs: at the start of each, the reduced rows that no resolved row can touch during the
-    epoch (:func:`granrom.core.rom.split_kernels.mark_far_reduced`: farther than
+    epoch (:func:`granrom.core.rom.kernels.split.mark_far_reduced`: farther than
     ``r_a + r_b + skin + (|v_a| + max|u'|) T + g T^2 / 2`` for an epoch of T s) are removed from
     the particle set and appended back (same ids, same values) after the epoch's steps. An epoch
     lets the fastest resolved row travel ``PARK_TRAVEL`` largest radii (at most

@@ -23,7 +23,7 @@ def _floats(s: str) -> list[float]:
 
 def _configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("scene", help="scene name stored in the model (pile, blade, ...)")
-    p.add_argument("--data", required=True, help="sample file or directory of sample files (granrom.core.dataset)")
+    p.add_argument("--data", required=True, help="sample file or directory of sample files (granrom.core.samples)")
     p.add_argument("--out", required=True, help="model file to write, e.g. models/pile-1.h5")
     p.add_argument("--alphas", type=_floats, default=None,
                    help="comma-separated ridge penalties (default: 1e-3..1e3 at half decades)")
@@ -47,7 +47,7 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from granrom.core import dataset
+    from granrom.core import samples as dataset
     from granrom.core.rom.modelfile import save_model
     from granrom.core.rom.report import write_report
     from granrom.core.rom.train import DEFAULT_ALPHAS, train_model
@@ -65,7 +65,7 @@ def _train(args: argparse.Namespace) -> int:
     extra = {"command": cmd, "data_path": str(data)}
     try:
         extra["dataset_hash"] = dataset.dataset_hash(data)
-        extra["dataset_hash_method"] = "granrom.core.dataset.dataset_hash(path)"
+        extra["dataset_hash_method"] = "granrom.core.samples.dataset_hash(path)"
     except Exception as exc:  # the in-memory array hash of train.dataset_hash stays
         extra["dataset_hash_note"] = f"file hash unavailable ({exc}); array hash used"
     res = train_model(samples, args.scene, alphas=args.alphas or DEFAULT_ALPHAS, test_size=args.test_size,

@@ -33,7 +33,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from granrom.core.fileio import mkstemp_shared
+from granrom.core.fileio import atomic_path
 from granrom.core.grid import GridSpec
 
 __all__ = ["SCHEMA_VERSION", "FORMAT", "ModelFileError", "LinearHead", "Envelope", "RomModel",
@@ -187,7 +187,7 @@ def _write_head(g: h5py.Group, head: LinearHead) -> None:
 
 
 def save_model(path: str | os.PathLike, model: RomModel) -> Path:
-    """Write ``model`` to ``path`` atomically (temporary file in the same folder, then rename).
+    """Write ``model`` to ``path`` atomically (:func:`granrom.core.fileio.atomic_path`).
 
     The model is validated first (the same checks as :func:`load_model`), so a bad model never
     reaches the disk. Returns the path.
@@ -195,9 +195,7 @@ def save_model(path: str | os.PathLike, model: RomModel) -> Path:
     path = Path(path)
     _validate(model, where=str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = mkstemp_shared(path.parent, prefix=f".{path.name}.")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             for k, v in model.root_attrs().items():
                 f.attrs[k] = _attr_value(v)
@@ -223,13 +221,6 @@ def save_model(path: str | os.PathLike, model: RomModel) -> Path:
                     p.create_dataset(k, data=v)
                 else:
                     p.attrs[k] = _attr_value(v)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

@@ -27,83 +27,13 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from granrom.core.jitflags import JIT
+from granrom.core.rom.kernels.predict import (accumulate_columns, accumulate_numpy, combine_full, combine_full_numpy,
+                                              combine_lowrank, combine_lowrank_numpy)
 from granrom.core.rom.modelfile import RomModel
 
 __all__ = ["Prediction", "Predictor"]
 
 
-# ------------------------------------------------------------------------------------- kernels
-@numba.njit(**JIT)
-def accumulate_columns(basis_t: np.ndarray, voxels: np.ndarray, signs: np.ndarray, S: np.ndarray) -> None:
-    """S[k, :] += signs[a] * basis_t[voxels[a] * nc + k, :] for every a and k (nc = S.shape[0]).
-
-    basis_t: (p, w) float32 (transposed coefficients, w = t, or the low-rank R^T, w = r);
-    voxels: (m,) int64; signs: (m,) float64 (+1 / -1); S: (nc, w) float64, updated in place.
-    """
-    nc = S.shape[0]
-    w = S.shape[1]
-    for a in range(voxels.shape[0]):
-        base = voxels[a] * nc
-        sg = signs[a]
-        for k in range(nc):
-            row = basis_t[base + k]
-            Sk = S[k]
-            for j in range(w):
-                Sk[j] += sg * row[j]
-
-
-@numba.njit(**JIT)
-def combine_full(S: np.ndarray, jp: np.ndarray, intercept: np.ndarray, out: np.ndarray) -> None:
-    """out (t,) = intercept (t,) + sum_k jp[k] S[k] with S (nc, t)."""
-    for j in range(out.shape[0]):
-        out[j] = intercept[j]
-    for k in range(S.shape[0]):
-        w = jp[k]
-        Sk = S[k]
-        for j in range(out.shape[0]):
-            out[j] += w * Sk[j]
-
-
-@numba.njit(**JIT)
-def combine_lowrank(S: np.ndarray, jp: np.ndarray, left_t: np.ndarray, intercept: np.ndarray, z: np.ndarray,
-                    out: np.ndarray) -> None:
-    """z (r,) = sum_k jp[k] S[k]; out (t,) = intercept + left_t.T @ z, left_t (r, t) = L^T.
-
-    Written as r axpy passes over contiguous rows of L^T (vectorises without fastmath).
-    """
-    r = z.shape[0]
-    for q in range(r):
-        z[q] = 0.0
-    for k in range(S.shape[0]):
-        w = jp[k]
-        for q in range(r):
-            z[q] += w * S[k, q]
-    for j in range(out.shape[0]):
-        out[j] = intercept[j]
-    for q in range(r):
-        zq = z[q]
-        row = left_t[q]
-        for j in range(out.shape[0]):
-            out[j] += zq * row[j]
-
-
-def _accumulate_numpy(basis_t, voxels, signs, S):
-    nc, w = S.shape
-    if voxels.size:
-        S += np.einsum("a,akw->kw", signs, basis_t.reshape(-1, nc, w)[voxels].astype(np.float64))
-
-
-def _combine_full_numpy(S, jp, intercept, out):
-    out[:] = intercept + jp @ S
-
-
-def _combine_lowrank_numpy(S, jp, left_t, intercept, z, out):
-    z[:] = jp @ S
-    out[:] = intercept + z @ left_t.astype(np.float64)
-
-
-# ---------------------------------------------------------------------------------- orchestration
 @dataclass(frozen=True)
 class Prediction:
     """One prediction.
@@ -142,15 +72,15 @@ class _Head:
         self.z = np.zeros(self.basis_t.shape[1], dtype=np.float64)
 
     def update(self, voxels: np.ndarray, signs: np.ndarray) -> None:
-        (_accumulate_numpy if numba.config.DISABLE_JIT else accumulate_columns)(self.basis_t, voxels, signs, self.S)
+        (accumulate_numpy if numba.config.DISABLE_JIT else accumulate_columns)(self.basis_t, voxels, signs, self.S)
 
     def output(self, jp: np.ndarray) -> np.ndarray:
         out = np.empty(self.t, dtype=np.float64)
         jit_off = numba.config.DISABLE_JIT
         if self.left is None:
-            (_combine_full_numpy if jit_off else combine_full)(self.S, jp, self.intercept, out)
+            (combine_full_numpy if jit_off else combine_full)(self.S, jp, self.intercept, out)
         else:
-            (_combine_lowrank_numpy if jit_off else combine_lowrank)(self.S, jp, self.left, self.intercept,
+            (combine_lowrank_numpy if jit_off else combine_lowrank)(self.S, jp, self.left, self.intercept,
                                                                      self.z, out)
         return out
 

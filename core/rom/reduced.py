@@ -24,7 +24,7 @@ voxel occupancy and the control signals:
   therefore stable; the number of sub-steps of the last step is ``last_substeps``.
 - **Walls.** After each sub-step a particle that the field would carry into a wall (one-sided
   planes/plates, or two-sided blade plates, with the particle radius) is projected back onto
-  the allowed side (:func:`granrom.core.rom.interp.project_walls_point`).
+  the allowed side (:func:`granrom.core.rom.kernels.interp.project_walls_point`).
 - **No contacts** among reduced particles; no rotation.
 - **Outlet** (pile, no engine): pass the scene's outlet operation
   (:class:`granrom.core.scene.outlet.Outlet`, anything with ``act(sim)``, ``exit_times``): after
@@ -59,9 +59,9 @@ import numpy as np
 
 from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED, KinematicBodies, Particles, Walls
 from granrom.core.grid import GridSpec
-from granrom.core.rom import interp as K
-from granrom.core.rom import split_kernels as S
-from granrom.core.scene.outlet_kernels import advance_flagged
+from granrom.core.rom.kernels import interp as K
+from granrom.core.rom.kernels import split as S
+from granrom.core.scene.kernels import advance_flagged
 
 MODES = ("reduced", "adaptive")
 
@@ -230,7 +230,7 @@ class ReducedSimulation:
         self._predictor = predictor
         self._pending_predictor = None
 
-        from granrom.core.cg import CGFields
+        from granrom.core.cg.fields import CGFields
 
         nv = grid.n_voxels
         nx, ny, nz = grid.shape
@@ -335,7 +335,7 @@ class ReducedSimulation:
 
     # -- prediction ------------------------------------------------------------------------
     def _coarse_grain(self) -> None:
-        from granrom.core.cg import coarse_grain
+        from granrom.core.cg.fields import coarse_grain
 
         p = self.particles
         n = p.n
@@ -355,7 +355,7 @@ class ReducedSimulation:
         if occupancy_fresh or not np.isfinite(self._t_occ):
             self._coarse_grain()
             if height_map is not None:
-                from granrom.core.cg import occupancy_from_height
+                from granrom.core.cg.fields import occupancy_from_height
 
                 self._occ[:] = occupancy_from_height(height_map, self.grid, origin=self.grid_origin())
             else:
@@ -517,7 +517,7 @@ class ReducedSimulation:
 
     def surface(self) -> np.ndarray:
         """(nx, ny) surface height per grid column from the particles, m (world z)."""
-        from granrom.core.cg import particle_surface_height
+        from granrom.core.cg.fields import particle_surface_height
 
         p = self.particles
         return particle_surface_height(p.x[: p.n], p.radius[: p.n], self.grid, origin=self.grid_origin())

@@ -64,12 +64,6 @@ def plot_sweep(result: Any, path: str | Path) -> Path:
     return path
 
 
-def _fmt(x: Any) -> str:
-    if isinstance(x, (float, np.floating)):
-        return f"{x:.4g}"
-    return str(x)
-
-
 def write_report(result: Any, out_dir: str | Path, model_path: str | Path | None = None,
                  command: str | None = None) -> Path:
     """Write ``sweep.png`` and ``report.md`` into ``out_dir``; returns the markdown path."""

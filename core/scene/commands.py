@@ -48,7 +48,7 @@ def run_simulate(args: argparse.Namespace) -> dict:
     """Run the command; returns the summary dict."""
     from granrom.core.dem.operations import EveryTime
     from granrom.core.scene.discharge import analyse_discharge, beverloo_slot_rate, piston_rate
-    from granrom.core.scene.initial import pile_state
+    from granrom.core.scene.pile_state import pile_state
     from granrom.core.scene.scene import build_blade, build_scene
     from granrom.core.scene.spec import PileSpec, load_scene_spec, spec_to_json
 

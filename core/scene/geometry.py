@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from granrom.core.dem.state import KinematicBodies, Walls
+from granrom.core.dem.state import KinematicBodies, Particles, Walls
 from granrom.core.scene.spec import BladeSpec, PileSpec
 
 
@@ -124,3 +124,26 @@ def distance_to_walls(walls: Walls, x: np.ndarray, radius: np.ndarray) -> np.nda
             signed = dist
         best = np.minimum(best, signed - radius)
     return best
+
+
+def hopper_volume(spec: PileSpec) -> float:
+    """Volume (m^3) of the hopper below the plateau."""
+    return 0.5 * (spec.outlet_width_eff + spec.plateau_width_eff) * spec.hopper_height * spec.depth_eff
+
+
+def bed_surface_height(particles: Particles, area: float | None = None) -> float:
+    """Height (m) of a bed's free surface: the median top (z + r) of the highest layer.
+
+    ``area`` (m^2, the bed's footprint) sets how many particles make one layer; without it the
+    top 5% of particles are used.
+    """
+    n = particles.n
+    if n == 0:
+        return 0.0
+    top = particles.x[:n, 2] + particles.radius[:n]
+    if area is not None:
+        d = 2.0 * float(np.median(particles.radius[:n]))
+        k = int(max(1, min(n, area / (d * d))))
+    else:
+        k = max(1, n // 20)
+    return float(np.median(np.sort(top)[-k:]))

@@ -12,7 +12,7 @@ import numpy as np
 
 from granrom.core.dem.state import KINEMATIC, OUTLET
 from granrom.core.dem.operations import Periodic
-from granrom.core.scene.outlet_kernels import capture
+from granrom.core.scene.kernels import capture
 
 
 class Outlet:

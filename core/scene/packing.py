@@ -24,89 +24,13 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-import numba
 import numpy as np
 
-from granrom.core.jitflags import JIT
+from granrom.core.scene.geometry import bed_surface_height, hopper_volume
+from granrom.core.scene.kernels import rsa_insert
 
 DEFAULT_PACKING_FRACTION = 0.3
 """Solid fraction assumed when sizing the region (RSA reaches it without many retries)."""
-
-
-@numba.njit(**JIT)
-def _cell_of(x, lo, cell, dims):
-    i = int((x[0] - lo[0]) / cell)
-    j = int((x[1] - lo[1]) / cell)
-    k = int((x[2] - lo[2]) / cell)
-    i = min(max(i, 0), dims[0] - 1)
-    j = min(max(j, 0), dims[1] - 1)
-    k = min(max(k, 0), dims[2] - 1)
-    return i, j, k
-
-
-@numba.njit(**JIT)
-def rsa_insert(cand, owner, radius, placed, pos, head, nxt, lo, cell, dims, gap):
-    """Accept candidates in order (nogil kernel).
-
-    Args:
-        cand: (m, 3) candidate centres, m. owner: (m,) int64 sphere index of each candidate.
-        radius: (n,) radii, m. placed: (n,) uint8, 1 = already placed (updated).
-        pos: (n, 3) centres of placed spheres (updated).
-        head: (nc,) int64 first sphere in each cell (-1 = none), nxt: (n,) int64 linked list
-            (both updated). lo: (3,) cell-grid corner, cell: cell side (>= largest diameter), m;
-            dims: (3,) int64 cells per axis.
-        gap: extra clearance between spheres, m.
-
-    Returns:
-        number of spheres placed in this call.
-    """
-    count = 0
-    for c in range(cand.shape[0]):
-        a = owner[c]
-        if placed[a]:
-            continue
-        x = cand[c]
-        ra = radius[a]
-        ci, cj, ck = _cell_of(x, lo, cell, dims)
-        ok = True
-        for di in range(-1, 2):
-            ii = ci + di
-            if ii < 0 or ii >= dims[0]:
-                continue
-            for dj in range(-1, 2):
-                jj = cj + dj
-                if jj < 0 or jj >= dims[1]:
-                    continue
-                for dk in range(-1, 2):
-                    kk = ck + dk
-                    if kk < 0 or kk >= dims[2]:
-                        continue
-                    b = head[(ii * dims[1] + jj) * dims[2] + kk]
-                    while b >= 0:
-                        dx = pos[b, 0] - x[0]
-                        dy = pos[b, 1] - x[1]
-                        dz = pos[b, 2] - x[2]
-                        s = ra + radius[b] + gap
-                        if dx * dx + dy * dy + dz * dz < s * s:
-                            ok = False
-                            break
-                        b = nxt[b]
-                    if not ok:
-                        break
-                if not ok:
-                    break
-            if not ok:
-                break
-        if ok:
-            pos[a, 0] = x[0]
-            pos[a, 1] = x[1]
-            pos[a, 2] = x[2]
-            placed[a] = 1
-            cid = (ci * dims[1] + cj) * dims[2] + ck
-            nxt[a] = head[cid]
-            head[cid] = a
-            count += 1
-    return count
 
 
 @dataclass
@@ -274,9 +198,7 @@ def _diameters(sizes, density: float, n: int | None, mass: float | None, rng) ->
 
 def pile_fill_mass(spec, fill: float, bulk_fraction: float = 0.6) -> float:
     """kg of material filling ``fill`` of the hopper's volume at a bulk solid fraction (as
-    :func:`granrom.core.scene.initial.fill_pile`'s default, 0.5 of the volume at 0.6)."""
-    from granrom.core.scene.initial import hopper_volume
-
+    :func:`granrom.core.scene.pile_state.fill_pile`'s default, 0.5 of the volume at 0.6)."""
     if not 0 < fill <= 1:
         raise ValueError(f"fill must be in (0, 1], got {fill}")
     return fill * hopper_volume(spec) * bulk_fraction * spec.material.density
@@ -367,7 +289,6 @@ def pack_blade_bed(spec, thickness: float | None = None, walls=None, seed: int =
     """
     from granrom.core.dem.state import Particles
     from granrom.core.scene.geometry import blade_bodies_and_walls
-    from granrom.core.scene.initial import bed_surface_height
 
     if len(spec.sizes.diameters) != 1:
         raise ValueError("pack_blade_bed needs a single particle size (the FCC bed); use pack_spheres otherwise")

@@ -2,7 +2,7 @@
 
     spec = load_scene_spec("pile", scale=0.3)
     scene = build_scene(spec, seed=0)                # empty hopper
-    scene = build_scene(spec, seed=0, state=path)    # from a saved state (see initial.py)
+    scene = build_scene(spec, seed=0, state=path)    # from a saved state (see statefile.py)
     scene.set_controls({"outlet_velocity": 0.3})
     scene.sim.run(5.0)
     scene.exit_times                                 # {particle id: exit time s}
@@ -21,10 +21,10 @@ from typing import Any
 import numpy as np
 
 from granrom.core.grid import GridSpec
+from granrom.core.scene.engine import G, make_sim
+from granrom.core.scene.geometry import bed_surface_height
 from granrom.core.scene.spec import BladeSpec, PileSpec, SceneSpec, spec_to_dict
-
-G = 9.81
-
+from granrom.core.scene.statefile import load_state, save_state
 
 @dataclass
 class Scene:
@@ -91,8 +91,6 @@ class Scene:
     def save_state(self, path: str | Path, **extra: Any) -> Path:
         """Write the current state (engine HDF5 state file) with the spec, seed and ``extra``;
         ``build_scene(spec, state=path)`` starts from it."""
-        from granrom.core.scene.initial import save_state
-
         info = {"scene": self.name, "spec": self.spec_dict(), "seed": self.seed, **extra}
         if isinstance(self, BladeScene):
             info.setdefault("bed_surface", self.bed_surface)
@@ -180,22 +178,6 @@ def _controls(spec: SceneSpec) -> tuple[dict[str, str], dict[str, float], dict[s
     return units, values, ranges
 
 
-def _make_sim(spec: SceneSpec, particles, walls, bodies, impact_velocity: float):
-    """The engine's Simulation with the spec's material; dt from the engine's stable limit for
-    the smallest particle of the spec at ``impact_velocity`` (m/s) unless ``spec.dt`` is set."""
-    from granrom.core.dem.simulation import Simulation
-
-    kw: dict[str, Any] = {"dt": spec.dt, "impact_velocity": float(impact_velocity),
-                          "min_radius": 0.5 * spec.sizes.d_min, "threads": spec.threads}
-    if spec.skin is not None:
-        kw["skin"] = spec.skin
-    if spec.sleeping:
-        from granrom.core.dem.sleeping import SleepPolicy
-
-        kw["sleeping"] = SleepPolicy()
-    return Simulation(particles, spec.material.to_material(), walls, bodies=bodies, gravity=(0.0, 0.0, -G), **kw)
-
-
 def build_pile(spec: PileSpec, seed: int = 0, particles=None, t0: float = 0.0) -> PileScene:
     """The hopper with emitter and outlet; ``particles`` (a Particles) to start from a state."""
     from granrom.core.dem.state import Particles
@@ -206,7 +188,7 @@ def build_pile(spec: PileSpec, seed: int = 0, particles=None, t0: float = 0.0) -
     walls = pile_walls(spec)
     p = particles if particles is not None else Particles.empty(1024)
     drop = spec.emitter_bottom + spec.emitter_box_size[2] + spec.emitter_speed**2 / (2 * G)
-    sim = _make_sim(spec, p, walls, None, impact_velocity=math.sqrt(2 * G * drop))
+    sim = make_sim(spec, p, walls, None, impact_velocity=math.sqrt(2 * G * drop))
     if t0:
         sim.t = float(t0)
     units, values, ranges = _controls(spec)
@@ -229,12 +211,10 @@ def build_blade(spec: BladeSpec, seed: int = 0, particles=None, bed_surface: flo
     from granrom.core.scene.trajectory import PiecewiseVelocity, VelocityDriver
 
     if particles is None:
-        from granrom.core.scene.initial import blade_bed
+        from granrom.core.scene.blade_bed import blade_bed
 
         particles, bed_surface = blade_bed(spec, seed=seed)
     if bed_surface is None:
-        from granrom.core.scene.initial import bed_surface_height
-
         bed_surface = bed_surface_height(particles)
     edge = np.array([spec.start_x, 0.0, bed_surface + spec.start_height])
     bodies, walls = blade_bodies_and_walls(spec, edge)
@@ -245,7 +225,7 @@ def build_blade(spec: BladeSpec, seed: int = 0, particles=None, bed_surface: flo
         bodies.velocity[0] = (vx, 0.0, vz)  # before the engine starts: no spurious first-step acceleration
     elif trajectory is not None:
         raise ValueError(f"trajectory must be 'standard' or None, got {trajectory!r}")
-    sim = _make_sim(spec, particles, walls, bodies, impact_velocity=max(2.0, 1.5 * spec.blade_velocity_max))
+    sim = make_sim(spec, particles, walls, bodies, impact_velocity=max(2.0, 1.5 * spec.blade_velocity_max))
     if t0:
         sim.t = float(t0)
     units, values, ranges = _controls(spec)
@@ -259,13 +239,11 @@ def build_blade(spec: BladeSpec, seed: int = 0, particles=None, bed_surface: flo
 
 
 def build_scene(spec: SceneSpec, seed: int = 0, state: str | Path | None = None, **kwargs: Any) -> Scene:
-    """Build ``spec``'s scene. ``state``: a saved state file (see :mod:`initial`) to continue
+    """Build ``spec``'s scene. ``state``: a saved state file (see :mod:`.statefile`) to continue
     from (its particles and clock; bodies and walls come from the spec)."""
     particles = None
     t0 = 0.0
     if state is not None:
-        from granrom.core.scene.initial import load_state
-
         particles, t0, extra = load_state(state)
         if isinstance(spec, BladeSpec):
             kwargs.setdefault("bed_surface", extra.get("bed_surface"))

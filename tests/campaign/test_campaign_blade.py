@@ -1,9 +1,9 @@
 """A quick blade campaign: pushes at LHS (velocity, depth) plus a run above the bed."""
 import numpy as np
 
-from granrom.core.campaign import Campaign
-from granrom.core.campaign_plans import plan, profile
-from granrom.core.dataset import read_samples
+from granrom.core.campaign.runner import Campaign
+from granrom.core.campaign.plans import plan, profile
+from granrom.core.samples import read_samples
 
 
 def test_plan_blade_has_above_bed_runs():

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from granrom.core.campaign import Campaign
-from granrom.core.campaign_plans import plan, profile, trajectory_phases
-from granrom.core.dataset import read_samples
+from granrom.core.campaign.runner import Campaign
+from granrom.core.campaign.plans import plan, profile, trajectory_phases
+from granrom.core.samples import read_samples
 
 CONTROLS = ("blade_velocity", "blade_vertical_velocity")
 

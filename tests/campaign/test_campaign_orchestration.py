@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from granrom.core.campaign import Campaign, RunSpec, execute_run, latin_hypercube
+from granrom.core.campaign.runner import Campaign, RunSpec, execute_run, latin_hypercube
 
 KIND = "campaign_kinds:write_value"
 
@@ -89,7 +89,7 @@ def test_latin_hypercube_strata():
 
 
 def test_second_seed_extends_a_campaign_folder(tmp_path):
-    from granrom.core.campaign_plans import plan, profile
+    from granrom.core.campaign.plans import plan, profile
 
     prof = profile("pile", "quick")
     a, b = plan("pile", prof, seed=0), plan("pile", prof, seed=1)

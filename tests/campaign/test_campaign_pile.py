@@ -3,9 +3,9 @@ import json
 
 import numpy as np
 
-from granrom.core.campaign import Campaign
-from granrom.core.campaign_plans import plan, profile
-from granrom.core.dataset import read_samples
+from granrom.core.campaign.runner import Campaign
+from granrom.core.campaign.plans import plan, profile
+from granrom.core.samples import read_samples
 
 
 def test_quick_pile_campaign(tmp_path):

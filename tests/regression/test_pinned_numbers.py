@@ -16,7 +16,6 @@ Regenerate (only when a change is *meant* to change the numbers, and say so in t
 """
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 from types import SimpleNamespace
@@ -173,8 +172,8 @@ def case_runtime_reduced_blade(tmp: Path) -> dict[str, np.ndarray]:
 
 def case_experiment_pile_discharge(tmp: Path) -> dict[str, np.ndarray]:
     """``bench rom`` pile discharge for 1 s from a packed (unsettled) pile of 400 particles."""
-    from granrom.core.rom import experiments as X
-    from granrom.core.scene.initial import save_state
+    from granrom.core import experiments as X
+    from granrom.core.scene.statefile import save_state
 
     scene = _packed_pile_scene()
     state = save_state(tmp / "pile-state.h5", scene.sim, {"scene": "pile"})
@@ -185,14 +184,14 @@ def case_experiment_pile_discharge(tmp: Path) -> dict[str, np.ndarray]:
 
 def case_experiment_pile_fill(tmp: Path) -> dict[str, np.ndarray]:
     """``bench rom`` pile fill (adaptive) for 0.6 s from the empty hopper."""
-    from granrom.core.rom import experiments as X
+    from granrom.core import experiments as X
 
     return _experiment(X.pile_fill(_model(tmp, "pile", PILE_SCALE), scale=PILE_SCALE, duration=0.6, sample_dt=0.2))
 
 
 def case_experiment_blade(tmp: Path) -> dict[str, np.ndarray]:
     """``bench rom`` blade for 0.2 s of the standard trajectory on the settled bed."""
-    from granrom.core.rom import experiments as X
+    from granrom.core import experiments as X
 
     return _experiment(X.blade(_model(tmp, "blade", BLADE_SCALE), scale=BLADE_SCALE, duration=0.2))
 

@@ -218,7 +218,7 @@ def test_pile_fill_samples_both_runs_at_the_same_instants(tmp_path):
     # the resolved run steps in the adaptive run's chunks and both are sampled at the same
     # instants: while everything falls (all resolved) the two runs are the same simulation, so
     # their surfaces agree exactly (sampled 0.17 s apart they did not: the stream moves)
-    from granrom.core.rom import experiments as X
+    from granrom.core import experiments as X
     from granrom.core.scene.spec import load_scene_spec
 
     grid = load_scene_spec("pile", scale=0.25).grid()

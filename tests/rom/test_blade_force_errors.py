@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from granrom.core.rom.experiments import _blade_controls, push_force_errors
+from granrom.core.experiments.blade import _blade_controls, push_force_errors
 
 
 def test_push_force_errors_use_the_push_windows_only():

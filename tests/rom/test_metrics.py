@@ -85,7 +85,7 @@ def test_reduction_and_speed():
 def test_experiment_table_and_json(tmp_path):
     import json
 
-    from granrom.core.rom.experiments import ExperimentResult, table, write_json
+    from granrom.core.experiments import ExperimentResult, table, write_json
 
     r = ExperimentResult(name="pile-discharge", mode="reduced", t_real=70.0, t_res=271.0, t_red=13.0,
                          reduction=0.0, error=0.1, error_measure="exit-time MAD / discharge duration", n_particles=1700)

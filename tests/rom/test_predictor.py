@@ -136,7 +136,7 @@ def test_incremental_updates_equal_cold_predictions(trained, form):
 
 
 def test_numpy_fallback_equals_kernels():
-    from granrom.core.rom import predictor as pm
+    from granrom.core.rom.kernels import predict as pm
 
     rng = np.random.default_rng(0)
     nv, nc, w = 9, 2, 7
@@ -145,16 +145,16 @@ def test_numpy_fallback_equals_kernels():
     sg = np.array([1.0, -1.0, 1.0])
     S1, S2 = np.zeros((nc, w)), np.zeros((nc, w))
     pm.accumulate_columns(basis, vox, sg, S1)
-    pm._accumulate_numpy(basis, vox, sg, S2)
+    pm.accumulate_numpy(basis, vox, sg, S2)
     np.testing.assert_allclose(S1, S2, rtol=1e-12)
     jp, b = np.array([0.5, 1.0]), rng.normal(size=w)
     o1, o2 = np.empty(w), np.empty(w)
     pm.combine_full(S1, jp, b, o1)
-    pm._combine_full_numpy(S1, jp, b, o2)
+    pm.combine_full_numpy(S1, jp, b, o2)
     np.testing.assert_allclose(o1, o2, rtol=1e-12)
     L = rng.normal(size=(w, 5)).astype(np.float32)  # L^T (r, t)
     b5 = rng.normal(size=5)
     o1, o2 = np.empty(5), np.empty(5)
     pm.combine_lowrank(S1, jp, L, b5, np.empty(w), o1)
-    pm._combine_lowrank_numpy(S1, jp, L, b5, np.empty(w), o2)
+    pm.combine_lowrank_numpy(S1, jp, L, b5, np.empty(w), o2)
     np.testing.assert_allclose(o1, o2, rtol=1e-10)

@@ -10,7 +10,7 @@ from fakes import FieldPredictor, uniform  # noqa: E402
 
 from granrom.core.dem.state import OUTLET, REDUCED, KinematicBodies, Particles, Walls  # noqa: E402
 from granrom.core.grid import GridSpec  # noqa: E402
-from granrom.core.rom import interp as K  # noqa: E402
+from granrom.core.rom.kernels import interp as K  # noqa: E402
 from granrom.core.rom.reduced import ReducedSimulation  # noqa: E402
 
 G = GridSpec((0.0, 0.0, 0.0), (10.0, 1.0, 5.0), (10, 1, 5))

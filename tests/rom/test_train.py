@@ -127,7 +127,7 @@ def test_pipeline_and_bad_samples(synthetic_pile_samples):
         train_model(s, "pile", progress=False, form="tiny")
 
 def test_train_command_writes_model_and_report(synthetic_blade_samples, tmp_path, capsys):
-    dataset = pytest.importorskip("granrom.core.dataset")
+    dataset = pytest.importorskip("granrom.core.samples")
     s = synthetic_blade_samples
     ss = dataset.SampleSet(grid=s.grid, control_names=s.control_names, control_units=s.control_units,
                            force_names=s.force_names, force_units=s.force_units, P=s.P, U=s.U, T=s.T, J=s.J,

@@ -8,7 +8,9 @@ import pytest
 
 from granrom.core.dem.state import OUTLET
 from granrom.core.scene.geometry import distance_to_walls
-from granrom.core.scene.initial import blade_bed, load_state, pile_state
+from granrom.core.scene.blade_bed import blade_bed
+from granrom.core.scene.statefile import load_state
+from granrom.core.scene.pile_state import pile_state
 from granrom.core.scene.scene import build_blade, build_pile, build_scene
 from granrom.core.scene.spec import load_scene_spec, spec_to_json
 

@@ -229,23 +229,6 @@ def advect(x: np.ndarray, v: np.ndarray, radius: np.ndarray, mask: np.ndarray, n
         v[a, 2] = (c2 - z0) / dt
 
 
-@numba.njit(**JIT_PARALLEL)
-def project_walls(x: np.ndarray, x_old: np.ndarray, radius: np.ndarray, mask: np.ndarray, n: int,
-                  wp: np.ndarray, wn: np.ndarray, wu: np.ndarray, wv: np.ndarray, hu: np.ndarray,
-                  hv: np.ndarray, one_sided: np.ndarray) -> None:
-    """Project the masked particles' ``x`` (cap, 3) out of the static walls (see
-    project_walls_point); ``x_old`` (cap, 3) are the positions before the move."""
-    zero = np.zeros_like(wp)
-    for a in numba.prange(n):
-        if mask[a] == 0:
-            continue
-        c0, c1, c2 = project_walls_point(x_old[a, 0], x_old[a, 1], x_old[a, 2], x[a, 0], x[a, 1], x[a, 2],
-                                         radius[a], wp, zero, 0.0, wn, wu, wv, hu, hv, one_sided)
-        x[a, 0] = c0
-        x[a, 1] = c1
-        x[a, 2] = c2
-
-
 def max_speed(field: np.ndarray) -> float:
     """Largest |u| of a (..., 3) field, m/s."""
     f = field.reshape(-1, 3)

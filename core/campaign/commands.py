@@ -21,8 +21,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from granrom.core.campaign import Campaign
-    from granrom.core.campaign_plans import plan, profile, profile_dict
+    from granrom.core.campaign.runner import Campaign
+    from granrom.core.campaign.plans import plan, profile, profile_dict
 
     over = {"runs": args.runs, "scale": args.scale, "duration": args.duration}
     if args.scene == "pile":

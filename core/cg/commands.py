@@ -44,7 +44,7 @@ def run_bench(n: int, repeats: int, gaussian_repeats: int, seed: int = 0) -> lis
 
     import numpy as np
 
-    from granrom.core.cg import CGFields, coarse_grain, default_R
+    from granrom.core.cg.fields import CGFields, coarse_grain, default_R
 
     if n < 1 or repeats < 1 or gaussian_repeats < 1:
         raise ValueError("--n, --repeats and --gaussian-repeats must be >= 1")

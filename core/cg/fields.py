@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from granrom.core import cg_kernels as K
+from granrom.core.cg import kernels as K
 from granrom.core.grid import GridSpec
 
 METHODS = ("heaviside", "gaussian")

@@ -32,7 +32,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from granrom.core.fileio import atomic_write_text, temp_sibling
+from granrom.core.fileio import atomic_path, atomic_write_text
 
 MANIFEST = "manifest.json"
 RUNS_DIR = "runs"
@@ -43,10 +43,10 @@ FOLDER_OF_KIND = {"pile-initial": STATES_DIR}
 
 RUN_KINDS: dict[str, str] = {
     # kind -> "module:function"; function(spec: RunSpec, out_path: Path, workdir: Path) -> dict
-    "pile-initial": "granrom.core.campaign_runs:run_pile_initial",
-    "pile-discharge": "granrom.core.campaign_runs:run_pile_discharge",
-    "blade-push": "granrom.core.campaign_runs:run_blade_push",
-    "blade-trajectory": "granrom.core.campaign_runs:run_blade_trajectory",
+    "pile-initial": "granrom.core.campaign.runs:run_pile_initial",
+    "pile-discharge": "granrom.core.campaign.runs:run_pile_discharge",
+    "blade-push": "granrom.core.campaign.runs:run_blade_push",
+    "blade-trajectory": "granrom.core.campaign.runs:run_blade_trajectory",
 }
 
 
@@ -126,7 +126,7 @@ def run_file(out_dir: str | os.PathLike, spec: "RunSpec") -> Path:
 
 def remove_stale_temps(folder: Path) -> list[Path]:
     """Delete the temporary files of runs that died mid-write (a killed worker leaves its
-    ``.<run_id>.<pid>.<ns>.tmp<suffix>``, which a reader of ``runs/*.h5`` would otherwise pick
+    ``.<run_id>.h5.<pid>.<ns>.tmp``, which a reader of ``runs/`` would otherwise have to skip
     up). Only call this when no run of the campaign is in flight."""
     gone = []
     for p in Path(folder).glob(".*.tmp*"):
@@ -150,18 +150,16 @@ def execute_run(spec_dict: dict, out_dir: str) -> dict:
     spec = RunSpec.from_dict(spec_dict)
     out = Path(out_dir)
     final = run_file(out, spec)
-    tmp = temp_sibling(final)
     t0 = time.perf_counter()
     try:
-        result = _resolve(spec.kind)(spec, tmp, out) or {}
-        if not tmp.exists():
-            raise RuntimeError(f"run function for {spec.kind!r} wrote no file")
-        digest = sha256_file(tmp)
-        os.replace(tmp, final)
+        with atomic_path(final) as tmp:
+            result = _resolve(spec.kind)(spec, tmp, out) or {}
+            if not tmp.exists():
+                raise RuntimeError(f"run function for {spec.kind!r} wrote no file")
+            digest = sha256_file(tmp)
         return {"run_id": spec.run_id, "status": "done", "wall_time_s": time.perf_counter() - t0,
                 "sha256": digest, "error": None, "result": result}
     except Exception as exc:  # a failed run is recorded, never fatal to the campaign
-        tmp.unlink(missing_ok=True)
         tb = traceback.format_exc(limit=6)
         return {"run_id": spec.run_id, "status": "failed", "wall_time_s": time.perf_counter() - t0,
                 "sha256": None, "error": f"{type(exc).__name__}: {exc}\n{tb}", "result": {}}

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
 
-from granrom.core.campaign import RunSpec, latin_hypercube
+from granrom.core.campaign.runner import RunSpec, latin_hypercube
 
 
 @dataclass(frozen=True)

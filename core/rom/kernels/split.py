@@ -2,7 +2,7 @@
 
 Pure functions on arrays, ``nogil``, writing into preallocated outputs; orchestration is in
 :mod:`granrom.core.rom.adaptive` and :mod:`granrom.core.rom.reduced`. Conventions as in
-:mod:`granrom.core.rom.interp` (grid ``origin``/``h``/``shape``, live rows ``0..n-1``, uint8
+:mod:`granrom.core.rom.kernels.interp` (grid ``origin``/``h``/``shape``, live rows ``0..n-1``, uint8
 ``mask`` rows, particle ``flags`` bits passed in as ints).
 """
 from __future__ import annotations
@@ -12,16 +12,7 @@ import numpy as np
 
 from granrom.core.dem.kernels.neighbours import neighbour_cell
 from granrom.core.jitflags import JIT, JIT_PARALLEL
-from granrom.core.rom.interp import project_walls_point
-
-@numba.njit(**JIT_PARALLEL)
-def relative_speed(v: np.ndarray, u: np.ndarray, n: int, out: np.ndarray) -> None:
-    """``out[a] = |v[a] - u[a]|`` (m/s) for the live rows."""
-    for a in numba.prange(n):
-        d0 = v[a, 0] - u[a, 0]
-        d1 = v[a, 1] - u[a, 1]
-        d2 = v[a, 2] - u[a, 2]
-        out[a] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+from granrom.core.rom.kernels.interp import project_walls_point
 
 
 @numba.njit(**JIT_PARALLEL)

@@ -1,6 +1,6 @@
 """``granrom bench rom``: the paper's experiments, resolved vs reduced, as a table and JSON.
 
-Register with ``register(tree)`` (module ``granrom.core.rom.bench_commands``).
+Register with ``register(tree)`` (module ``granrom.core.experiments.commands``).
 """
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ def _handler(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from granrom.core.jitflags import set_num_threads
-    from granrom.core.rom import experiments as X
+    from granrom.core import experiments as X
     from granrom.core.scene.spec import load_scene_spec
 
     set_num_threads(args.threads)

@@ -1,4 +1,4 @@
-"""The work of one campaign run, per kind (see :data:`granrom.core.campaign.RUN_KINDS`).
+"""The work of one campaign run, per kind (see :data:`granrom.core.campaign.runner.RUN_KINDS`).
 
 Every function has the signature ``fn(spec: RunSpec, out_path: Path, workdir: Path) -> dict``:
 it runs one resolved DEM simulation described by ``spec.params``, writes exactly one file at
@@ -18,7 +18,7 @@ Kinds:
   constant horizontal velocity; samples of 1/6 s (paper) after the first ``transient`` seconds.
 - ``blade-trajectory``: the settled bed, the blade placed ``start_height`` above the surface and
   moved along ``phases`` (duration s, vx m/s, vz m/s) — lower into the bed while moving, push,
-  raise, reverse (:func:`granrom.core.campaign_plans.trajectory_phases`) — by a velocity driver
+  raise, reverse (:func:`granrom.core.campaign.plans.trajectory_phases`) — by a velocity driver
   as in the standard trajectory; samples of 1/6 s from the start, to the end of the phases.
 
 Blade runs record the controls ``params["controls"]`` (default: the scene's, ``blade_velocity``);
@@ -27,7 +27,7 @@ forces are the blade's reaction at the snapshot times (60 Hz); in trajectory run
 inertial term (``reaction - m a``: weight and contact forces), so the impulse of a velocity step
 (one engine step of ``m dv / dt``) cannot land in a sample.
 
-Samples are written with :func:`granrom.core.dataset.write_samples` (one HDF5 file per run).
+Samples are written with :func:`granrom.core.samples.write_samples` (one HDF5 file per run).
 """
 from __future__ import annotations
 
@@ -52,7 +52,8 @@ def _run_meta(spec, extra: dict) -> dict:
 def run_pile_initial(spec, out_path: Path, workdir: Path) -> dict:
     """Fill and settle a pile; the run file is a state file."""
     from granrom.core.dem.snapshot import save_state
-    from granrom.core.scene.initial import fill_pile, hopper_volume
+    from granrom.core.scene.pile_state import fill_pile
+    from granrom.core.scene.geometry import hopper_volume
 
     p = spec.params
     scene_spec = _spec(p)
@@ -80,8 +81,8 @@ def run_pile_initial(spec, out_path: Path, workdir: Path) -> dict:
 
 def run_pile_discharge(spec, out_path: Path, workdir: Path) -> dict:
     """Discharge an initial state at constant outlet velocity and write its samples."""
-    from granrom.core.campaign import STATES_DIR
-    from granrom.core.dataset import SampleAccumulator, write_samples
+    from granrom.core.campaign.runner import STATES_DIR
+    from granrom.core.samples import SampleAccumulator, write_samples
     from granrom.core.dem.snapshot import load_state
     from granrom.core.dem.state import OUTLET
     from granrom.core.scene.scene import build_pile
@@ -145,7 +146,7 @@ def _sync_controls(scene) -> None:
 
 def run_blade_push(spec, out_path: Path, workdir: Path) -> dict:
     """Push the blade at constant velocity and depth through the settled bed; write samples."""
-    from granrom.core.dataset import SampleAccumulator, write_samples
+    from granrom.core.samples import SampleAccumulator, write_samples
 
     p = spec.params
     scene_spec, scene = _blade_scene(p)
@@ -189,7 +190,7 @@ def _add_quasi_static(acc, scene) -> bool:
 def run_blade_trajectory(spec, out_path: Path, workdir: Path) -> dict:
     """Move the blade along ``params["phases"]`` (lower, push, raise, reverse) from
     ``start_height`` above the settled bed; write samples (controls from the body velocity)."""
-    from granrom.core.dataset import SampleAccumulator, write_samples
+    from granrom.core.samples import SampleAccumulator, write_samples
     from granrom.core.scene.trajectory import PiecewiseVelocity, VelocityDriver
 
     p = spec.params

@@ -1,0 +1,151 @@
+"""``blade`` (paper Fig. 12-14): the standard blade trajectory, resolved and reduced (see
+:mod:`granrom.core.experiments`)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from granrom.core.experiments.common import ExperimentResult, Timer, check_grid, coarse_grain_particles, load_predictor
+from granrom.core.rom import metrics as M
+
+
+def _blade_controls(names, velocity) -> dict[str, float]:
+    """The model's controls from the blade's velocity (3,), m/s: ``blade_velocity`` = vx,
+    ``blade_vertical_velocity`` = vz."""
+    known = {"blade_velocity": float(velocity[0]), "blade_vertical_velocity": float(velocity[2])}
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise ValueError(f"the blade experiment cannot supply control(s) {bad}; known: {sorted(known)}")
+    return {n: known[n] for n in names}
+
+
+def push_force_errors(t, f_res, f_model, t_push: tuple[float, float], sample_dt: float,
+                      t_forward: float | None = None) -> dict[str, float]:
+    """Horizontal-force errors of a model against the resolved force over the push phase.
+
+    Args:
+        t: (n,) end time of each 1/6 s sample, s. f_res, f_model: (n, >= 1) forces, N (column 0 = fx).
+        t_push: (start, end) of the push phase, s; the samples whose window [t - sample_dt, t]
+            lies inside it are used. t_forward: end of the forward motion (lowering + push), s,
+            for the peak over lowering and push (default: the push's end).
+
+    Returns: ``fx_mean_resolved``/``fx_mean_model`` (N), ``fx_mean_relative_error`` (signed,
+    model mean / resolved mean - 1), ``fx_rms_relative_error`` (sqrt(sum (model - resolved)^2 /
+    sum resolved^2), the training report's measure), ``fx_peak_relative_error`` (signed, on the
+    largest fx of the push phase), ``fx_peak_forward_relative_error`` (the same from t = 0 to the
+    push's end, which includes the lowering spikes) and the sample count.
+    """
+    t = np.asarray(t, float)
+    fr = np.asarray(f_res, float).reshape(len(t), -1)[:, 0]
+    fm = np.asarray(f_model, float).reshape(len(t), -1)[:, 0]
+    eps = 1e-9
+    push = (t - sample_dt >= t_push[0] - eps) & (t <= t_push[1] + eps)
+    fwd = t <= (t_forward if t_forward is not None else t_push[1]) + eps
+    if not push.any():
+        return {"push_samples": 0}
+    mr, mm = float(fr[push].mean()), float(fm[push].mean())
+    return {"push_samples": int(push.sum()), "fx_mean_resolved": mr, "fx_mean_model": mm,
+            "fx_mean_relative_error": mm / mr - 1.0,
+            "fx_rms_relative_error": float(np.sqrt(np.sum((fm[push] - fr[push]) ** 2) / np.sum(fr[push] ** 2))),
+            "fx_peak_resolved": float(fr[push].max()), "fx_peak_model": float(fm[push].max()),
+            "fx_peak_relative_error": float(fm[push].max() / fr[push].max() - 1.0),
+            "fx_peak_forward_resolved": float(fr[fwd].max()), "fx_peak_forward_model": float(fm[fwd].max()),
+            "fx_peak_forward_relative_error": float(fm[fwd].max() / fr[fwd].max() - 1.0)}
+
+
+def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = None, dt_red: float = 1 / 60,
+          cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0, progress: bool = False) -> ExperimentResult:
+    """Paper Fig. 12-14 (see module doc).
+
+    The model's controls come from the blade's velocity (``blade_velocity`` = vx and, for a model
+    that has it, ``blade_vertical_velocity`` = vz). Forces: ``force_resolved`` is the resolved
+    reaction averaged over every engine step of a sample (it includes the inertial impulses
+    ``m dv / T`` of the trajectory's velocity steps); ``force_resolved_quasi_static`` the same
+    without the inertial term (weight and contact forces: what the model is trained on). The
+    push-phase errors of fx (:func:`push_force_errors`) are in ``extra["force"]``: of the model
+    on the resolved occupancy, and of the reduced run's force averaged over the same windows."""
+    from granrom.core.cg.fields import particle_surface_height
+    from granrom.core.grid import GridSpec
+    from granrom.core.rom.reduced import ReducedSimulation
+    from granrom.core.scene.scene import build_scene
+    from granrom.core.scene.spec import load_scene_spec
+
+    spec = load_scene_spec("blade", scale=scale)
+    res_scene = build_scene(spec, seed=seed)
+    red_scene = build_scene(spec, seed=seed)
+    grid = res_scene.grid
+    pred = load_predictor(model_path)
+    check_grid(pred, grid)
+    names = list(pred.control_names)
+    if duration is None:
+        duration = float(sum(ph[0] for ph in spec.trajectory_phases())) if hasattr(spec, "trajectory_phases") else 9.0
+    v0 = float(getattr(pred.model, "v0", 0.0) or 1.0)
+    sim = res_scene.sim
+    b = res_scene.body
+    weight = float(sim.bodies.mass[b]) * (-np.asarray(sim.gravity, dtype=np.float64))
+    # resolved: E_v of the model on the resolved state, measured force
+    timer = Timer()
+    ts, ev, f_res, f_qs, f_pred = [], [], [], [], []
+    t0 = sim.t
+    while sim.t - t0 < duration - 1e-9:
+        nsteps = max(1, int(round(sample_dt / sim.dt)))
+        acc = np.zeros(3)
+        acc_qs = np.zeros(3)
+        for _ in range(nsteps):  # force time-averaged over the sample (paper: 1/6 s)
+            timer(sim.step, 1)
+            acc += sim.bodies.reaction[b]
+            acc_qs += weight - sim.bodies.contact_force[b]
+        f_res.append((acc / nsteps).tolist())
+        f_qs.append((acc_qs / nsteps).tolist())
+        org = grid.world_origin(sim.bodies.position[b])
+        f = coarse_grain_particles(sim.particles, grid, origin=org)
+        c = _blade_controls(names, sim.bodies.velocity[b])
+        out = pred.predict(f.occupancy, [c[n] for n in names])
+        ts.append(sim.t - t0)
+        ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=f.mass_density > 0))
+        f_pred.append(None if out.force is None else np.asarray(out.force, float).tolist())
+    t_res = timer.total
+    # the final surfaces on a world grid over the bed
+    L, W = spec.bed_length, spec.bed_width_eff
+    bed_grid = GridSpec((0.0, -0.5 * W, -0.5), (L, W, 3.0), (max(1, int(L / 0.1)), max(1, int(W / 0.1)), 1))
+    p = sim.particles
+    h_res = particle_surface_height(p.x[: p.n], p.radius[: p.n], bed_grid)
+    # reduced (engine resolves particles outside the co-moving grid until at rest)
+    sim2 = red_scene.sim
+    rs = ReducedSimulation(sim2.particles, pred, grid, engine=sim2, cfl=cfl, predict_period=1 / 6, v0=v0)
+    timer = Timer()
+    t1 = sim2.t
+    f_red, t_red_series = [], []
+    while sim2.t - t1 < duration - 1e-9:
+        c = _blade_controls(names, sim2.bodies.velocity[red_scene.body])
+        fl = timer(rs.step, dt_red, c)
+        f_red.append(None if fl.force is None else np.asarray(fl.force, float).tolist())
+        t_red_series.append(sim2.t - t1)
+    t_red = timer.total
+    p2 = sim2.particles
+    h_red = particle_surface_height(p2.x[: p2.n], p2.radius[: p2.n], bed_grid)
+    e_h = M.surface_height_error(h_res, h_red, float(bed_grid.voxel_size[0] * bed_grid.voxel_size[1]),
+                                 h0=-0.0)
+    force_err: dict[str, Any] = {}
+    if f_pred and f_pred[0] is not None and hasattr(spec, "trajectory_phases"):
+        ph = spec.trajectory_phases()
+        t_push = (float(ph[0][0]), float(ph[0][0] + ph[1][0]))
+        force_err["model_on_resolved"] = push_force_errors(ts, f_qs, f_pred, t_push, sample_dt)
+        # the reduced run's force, averaged over the resolved samples' windows
+        tr, fr = np.asarray(t_red_series), np.asarray([x if x is not None else [np.nan] * 3 for x in f_red])
+        red_avg = []
+        for te in ts:
+            m = (tr > te - sample_dt + 1e-9) & (tr <= te + 1e-9)
+            red_avg.append(fr[m].mean(axis=0).tolist() if m.any() else [np.nan] * 3)
+        force_err["reduced"] = push_force_errors(ts, f_qs, red_avg, t_push, sample_dt)
+    return ExperimentResult(
+        name="blade", mode="reduced", t_real=duration, t_res=t_res, t_red=t_red, reduction=rs.reduction_factor(),
+        error=float(e_h if np.isfinite(e_h) else 1.0), error_measure="final-surface relative E_h (eq. 13)",
+        n_particles=int(p.n),
+        settings={"scale": scale, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path),
+                  "controls": names, "dt": float(sim.dt)},
+        extra={"E_v_mean": float(np.mean(ev)) if ev else None, "force": force_err},
+        series={"t": ts, "E_v": ev, "force_resolved": f_res, "force_resolved_quasi_static": f_qs,
+                "force_model_on_resolved": f_pred, "force_reduced": f_red})

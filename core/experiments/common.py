@@ -1,0 +1,93 @@
+"""What every experiment shares: the result row, timing, the model and the grid check."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+EXPERIMENTS = ("pile-discharge", "pile-fill", "blade")
+
+
+@dataclass
+class ExperimentResult:
+    """One row of the Table-1-style output (see module doc); ``series`` holds time series."""
+
+    name: str
+    mode: str
+    t_real: float
+    t_res: float
+    t_red: float
+    reduction: float
+    error: float
+    error_measure: str
+    n_particles: int = 0
+    settings: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+    series: dict[str, list] = field(default_factory=dict)
+
+    @property
+    def speedup(self) -> float:
+        return self.t_res / self.t_red if self.t_red > 0 else float("inf")
+
+    @property
+    def accuracy(self) -> float:
+        return 1.0 - self.error
+
+    def row(self) -> dict[str, Any]:
+        """The JSON entry of ``granrom bench rom``."""
+        return {"name": self.name, "mode": self.mode, "t_res_over_t_real": self.t_res / self.t_real,
+                "t_red_over_t_real": self.t_red / self.t_real, "speedup": self.speedup,
+                "reduction": self.reduction, "accuracy": self.accuracy, "error_measure": self.error_measure,
+                "error": self.error, "t_real": self.t_real, "t_res": self.t_res, "t_red": self.t_red,
+                "n_particles": self.n_particles, "settings": self.settings, "extra": self.extra}
+
+
+class Timer:
+    """Wall time (``total``, s) and process CPU time (``cpu``, s, all threads) of the calls."""
+
+    def __init__(self) -> None:
+        self.total = 0.0
+        self.cpu = 0.0
+
+    def __call__(self, fn: Callable, *a, **k):
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        out = fn(*a, **k)
+        self.total += time.perf_counter() - t0
+        self.cpu += time.process_time() - c0
+        return out
+
+
+def coarse_grain_particles(particles, grid, origin=None):
+    from granrom.core.cg.fields import coarse_grain
+
+    p = particles
+    n = p.n
+    return coarse_grain(p.x[:n], p.v[:n], p.mass[:n], p.radius[:n], grid, origin=origin, temperature=True)
+
+
+def load_predictor(model_path: str | Path):
+    from granrom.core.rom.modelfile import load_model
+    from granrom.core.rom.predictor import Predictor
+
+    pred = Predictor(load_model(model_path))
+    pred.warmup()
+    return pred
+
+
+def check_grid(pred, grid) -> None:
+    g = pred.grid
+    if tuple(g.shape) != tuple(grid.shape) or not np.allclose(g.extent, grid.extent) \
+            or not np.allclose(g.origin, grid.origin):
+        raise ValueError(f"the model's grid {g} does not match the scene's grid {grid}; train a model for "
+                         "this scene and scale (or pass --synthetic for a machinery check)")
+
+
+def synthetic_model_for(scene: str, grid, path: str | Path, seed: int = 0) -> Path:
+    """A synthetic model on the scene's grid (machinery checks only: its fields are random)."""
+    from granrom.core.rom.train import train_synthetic_model
+
+    return train_synthetic_model(path, scene=scene, grid=grid, seed=seed)

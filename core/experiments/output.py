@@ -1,0 +1,84 @@
+"""The experiments' results as a text table (paper Table 1), JSON and plots."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from granrom.core.experiments.common import ExperimentResult
+
+
+def table(results: list[ExperimentResult]) -> str:
+    """Paper-Table-1-style text table."""
+    head = f"{'experiment':16s} {'mode':9s} {'N':>7s} {'t_res/t_real':>12s} {'t_red/t_real':>12s} " \
+           f"{'speed-up':>9s} {'reduction':>9s} {'accuracy':>9s}  error measure"
+    lines = [head, "-" * len(head)]
+    for r in results:
+        lines.append(f"{r.name:16s} {r.mode:9s} {r.n_particles:7d} {r.t_res / r.t_real:12.3g} "
+                     f"{r.t_red / r.t_real:12.3g} {r.speedup:9.3g} {r.reduction:9.3g} {100 * r.accuracy:8.1f}%  "
+                     f"{r.error_measure}")
+    return "\n".join(lines)
+
+
+def write_json(path: str | Path, results: list[ExperimentResult], extra: dict | None = None) -> Path:
+    """``{"experiments": [row...], ...}`` (see :meth:`ExperimentResult.row`)."""
+    path = Path(path)
+    doc = {"experiments": [r.row() for r in results], **(extra or {})}
+    path.write_text(json.dumps(doc, indent=2, default=float))
+    return path
+
+
+def plot(results: list[ExperimentResult], out_dir: str | Path) -> list[Path]:
+    """Error-over-time (and blade force) plots, one PNG per experiment."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = []
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    for r in results:
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+        s = r.series
+        for key in ("E_v", "E_v_weighted", "E_T", "E_h"):
+            if s.get(key):
+                axes[0].plot(s["t"][: len(s[key])], s[key], label=key)
+        axes[0].set_xlabel("t (s)")
+        axes[0].set_ylabel("error")
+        axes[0].legend()
+        axes[0].set_title(f"{r.name} ({r.mode})")
+        if s.get("exit_pairs"):
+            ep = np.asarray(s["exit_pairs"])
+            axes[1].plot(ep[:, 0], ep[:, 1], ".", ms=2)
+            m = float(ep.max()) if ep.size else 1.0
+            axes[1].plot([0, m], [0, m], "-", color="orange")
+            axes[1].set_xlabel("resolved exit time (s)")
+            axes[1].set_ylabel("reduced exit time (s)")
+        elif s.get("force_resolved"):
+            fr = np.asarray(s["force_resolved"])
+            axes[1].plot(s["t"], fr[:, 0], "--", label="fx resolved")
+            axes[1].plot(s["t"], fr[:, 2], "--", label="fz resolved")
+            if s.get("force_resolved_quasi_static"):
+                fq = np.asarray(s["force_resolved_quasi_static"])
+                axes[1].plot(s["t"], fq[:, 0], ":", color="k", lw=1, label="fx resolved, no m a")
+            fp = [x for x in s.get("force_model_on_resolved", []) if x is not None]
+            if fp:
+                fp = np.asarray(fp)
+                axes[1].plot(s["t"][: len(fp)], fp[:, 0], label="fx model")
+                axes[1].plot(s["t"][: len(fp)], fp[:, -1], label="fz model")
+            axes[1].set_xlabel("t (s)")
+            axes[1].set_ylabel("force (N)")
+            axes[1].legend()
+        elif s.get("N_A"):
+            axes[1].plot(s["N_A"], label="N_A")
+            axes[1].plot(s["N"], label="N")
+            axes[1].set_xlabel("reduced step")
+            axes[1].legend()
+        fig.tight_layout()
+        pth = d / f"{r.name}.png"
+        fig.savefig(pth, dpi=100)
+        plt.close(fig)
+        out.append(pth)
+    return out

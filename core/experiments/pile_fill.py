@@ -1,0 +1,134 @@
+"""``pile-fill`` (paper Fig. 8/9): the pile filled from empty and discharged, resolved and
+adaptive (see :mod:`granrom.core.experiments`)."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from granrom.core.experiments.common import ExperimentResult, Timer, check_grid, load_predictor
+from granrom.core.rom import metrics as M
+
+
+def fill_schedule(spec, duration: float) -> Callable[[float], dict[str, float]]:
+    """Controls over time for the fill-and-discharge experiment (a shortened Fig. 8b): inflow
+    for the first 45 %, outflow at 0.3 m/s from 30 %, then 0.5 m/s, then 1 m/s for the last 20 %."""
+    rate = 0.6 * spec.emitter_rate_max_eff
+    lo, hi = spec.emitter_x_range
+
+    def controls(t: float) -> dict[str, float]:
+        s = t / duration
+        c = {"emitter_rate": rate if s < 0.45 else 0.0,
+             "emitter_x": float(np.clip(lo + (hi - lo) * (0.5 + 0.25 * np.sin(2 * np.pi * s)), lo, hi)),
+             "outlet_velocity": 0.0 if s < 0.3 else (0.3 if s < 0.6 else (0.5 if s < 0.8 else 1.0))}
+        return c
+
+    return controls
+
+
+def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.0, dt_red: float = 0.17,
+              eps: float = 0.01, surface_depth: float = 0.25, sample_dt: float = 1.0, seed: int = 0,
+              progress: bool = False) -> ExperimentResult:
+    """Paper Fig. 8/9 (see module doc). ``surface_depth`` d_s, m: the paper's 0.5 m is for its
+    scale-1 hopper (8.4 m deep); the scale-0.25 hopper is 2.1 m deep with the same particles, and
+    0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md)."""
+    from granrom.core.rom.adaptive import AdaptivePolicy, parking_stats, release_stats
+    from granrom.core.rom.reduced import ReducedSimulation
+    from granrom.core.scene.scene import build_scene
+    from granrom.core.scene.spec import load_scene_spec
+
+    spec = load_scene_spec("pile", scale=scale)
+    res_scene = build_scene(spec, seed=seed)
+    red_scene = build_scene(spec, seed=seed)
+    grid = res_scene.grid
+    pred = load_predictor(model_path)
+    check_grid(pred, grid)
+    sched = fill_schedule(spec, duration)
+    h0 = hopper_floor(spec, grid)
+    cell = float(grid.voxel_size[0] * grid.voxel_size[1])
+    v0 = float(getattr(pred.model, "v0", 0.0) or 1.0)
+    # resolved, in the chunks of the adaptive run's steps (ceil(dt_red / dt) DEM steps), sampled
+    # at the same instants (the first chunk end at or after each sample time) with the same
+    # control values: the surfaces change fast while filling (the stream), so surfaces a
+    # fraction of a step apart differ by more than the model error
+    import math
+
+    timer = Timer()
+    sim = res_scene.sim
+    h_res = []
+    t0 = sim.t
+    while sim.t - t0 < duration - 1e-9:
+        tt = sim.t - t0
+        res_scene.set_controls(sched(np.floor(tt / sample_dt + 1e-9) * sample_dt))
+        timer(sim.step, max(1, int(math.ceil(dt_red / sim.dt - 1e-9))))
+        while sim.t - t0 >= (len(h_res) + 1) * sample_dt - 1e-9:
+            h_res.append(_fill_surface(sim.particles, grid, h0))
+    t_res, cpu_res = timer.total, timer.cpu
+    n_res = sim.particles.n
+    # adaptive
+    sim2 = red_scene.sim
+    pol = AdaptivePolicy(eps=eps, v0=1.0, surface_depth=surface_depth)
+    rs = ReducedSimulation(sim2.particles, pred, grid, mode="adaptive", engine=sim2, policy=pol,
+                           predict_period=dt_red, on_controls=red_scene.set_controls, v0=v0,
+                           record_counts=True)
+    timer = Timer()
+    eh, ts = [], []
+    k = 0
+    t0 = sim2.t
+    while sim2.t - t0 < duration - 1e-9:
+        tt = sim2.t - t0
+        names = pred.control_names
+        c = sched(np.floor(tt / sample_dt + 1e-9) * sample_dt)  # the resolved run's control values
+        timer(rs.step, dt_red, {**c, **{n: c.get(n, 0.0) for n in names}})
+        while k < len(h_res) and sim2.t - t0 >= (k + 1) * sample_dt - 1e-9:
+            eh.append(M.surface_height_error(h_res[k], _fill_surface(sim2.particles, grid, h0), cell, h0=h0))
+            ts.append((k + 1) * sample_dt)
+            k += 1
+    t_red, cpu_red = timer.total, timer.cpu
+    # E_h is relative to the material volume: it diverges as the hopper empties (paper: "increases
+    # towards the end when there is less remaining material"); the accuracy uses the samples with
+    # at least 20 % of the largest resolved volume
+    vol = np.array([float(np.sum(h - h0)) for h in h_res[: len(eh)]])
+    keep = (vol >= 0.2 * vol.max()) if vol.size and vol.max() > 0 else np.zeros(len(eh), bool)
+    finite = [e for e, k in zip(eh, keep) if k and np.isfinite(e)]
+    err = float(np.mean(finite)) if finite else 1.0
+    return ExperimentResult(
+        name="pile-fill", mode="adaptive", t_real=duration, t_res=t_res, t_red=t_red,
+        reduction=rs.reduction_factor(), error=err,
+        error_measure="mean relative E_h (eq. 13) while >= 20% of the peak volume",
+        n_particles=n_res,
+        settings={"scale": scale, "dt_red": dt_red, "eps": eps, "surface_depth": surface_depth, "seed": seed,
+                  "model": str(model_path)},
+        extra={"E_h_median": float(np.median(finite)) if finite else None,
+               "E_h_fraction_below_10pct": float(np.mean(np.asarray(finite) < 0.1)) if finite else None,
+               "samples_used": int(np.count_nonzero(keep)),
+               "cpu_res_s": cpu_res, "cpu_red_s": cpu_red, "speedup_cpu": cpu_res / cpu_red if cpu_red > 0 else None,
+               "engine_s": rs.stats.t_engine, "classify_s": rs.stats.t_classify, "advect_s": rs.stats.t_advect,
+               "cg_s": rs.stats.t_cg, "predict_s": rs.stats.t_predict, "engine_skipped": rs.stats.engine_skipped,
+               "reduced_steps": rs.stats.steps, "engine_steps": int(sim2.step_count),
+               "reduction_particle_weighted": (float(np.sum(rs.stats.n_resolved_samples))
+                                               / max(float(np.sum(rs.stats.n_total_samples)), 1.0)),
+               "parking": parking_stats(rs), "release": release_stats(rs)},
+        series={"t": ts, "E_h": eh, "N_A": list(map(int, rs.stats.n_resolved_samples)),
+                "N": list(map(int, rs.stats.n_total_samples))})
+
+
+def _fill_surface(p, grid, h0: np.ndarray) -> np.ndarray:
+    """Surface height (nx, ny), m, of the pile-fill experiment: per column the top of the
+    particles, not below the empty hopper's floor ``h0`` (an empty column: the floor)."""
+    from granrom.core.cg.fields import particle_surface_height
+
+    n = p.n
+    return np.maximum(particle_surface_height(p.x[:n], p.radius[:n], grid), h0)
+
+
+def hopper_floor(spec, grid) -> np.ndarray:
+    """(nx, ny) height of the empty hopper's floor under each grid column (reference h0), m."""
+    c = grid.centres().reshape(*grid.shape, 3)[:, :, 0, :]
+    ax = np.abs(c[..., 0])
+    z = (ax - 0.5 * spec.outlet_width_eff) * math.tan(math.radians(spec.wall_angle_deg))
+    return np.clip(z, 0.0, spec.hopper_height)
+
+
