@@ -123,7 +123,7 @@ def main(args) -> int:
         memory = lock_memory()
         print(f"memory: {memory}")
     from granrom.server.modelinfo import envelope_of
-    from granrom.server.scene_runtime import fit_diameter_scale
+    from granrom.core.rom.scene_setup import fit_diameter_scale
     from granrom.server.runtime import PredictRuntime
     from granrom.server.service import load_predictor
 

@@ -48,12 +48,12 @@ def make_runtime(mode: str, model, predictor, settings: Settings):
         return PredictRuntime(model, predictor, bulk_density=settings.bulk_density,
                               default_fill=settings.default_fill, predict_every=settings.predict_every)
     if mode in ("reduced", "adaptive"):
+        from granrom.server.reduced_runtime import ReducedRuntime
+
         try:
-            from granrom.server.reduced_runtime import ReducedRuntime
-        except ImportError as exc:
-            raise ServiceError(f"mode {mode!r} needs the reduced DEM (granrom.core.rom.reduced), "
-                               f"which is not available: {exc}") from None
-        return ReducedRuntime(model, predictor, settings, mode=mode)
+            return ReducedRuntime(model, predictor, settings, mode=mode)
+        except ValueError as exc:  # e.g. a model whose grid is not its scene's (HTTP 409)
+            raise ServiceError(f"cannot run mode {mode!r} for this model: {exc}") from None
     raise ValueError(f"unknown mode {mode!r}; choose one of {RUNTIME_MODES}")
 
 

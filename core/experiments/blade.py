@@ -68,13 +68,13 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     on the resolved occupancy, and of the reduced run's force averaged over the same windows."""
     from granrom.core.cg.fields import particle_surface_height
     from granrom.core.grid import GridSpec
-    from granrom.core.rom.reduced import ReducedSimulation
+    from granrom.core.rom.scene import ReducedScene
+    from granrom.core.rom.scene_setup import settled_state
     from granrom.core.scene.scene import build_scene
     from granrom.core.scene.spec import load_scene_spec
 
     spec = load_scene_spec("blade", scale=scale)
     res_scene = build_scene(spec, seed=seed)
-    red_scene = build_scene(spec, seed=seed)
     grid = res_scene.grid
     pred = load_predictor(model_path)
     check_grid(pred, grid)
@@ -112,15 +112,17 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     bed_grid = GridSpec((0.0, -0.5 * W, -0.5), (L, W, 3.0), (max(1, int(L / 0.1)), max(1, int(W / 0.1)), 1))
     p = sim.particles
     h_res = particle_surface_height(p.x[: p.n], p.radius[: p.n], bed_grid)
-    # reduced (engine resolves particles outside the co-moving grid until at rest)
-    sim2 = red_scene.sim
-    rs = ReducedSimulation(sim2.particles, pred, grid, engine=sim2, cfl=cfl, predict_period=1 / 6, v0=v0)
+    # reduced (engine resolves particles outside the co-moving grid until at rest), on the same
+    # settled bed with the same trajectory (the service's reduced scene, with the engine)
+    red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed), grid=grid, engine=True,
+                       trajectory="standard", cfl=cfl, predict_period=1 / 6, v0=v0, seed=seed)
+    rs, sim2 = red.sim, red.scene.sim
     timer = Timer()
     t1 = sim2.t
     f_red, t_red_series = [], []
     while sim2.t - t1 < duration - 1e-9:
-        c = _blade_controls(names, sim2.bodies.velocity[red_scene.body])
-        fl = timer(rs.step, dt_red, c)
+        c = _blade_controls(names, sim2.bodies.velocity[red.scene.body])
+        fl = timer(red.step, dt_red, c)
         f_red.append(None if fl.force is None else np.asarray(fl.force, float).tolist())
         t_red_series.append(sim2.t - t1)
     t_red = timer.total

@@ -38,7 +38,8 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
                    dt_red: float = 0.17, cfl: float = 0.3, sample_dt: float = 1.0, seed: int = 0,
                    state: str | Path | None = None, progress: bool = False) -> ExperimentResult:
     """Paper Fig. 6/7 (see module doc); ``j`` outlet velocity, m/s; ``duration`` s simulated."""
-    from granrom.core.rom.reduced import ReducedSimulation
+    from granrom.core.rom.scene import ReducedScene
+    from granrom.core.rom.scene_setup import settled_state
     from granrom.core.scene.pile_state import pile_state
     from granrom.core.scene.scene import build_scene
     from granrom.core.scene.spec import load_scene_spec
@@ -46,7 +47,6 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
     spec = load_scene_spec("pile", scale=scale)
     state = state or pile_state(spec, seed=seed, progress=progress)
     res_scene = build_scene(spec, seed=seed, state=state)
-    red_scene = build_scene(spec, seed=seed, state=state)
     grid = res_scene.grid
     pred = load_predictor(model_path)
     check_grid(pred, grid)
@@ -65,15 +65,15 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
         a = np.asarray(series, dtype=np.float64)[live] if len(series) else np.zeros(0)
         return float(np.mean(a)) if a.size else None
 
-    # reduced, same controls
-    sim2 = red_scene.sim
-    rs = ReducedSimulation(sim2.particles, pred, grid, walls=sim2.walls, outlet=red_scene.outlet,
-                           on_controls=red_scene.set_controls, cfl=cfl, predict_period=dt_red, t0=0.0, v0=v0)
+    # reduced, same controls, from the same state (the service's reduced scene)
+    red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
+                       cfl=cfl, predict_period=dt_red, v0=v0, seed=seed)
+    rs = red.sim
     timer = Timer()
     while rs.t < duration - 1e-9:
-        timer(rs.step, min(dt_red, duration - rs.t), controls)
+        timer(red.step, min(dt_red, duration - rs.t), controls)
     t_red = timer.total
-    cmp_ = M.compare_exit_times(res_exit, dict(rs.exit_times), bin_width=1.0, t_max=duration)
+    cmp_ = M.compare_exit_times(res_exit, dict(red.exit_times), bin_width=1.0, t_max=duration)
     # the paper's base (metrics.ExitTimeComparison.duration_relative_mad); per mean exit time in extra
     err = cmp_.duration_relative_mad if np.isfinite(cmp_.duration_relative_mad) else 1.0
     return ExperimentResult(
@@ -86,4 +86,4 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
                "predictions": rs.stats.predictions},
         series={"t": ts, "E_v": ev, "E_v_weighted": ev_w, "E_T": et, "rate_bins": cmp_.bins.tolist(),
                 "rate_resolved": cmp_.rate_resolved.tolist(), "rate_reduced": cmp_.rate_reduced.tolist(),
-                "exit_pairs": [[res_exit[i], rs.exit_times[i]] for i in sorted(set(res_exit) & set(rs.exit_times))]})
+                "exit_pairs": [[res_exit[i], red.exit_times[i]] for i in sorted(set(res_exit) & set(red.exit_times))]})

@@ -34,14 +34,14 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     """Paper Fig. 8/9 (see module doc). ``surface_depth`` d_s, m: the paper's 0.5 m is for its
     scale-1 hopper (8.4 m deep); the scale-0.25 hopper is 2.1 m deep with the same particles, and
     0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md)."""
-    from granrom.core.rom.adaptive import AdaptivePolicy, parking_stats, release_stats
-    from granrom.core.rom.reduced import ReducedSimulation
+    from granrom.core.rom.adaptive import AdaptivePolicy
+    from granrom.core.rom.scene import ReducedScene
+    from granrom.core.rom.scene_setup import empty_state
     from granrom.core.scene.scene import build_scene
     from granrom.core.scene.spec import load_scene_spec
 
     spec = load_scene_spec("pile", scale=scale)
     res_scene = build_scene(spec, seed=seed)
-    red_scene = build_scene(spec, seed=seed)
     grid = res_scene.grid
     pred = load_predictor(model_path)
     check_grid(pred, grid)
@@ -67,12 +67,11 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
             h_res.append(_fill_surface(sim.particles, grid, h0))
     t_res, cpu_res = timer.total, timer.cpu
     n_res = sim.particles.n
-    # adaptive
-    sim2 = red_scene.sim
+    # adaptive, from the empty hopper (the service's adaptive scene)
     pol = AdaptivePolicy(eps=eps, v0=1.0, surface_depth=surface_depth)
-    rs = ReducedSimulation(sim2.particles, pred, grid, mode="adaptive", engine=sim2, policy=pol,
-                           predict_period=dt_red, on_controls=red_scene.set_controls, v0=v0,
-                           record_counts=True)
+    red = ReducedScene(spec, pred, "adaptive", initial=empty_state(), grid=grid, policy=pol, predict_period=dt_red,
+                       v0=v0, record_counts=True, seed=seed)
+    rs, sim2 = red.sim, red.scene.sim
     timer = Timer()
     eh, ts = [], []
     k = 0
@@ -81,7 +80,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         tt = sim2.t - t0
         names = pred.control_names
         c = sched(np.floor(tt / sample_dt + 1e-9) * sample_dt)  # the resolved run's control values
-        timer(rs.step, dt_red, {**c, **{n: c.get(n, 0.0) for n in names}})
+        timer(red.step, dt_red, {**c, **{n: c.get(n, 0.0) for n in names}})
         while k < len(h_res) and sim2.t - t0 >= (k + 1) * sample_dt - 1e-9:
             eh.append(M.surface_height_error(h_res[k], _fill_surface(sim2.particles, grid, h0), cell, h0=h0))
             ts.append((k + 1) * sample_dt)
@@ -110,7 +109,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
                "reduced_steps": rs.stats.steps, "engine_steps": int(sim2.step_count),
                "reduction_particle_weighted": (float(np.sum(rs.stats.n_resolved_samples))
                                                / max(float(np.sum(rs.stats.n_total_samples)), 1.0)),
-               "parking": parking_stats(rs), "release": release_stats(rs)},
+               "parking": rs.split.parking_stats(), "release": rs.split.release_stats()},
         series={"t": ts, "E_h": eh, "N_A": list(map(int, rs.stats.n_resolved_samples)),
                 "N": list(map(int, rs.stats.n_total_samples))})
 

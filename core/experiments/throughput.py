@@ -16,14 +16,13 @@ def step_throughput(model_path: str | Path, counts=(100_000, 1_000_000), steps: 
     ``cpu_ms_per_step`` is the process CPU time (all threads): on a shared, loaded machine the
     wall time mostly measures the scheduler; with one thread the CPU time is the cost."""
     from granrom.core.dem.state import Particles
-    from granrom.core.rom.reduced import ReducedSimulation
-    from granrom.core.scene.geometry import inside_hopper, pile_walls
-    from granrom.core.scene.outlet import Outlet
+    from granrom.core.rom.scene import ReducedScene
+    from granrom.core.rom.scene_setup import InitialState
+    from granrom.core.scene.geometry import inside_hopper
     from granrom.core.scene.spec import load_scene_spec
 
     pred = load_predictor(model_path)
     spec = load_scene_spec("pile")
-    walls = pile_walls(spec)
     rows = []
     rng = np.random.default_rng(seed)
     for n in counts:
@@ -38,14 +37,15 @@ def step_throughput(model_path: str | Path, counts=(100_000, 1_000_000), steps: 
             got += len(x)
         x = np.concatenate(xs)[:n]
         p = Particles.from_arrays(x, np.full(n, 0.05), 2500.0)
-        out = Outlet(0.0, spec.sink_z, 0.0, spec.outlet_width_eff, every_steps=1)
-        rs = ReducedSimulation(p, pred, pred.grid, walls=walls, outlet=out)
-        rs.step(dt, {"outlet_velocity": j})  # warm-up
+        scene = ReducedScene(spec, pred, "reduced", initial=InitialState(p, f"{n} random particles"), grid=pred.grid,
+                             seed=seed)
+        rs = scene.sim
+        scene.step(dt, {"outlet_velocity": j})  # warm-up
         rs.stats.__init__()
         t0 = time.perf_counter()
         c0 = time.process_time()
         for _ in range(steps):
-            rs.step(dt, {"outlet_velocity": j})
+            scene.step(dt, {"outlet_velocity": j})
         el = (time.perf_counter() - t0) / steps
         cpu = (time.process_time() - c0) / steps
         st = rs.stats

@@ -57,8 +57,9 @@ from typing import Callable
 
 import numpy as np
 
-from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED, KinematicBodies, Particles, Walls
+from granrom.core.dem.state import OUTLET, REDUCED, KinematicBodies, Particles, Walls
 from granrom.core.grid import GridSpec
+from granrom.core.rom.adaptive import AdaptivePolicy, AdaptiveSplit
 from granrom.core.rom.kernels import interp as K
 from granrom.core.rom.kernels import split as S
 from granrom.core.scene.kernels import advance_flagged
@@ -250,36 +251,25 @@ class ReducedSimulation:
         self._t_occ = -np.inf  # time of the occupancy of the last prediction, s
         self._umax = 0.0
         self._zero3 = np.zeros(3)
-        self._surface = np.zeros((nx, ny))
         self._force_total = None
         self._alloc(particles.capacity)
         self.policy = None
-        if mode == "adaptive":
-            from granrom.core.rom.adaptive import AdaptivePolicy
-
-            self.policy = policy if policy is not None else AdaptivePolicy(eps=eps, v0=v0)
+        self.split: AdaptiveSplit | None = None
+        """The engine coupling (:class:`~granrom.core.rom.adaptive.AdaptiveSplit`), with an engine."""
+        if engine is not None:
+            if mode == "adaptive":
+                self.policy = policy if policy is not None else AdaptivePolicy(eps=eps, v0=v0)
+            self.split = AdaptiveSplit(self.policy, mode == "adaptive", particles.capacity, grid)
 
     # -- buffers ---------------------------------------------------------------------------
     def _alloc(self, cap: int) -> None:
         self._cap = cap
-        self._mask = np.zeros(cap, dtype=np.uint8)       # rows advected by the field
+        self._mask = np.zeros(cap, dtype=np.uint8)       # rows advected by the field (no engine)
         self._inside = np.zeros(cap, dtype=np.uint8)
         self._u = np.zeros((cap, 3))                     # field at particles
-        self._x_save = np.zeros((cap, 3))
-        self._ids_save = np.zeros(cap, dtype=np.int64)
-        self._rel = np.zeros(cap)
-        self._bmask_bool = np.zeros(cap, dtype=bool)
 
-    def _ensure_capacity_keep(self) -> None:
-        """Grow the buffers after the engine added rows, keeping the saved positions/ids."""
-        if self.particles.capacity != self._cap:
-            xs, ids = self._x_save, self._ids_save
-            self._alloc(self.particles.capacity)
-            m = min(len(xs), self._cap)
-            self._x_save[:m] = xs[:m]
-            self._ids_save[:m] = ids[:m]
-
-    def _ensure_capacity(self) -> None:
+    def ensure_capacity(self) -> None:
+        """Resize the per-row buffers to the particle capacity (rows added since)."""
         if self.particles.capacity != self._cap:
             self._alloc(self.particles.capacity)
 
@@ -324,7 +314,8 @@ class ReducedSimulation:
             return self._zero3
         return self.bodies.velocity[self.body_index]
 
-    def _wall_velocity(self) -> np.ndarray:
+    def wall_velocity(self) -> np.ndarray:
+        """(n_walls, 3) velocity of each wall now (its body's; static walls 0), m/s."""
         w = self.walls
         out = np.zeros((w.count, 3))
         if self.bodies is not None and w.count:
@@ -406,16 +397,16 @@ class ReducedSimulation:
         self.controls_vector(controls)
         if self.on_controls is not None:
             self.on_controls(controls)
-        self._ensure_capacity()
+        self.ensure_capacity()
         need = self._need_prediction()
         if need is not None:
             self.predict(height_map, occupancy_fresh=need == "full")
         if self.engine is None:
             self._step_no_engine(dt)
         else:
-            from granrom.core.rom.adaptive import engine_step
-
-            engine_step(self, dt)
+            self.split.step(self, dt, self.skip_engine_when_all_reduced)
+            self.t = float(self.engine.t)
+            self._add_contact_force()
         st = self.stats
         st.steps += 1
         na, nt = self.n_resolved, self.particles.n
@@ -427,8 +418,32 @@ class ReducedSimulation:
             st.n_total_samples.append(nt)
         return self.fields()
 
-    def _advect_masked(self, dt: float, rewind: bool = False) -> None:
-        """Advect the rows with ``_mask == 1`` through the frozen field for ``dt``.
+    # -- the interface of the engine coupling (granrom.core.rom.adaptive.ReducedHost) ---------
+    @property
+    def occupancy(self) -> np.ndarray:
+        """(nv,) bool occupancy of the last prediction."""
+        return self._occ
+
+    @property
+    def umax(self) -> float:
+        """Largest speed of the current field (also relative to the grid's motion), m/s."""
+        return self._umax
+
+    @property
+    def rest_speed(self) -> float:
+        """``eps * v0``, m/s: at rest (fully reduced with an engine: outside the grid)."""
+        return self.eps * self.v0
+
+    def field_at_particles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Interpolate the field at the live rows: ``u`` (cap, 3) m/s and ``inside`` (cap,) uint8
+        (whether the row lies in the grid); views of internal buffers."""
+        p = self.particles
+        K.interpolate(p.x, p.n, self.grid_origin(), self._h, self._shape, self._field_lin, self.outside == "zero",
+                      self._u, self._inside)
+        return self._u, self._inside
+
+    def advect(self, mask: np.ndarray, dt: float, rewind: bool = False) -> None:
+        """Advect the rows with ``mask == 1`` ((cap,) uint8) through the frozen field for ``dt`` s.
 
         ``rewind``: the bodies (co-moving grid, body walls) have already moved by ``dt`` (the
         engine moved them); advect from their positions at the start of the interval."""
@@ -437,29 +452,35 @@ class ReducedSimulation:
         n_sub = K.substeps(dt, self._umax, self._hmin, self.cfl)
         self.last_substeps = n_sub
         g = np.ascontiguousarray(self.grid_velocity())
-        wvel = self._wall_velocity()
+        wvel = self.wall_velocity()
         origin = self.grid_origin()
         wp = w.point
         if rewind:
             origin = origin - g * dt
             wp = wp - wvel * dt
         t0 = time.perf_counter()
-        K.advect(p.x, p.v, p.radius, self._mask, p.n, origin, self._h, self._shape, self._field_lin,
+        K.advect(p.x, p.v, p.radius, mask, p.n, origin, self._h, self._shape, self._field_lin,
                  self.outside == "zero", float(dt), int(n_sub), g,
                  np.ascontiguousarray(wp), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, wvel)
         self.stats.t_advect += time.perf_counter() - t0
 
-    def _refresh_b_velocity(self) -> None:
-        """Reduced rows (``_mask``) get the field velocity at their current position."""
-        p = self.particles
-        K.interpolate(p.x, p.n, self.grid_origin(), self._h, self._shape, self._field_lin, self.outside == "zero",
-                      self._u, self._inside)
-        S.copy_masked(p.v, self._u, self._mask, p.n)
+    def refresh_velocity(self, mask: np.ndarray) -> None:
+        """Rows with ``mask == 1`` get the field velocity at their current position."""
+        u, _ = self.field_at_particles()
+        S.copy_masked(self.particles.v, u, mask, self.particles.n)
+
+    def _add_contact_force(self) -> None:
+        """With ``policy.add_contact_force``: the force output is the predicted force plus the
+        engine's contact force on the grid's body."""
+        if self.policy is not None and self.policy.add_contact_force and self._force is not None \
+                and self.body_index >= 0:
+            nf = self._force.shape[0]
+            self._force_total = self._force + self.engine.bodies.contact_force[self.body_index][:nf]
 
     def _step_no_engine(self, dt: float) -> None:
         p = self.particles
         S.mark_reduced(p.flags, p.n, int(OUTLET), int(REDUCED), self._mask)
-        self._advect_masked(dt)
+        self.advect(self._mask, dt)
         if self.outlet is not None:
             self._outlet_step(dt)
         if self.bodies is not None and self.bodies.count:

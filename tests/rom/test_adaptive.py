@@ -158,9 +158,8 @@ def test_turning_resolved_inside_an_overlap_gives_no_kick():
     assert rs.n_resolved == 2
     speed = np.linalg.norm(p.v[:2], axis=1)
     assert np.all(np.isfinite(p.x[:2])) and speed.max() <= 1.0 + 1e-6
-    from granrom.core.rom.adaptive import release_stats
 
-    assert release_stats(rs)["moved"] >= 1
+    assert rs.split.release_stats()["moved"] >= 1
     gap = np.linalg.norm(p.x[0] - p.x[1]) - 2 * R
     assert gap > -0.2 * R  # the 80 % overlap was released
 
@@ -169,8 +168,6 @@ def test_turning_resolved_inside_an_overlap_gives_no_kick():
 def test_parking_far_reduced_rows_changes_nothing_for_the_resolved_ones(field):
     # a particle falls onto a reduced bed: with the far reduced rows parked out of the engine
     # (the default) its trajectory is that of the run with every row in the engine
-    from granrom.core.rom.adaptive import parking_stats
-
     runs = []
     for park in (True, False):
         p = stacked_bed(layers=3, extra=[[0.4, 0.15, 0.7]])
@@ -182,7 +179,7 @@ def test_parking_far_reduced_rows_changes_nothing_for_the_resolved_ones(field):
             row = int(np.flatnonzero(p.ids[: p.n] == drop)[0])
             zs.append(p.x[row].copy())
         xb = {int(i): p.x[k].copy() for k, i in enumerate(p.ids[: p.n]) if p.flags[k] & REDUCED}
-        runs.append((np.array(zs), xb, parking_stats(rs)))
+        runs.append((np.array(zs), xb, rs.split.parking_stats()))
     (z_on, xb_on, st_on), (z_off, xb_off, st_off) = runs
     assert st_on["parked_steps"] > 0 and st_off["parked_steps"] == 0
     assert np.ptp(z_on[:, 2]) > 0.25 and z_on[-1, 2] > 0.3  # fell and landed on the bed

@@ -9,7 +9,7 @@ from granrom.core.dem.state import OUTLET
 
 from granrom.core.scene.geometry import distance_to_walls, inside_hopper, pile_walls
 from granrom.core.scene.spec import load_scene_spec
-from granrom.server.scene_runtime import SceneRuntime, resolve_scene_spec
+from granrom.server.scene_runtime import SceneRuntime, spec_for
 
 
 @dataclass
@@ -126,7 +126,7 @@ def test_blade_grid_follows_the_blade(tmp_path):
     from granrom.server.testing import make_test_model
 
     model, pred = load_predictor(make_test_model(tmp_path / "blade.h5", "blade"))
-    spec, src = resolve_scene_spec(model, SimpleNamespace(scene="blade", scene_scale=None))
+    spec, src = spec_for(model, SimpleNamespace(scene="blade", scene_scale=None))
     assert spec.scene == "blade" and "matched" in src
     rt = SceneRuntime(model, pred, SimpleNamespace(scene="blade", scene_scale=None, blade_depth=0.1))
     assert "blade_vertical_velocity" in rt.control_names
