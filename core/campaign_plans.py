@@ -42,7 +42,9 @@ class PileProfile:
     fill_fraction: tuple[float, float] = (0.35, 0.8)  # of the hopper volume
     rate_fraction: tuple[float, float] = (0.3, 1.0)   # of the emitter's maximum mass rate
     settle_time: float = 1.5
-    dt: float | None = 1.5e-4  # s; None = the engine's automatic (conservative) step
+    # s; None = the engine's automatic step (1.5e-4 s before issue 19: above the damped
+    # rotational limit of a resting polydisperse bed, ~8e-5 s measured, docs/dem.md)
+    dt: float | None = None
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from granrom.core.dem.kernels import integrate as I
 from granrom.core.dem.kernels import neighbours as K
 from granrom.core.dem.neighbour_list import NeighbourList
 from granrom.core.dem.state import KinematicBodies, Material, Particles, Walls
-from granrom.core.dem.timestep import UnstableTimeStepError, stable_dt
+from granrom.core.dem.timestep import DEFAULT_COORDINATION, UnstableTimeStepError, auto_dt, stable_dt
 from granrom.core.jitflags import set_num_threads
 
 __all__ = ["Simulation", "UnstableTimeStepError"]
@@ -36,10 +36,11 @@ class Simulation:
         walls: planes/plates (None = no walls).
         bodies: kinematic bodies carrying walls (None = none).
         gravity: (3,) m/s^2.
-        dt: time step, s; None = ``dt_safety * stable_dt`` for the smallest radius present
+        dt: time step, s; None = :meth:`auto_dt` for the smallest radius present
             (re-evaluated when smaller particles appear). A given dt above the stable limit raises
             :class:`UnstableTimeStepError`.
-        dt_safety: fraction of the stable limit used for the automatic dt.
+        dt_safety: fraction of the elastic (Rayleigh / Hertz impact) limit used for the automatic
+            dt (the damped rotational limit applies as it is; :func:`~granrom.core.dem.timestep.auto_dt`).
         skin: Verlet skin, m (None = 0.4 x smallest radius at the first build).
         threads: numba threads for the parallel kernels (None = all).
         impact_velocity: characteristic impact speed for the Hertz time-step limit, m/s.
@@ -48,16 +49,20 @@ class Simulation:
         sort_every: reorder rows by cell every this many neighbour builds (0 = never).
         move_reduced: REDUCED rows drift with their v inside ``step`` (False when the reduced
             model moves them itself).
-        tangential_damping, rolling_stiffness: see :mod:`granrom.core.dem.contact_law`.
+        tangential_damping, rolling_stiffness: override the material's (None: the material's; see
+            :mod:`granrom.core.dem.contact_law`).
         sleeping: optional :class:`granrom.core.dem.sleeping.SleepPolicy`.
+        coordination: contacts of the caged smallest sphere in the rotational stability limit
+            (:func:`granrom.core.dem.timestep.rotational_limit`).
     """
 
     def __init__(self, particles: Particles, material: Material, walls: Walls | None = None,
                  bodies: KinematicBodies | None = None, gravity=(0.0, 0.0, -9.81), dt: float | None = None,
                  dt_safety: float = 0.2, skin: float | None = None, threads: int | None = None,
                  impact_velocity: float = 1.0, min_radius: float | None = None, sort_every: int = 20,
-                 move_reduced: bool = True, tangential_damping: float = 1.0, rolling_stiffness: float = 1.0,
-                 sleeping=None) -> None:
+                 move_reduced: bool = True, tangential_damping: float | None = None,
+                 rolling_stiffness: float | None = None, sleeping=None,
+                 coordination: float = DEFAULT_COORDINATION) -> None:
         if not (0.0 < dt_safety <= 1.0):
             raise ValueError(f"dt_safety must be in (0, 1], got {dt_safety}")
         if dt is not None and not dt > 0:
@@ -68,8 +73,10 @@ class Simulation:
         self.bodies = bodies if bodies is not None else KinematicBodies()
         self.gravity = np.asarray(gravity, dtype=np.float64).reshape(3)
         self.params = contact_law.contact_parameters(material, tangential_damping, rolling_stiffness)
+        self._law = self.params.law
         self.dt_safety = float(dt_safety)
         self.impact_velocity = float(impact_velocity)
+        self.coordination = float(coordination)
         self.threads = set_num_threads(threads)
         self.sort_every = int(sort_every)
         self.move_reduced = bool(move_reduced)
@@ -108,8 +115,15 @@ class Simulation:
         return float(self._skin) if self._skin else np.nan
 
     def stable_dt(self) -> float:
-        """Hard stability limit, s, for the smallest radius seen so far."""
-        return stable_dt(self._r_min, self.material, self.params, self.impact_velocity)
+        """Hard stability limit, s, for the smallest radius seen so far
+        (:func:`granrom.core.dem.timestep.stable_dt`)."""
+        return stable_dt(self._r_min, self.material, self.params, self.impact_velocity, self.coordination)
+
+    def auto_dt(self) -> float:
+        """The automatic step, s, for the smallest radius seen so far
+        (:func:`granrom.core.dem.timestep.auto_dt` with ``dt_safety``)."""
+        return auto_dt(self._r_min, self.material, self.params, self.impact_velocity, self.dt_safety,
+                       self.coordination)
 
     def _update_radius_limits(self) -> None:
         p = self.particles
@@ -119,14 +133,16 @@ class Simulation:
             return
         if self._skin is None:
             self._skin = 0.4 * self._r_min
-        limit = self.stable_dt()
         if self._user_dt is None:
-            self.dt = min(self.dt, self.dt_safety * limit) if np.isfinite(self.dt) else self.dt_safety * limit
-        elif self._user_dt > limit:
-            raise UnstableTimeStepError(
-                f"dt = {self._user_dt:.3g} s is above the stable limit {limit:.3g} s for radius "
-                f"{self._r_min:.3g} m (Rayleigh / Hertz at {self.impact_velocity} m/s); use dt <= "
-                f"{self.dt_safety * limit:.3g} s")
+            auto = self.auto_dt()
+            self.dt = min(self.dt, auto) if np.isfinite(self.dt) else auto
+        else:
+            limit = self.stable_dt()
+            if self._user_dt > limit:
+                raise UnstableTimeStepError(
+                    f"dt = {self._user_dt:.3g} s is above the stable limit {limit:.3g} s for radius "
+                    f"{self._r_min:.3g} m (Rayleigh, Hertz and the damped rotational modes at "
+                    f"{self.impact_velocity} m/s); use dt <= {limit:.3g} s (automatic: {self.auto_dt():.3g} s)")
 
     def add_operation(self, op) -> None:
         """Append an operation (``op.trigger(sim) -> bool``, ``op.act(sim)``)."""
@@ -192,8 +208,8 @@ class Simulation:
         if not packed:
             I.pack_state(p.n, p.x, p.v, p.w, p.radius, p.mass, p.flags, self._pack)
         C.pair_forces(self._pack, nl.start, nl.nbr, nl.hist_t, nl.hist_r, self._bounds, self._halo_hi, self._ft,
-                      self._hbuf, self._ncontact, self._blk, self._blk_idx, prm.e_star, prm.g_star, prm.damp,
-                      prm.tangential_damping, prm.rolling_stiffness, prm.friction, prm.rolling_friction, dt)
+                      self._hbuf, self._ncontact, self._blk, self._blk_idx, self._law, prm.friction,
+                      prm.rolling_friction, dt)
         t1 = time.perf_counter()
         self.timers["pairs"] += t1 - t0
         w, b = self.walls, self.bodies
@@ -205,8 +221,7 @@ class Simulation:
                       p.radius, p.mass, p.inertia, p.flags, nl.wstart, nl.widx, self._wrow, nl.whist_t, nl.whist_r,
                       w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, self._depth_now, w.friction,
                       w.rolling_friction, w.body, b.position, b.velocity, p.f, p.tq, self._body_fbuf,
-                      self._body_tbuf, self._wcount, self._blk, self._blk_idx, prm.e_star, prm.g_star, prm.damp,
-                      prm.tangential_damping, prm.rolling_stiffness, dt, g0, g1, g2, kick)
+                      self._body_tbuf, self._wcount, self._blk, self._blk_idx, self._law, dt, g0, g1, g2, kick)
         self._n_pair_contacts = int(self._ncontact.sum())
         self._n_wall_contacts = int(self._wcount.sum())
         if b.count:
@@ -312,8 +327,7 @@ class Simulation:
             self._ft, self._hbuf, self._ncontact, self._blk, self._blk_idx, self._row_bounds, nl.wstart, nl.widx,
             self._wrow, nl.whist_t, nl.whist_r, w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided,
             self._depth_now, w.friction, w.rolling_friction, w.body, b.position, b.velocity, self._body_fbuf,
-            self._body_tbuf, self._wcount, prm.e_star, prm.g_star, prm.damp, prm.tangential_damping,
-            prm.rolling_stiffness, prm.friction, prm.rolling_friction, self.dt, g0, g1, g2)
+            self._body_tbuf, self._wcount, self._law, prm.friction, prm.rolling_friction, self.dt, g0, g1, g2)
         self.timers["fused_steps"] += time.perf_counter() - t0
         if done:
             self._n_pair_contacts = int(self._ncontact.sum())

@@ -203,6 +203,22 @@ class Material:
         friction: Coulomb sliding friction coefficient mu (particle-particle).
         rolling_friction: rolling resistance coefficient mu_r (dimensionless).
         shear_modulus: G, Pa (default E / (2 (1 + nu))).
+        restitution_model: how ``restitution`` sets the normal damping: ``"calibrated"``
+            (granrom's default: the damping constant is calibrated so that a head-on Hertz impact
+            rebounds with exactly ``e``) or ``"lammps"`` (LAMMPS ``damping coeff_restitution``:
+            the closed form ``sqrt(5) (-ln e) / sqrt(pi^2 + ln^2 e)``, whose measured restitution
+            is higher, 0.25 for a set 0.1).
+        tangential_damping: gamma_t / gamma_n (LAMMPS ``tangential mindlin NULL x_gammat mu``).
+        rolling_model: ``"relative"`` (granrom's default: ``k_r = rolling_stiffness * k_t``,
+            ``gamma_r = rolling_damping * gamma_t``, both following the contact size) or ``"sds"``
+            (LAMMPS ``rolling sds k_roll gamma_roll mu_roll``: absolute ``k_r = rolling_stiffness``
+            N/m and ``gamma_r = rolling_damping`` N s/m).
+        rolling_stiffness: k_r / k_t ("relative") or k_r in N/m ("sds").
+        rolling_damping: gamma_r / gamma_t ("relative", None = 1) or gamma_r in N s/m ("sds",
+            None = 0).
+        limit_damping: the total normal force (Hertz + dashpot) is clipped at zero, no attraction
+            (granrom's default; LAMMPS keyword ``limit_damping``). False lets the dashpot pull
+            (LAMMPS without the keyword); the Coulomb and rolling limits then use ``|F_n|``.
     """
 
     density: float = 2500.0
@@ -212,6 +228,12 @@ class Material:
     friction: float = 0.5
     rolling_friction: float = 0.2
     shear_modulus: float | None = None
+    restitution_model: str = "calibrated"
+    tangential_damping: float = 1.0
+    rolling_model: str = "relative"
+    rolling_stiffness: float = 1.0
+    rolling_damping: float | None = None
+    limit_damping: bool = True
 
     @property
     def G(self) -> float:

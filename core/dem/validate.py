@@ -257,16 +257,152 @@ def settled_bed(n_side: int = 6, layers: int = 6, settle: float = 10.0, hold: fl
                  0.0, float(np.mean(speeds)), tol=1e-3, absolute=True)]
 
 
-def make_bed(n_side: int, layers: int, seed: int = 0, dmin: float = 0.1, dmax: float = 0.3, dt: float = 2e-4,
-             threads: int | None = 1) -> Simulation:
-    """A box of five frictional walls with a loose lattice of spheres (diameters uniform dmin-dmax)."""
+def floor_force(sim: Simulation, wall: int = 0) -> float:
+    """Normal force, N, of the spheres on the plane ``wall`` (a one-sided unbounded wall, static),
+    from the law of the kernels (Hertz + dashpot at the velocity of the last step, clipped at
+    zero with ``limit_damping``; the tangential forces lie in the plane)."""
+    p, w, prm = sim.particles, sim.walls, sim.params
+    n = p.n
+    nrm = w.normal[wall]
+    gap = (p.x[:n] - w.point[wall]) @ nrm - p.radius[:n]
+    m = (gap < 0.0) & ((p.flags[:n] & 15) == 0)
+    d = -gap[m]
+    a = np.sqrt(p.radius[:n][m] * d)
+    vn = p.v[:n][m] @ nrm
+    fn = 4.0 / 3.0 * prm.e_star * a * d - prm.damp * np.sqrt(p.mass[:n][m] * a) * vn
+    if prm.limit_damping:
+        fn = np.maximum(fn, 0.0)
+    return float(fn.sum())
+
+
+def watch_bed(sim: Simulation, steps: int, samples: int = 20) -> dict:
+    """Run ``steps`` steps in ``samples`` chunks and record, at the start and after each chunk:
+    ``step``, ``e_rot`` and ``e_trans`` (J), ``w_max`` (rad/s), ``floor_ratio`` (floor normal
+    force / weight of the live spheres) and ``dz`` (mean height minus the one at the start, m).
+    Returns a dict of lists."""
+    p = sim.particles
+    weight = float(p.mass[: p.n].sum() * np.linalg.norm(sim.gravity))
+    z0 = float(p.x[: p.n, 2].mean())
+    out: dict[str, list] = {k: [] for k in ("step", "e_rot", "e_trans", "w_max", "floor_ratio", "dz")}
+    chunk = max(1, int(steps) // int(samples))
+    for k in range(samples + 1):
+        if k:
+            sim.step(chunk)
+        n = p.n
+        out["step"].append(sim.step_count)
+        out["e_rot"].append(float(0.5 * (p.inertia[:n] * (p.w[:n] ** 2).sum(1)).sum()))
+        out["e_trans"].append(float(0.5 * (p.mass[:n] * (p.v[:n] ** 2).sum(1)).sum()))
+        out["w_max"].append(float(np.abs(p.w[:n]).max()))
+        out["floor_ratio"].append(floor_force(sim) / weight)
+        out["dz"].append(float(p.x[:n, 2].mean()) - z0)
+    return out
+
+
+def settle(sim: Simulation, max_time: float = 10.0, v_rest: float = 1e-3, w_rest: float = 0.05,
+           chunk: float = 0.25) -> float:
+    """Run in chunks of ``chunk`` s until the largest speed is below ``v_rest`` (m/s) and the
+    largest spin below ``w_rest`` (rad/s), at most ``max_time`` s. Returns the time simulated, s."""
+    p = sim.particles
+    t0 = sim.t
+    while sim.t - t0 < max_time:
+        sim.run(chunk)
+        n = p.n
+        if np.linalg.norm(p.v[:n], axis=1).max() < v_rest and np.abs(p.w[:n]).max() < w_rest:
+            break
+    return sim.t - t0
+
+
+def settled_small_bed(n_side: int = 6, layers: int = 6, seed: int = 3, settle_time: float = 10.0,
+                      material: Material | None = None) -> Simulation:
+    """:func:`make_bed` poured and settled at the automatic step (:func:`settle`)."""
+    sim = make_bed(n_side, layers, seed=seed, dt=None, material=material)
+    settle(sim, settle_time)
+    return sim
+
+
+def resting_bed(n_side: int = 6, layers: int = 6, seed: int = 3, hold_steps: int = 4000, dt: float | None = None,
+                settle_time: float = 10.0, material: Material | None = None, tag: str = "",
+                settled: Simulation | None = None) -> list[dict]:
+    """A settled polydisperse bed held at rest for ``hold_steps`` steps of ``dt`` (None: the
+    largest step the engine accepts for its material, ``sim.stable_dt()``): no energy gain.
+
+    The bed is poured and settled at the automatic step (until it is truly at rest: every speed
+    < 1e-3 m/s, every spin < 0.05 rad/s), then run at ``dt`` (set directly, bypassing the engine's check when a
+    larger one is asked for: that is how a rejected step is shown to fail). Rows: rotational and
+    total kinetic energy at the end and at their largest over the second half not above their
+    start (+ 1e-3 J per 1,000 spheres), the floor carrying the weight as at the start (within
+    1 %), and the bed not sinking (mean height change within 0.05 mm). ``settled``: a bed of
+    :func:`settled_small_bed` to start from (copied; the other bed arguments are then unused).
+    """
+    if settled is not None:
+        import copy
+
+        sim = copy.deepcopy(settled)
+    else:
+        sim = settled_small_bed(n_side, layers, seed, settle_time, material)
+    limit = sim.stable_dt()
+    hdt = float(dt) if dt is not None else limit
+    sim.dt = hdt
+    w = watch_bed(sim, hold_steps)
+    n = sim.particles.n
+    tol = 1e-3 * max(1.0, n / 1000.0)
+    half = len(w["step"]) // 2
+    e0 = w["e_rot"][0]
+    k0 = w["e_rot"][0] + w["e_trans"][0]
+    kin = [a + b for a, b in zip(w["e_rot"], w["e_trans"])]
+    what = f"resting bed{tag} ({n} spheres) at dt {hdt:.3g} s ({hdt / limit:.2f} x the accepted limit), {hold_steps} steps"
+    return [
+        _row(f"{what}: rotational energy gain, max over 2nd half (J)", 0.0, max(0.0, max(w["e_rot"][half:]) - e0),
+             tol=tol, absolute=True),
+        _row(f"{what}: kinetic energy gain, max over 2nd half (J)", 0.0, max(0.0, max(kin[half:]) - k0), tol=tol,
+             absolute=True),
+        _row(f"{what}: floor force / weight, end vs start", w["floor_ratio"][0], w["floor_ratio"][-1], tol=0.01),
+        _row(f"{what}: mean height change (mm)", 0.0, 1e3 * w["dz"][-1], tol=0.05, absolute=True),
+    ]
+
+
+def resting_bench_bed(path: str | None = None, n: int = 5000, hold_steps: int = 6000, dt: float | None = None,
+                      cache: str = ".cache/bench_dem") -> list[dict]:
+    """:func:`resting_bed` on the benchmark's settled bed (``granrom bench dem``'s state of n
+    spheres, settled at rest), held ``hold_steps`` steps at ``dt`` (None: the accepted limit)."""
+    from granrom.core.dem import bench
+    from granrom.core.dem.snapshot import load_state
+
+    path = path or bench.settled_bed(n, cache)
+    p, _, info = load_state(path)
+    sim = Simulation(p, bench.MATERIAL, bench.box_walls(float(info["side"])), threads=1)
+    # the state file has no contact history: rebuild it at rest at a small step first
+    sim.dt = 0.5 * sim.dt
+    settle(sim, 3.0)
+    limit = sim.stable_dt()
+    hdt = float(dt) if dt is not None else limit
+    sim.dt = hdt
+    w = watch_bed(sim, hold_steps)
+    tol = 1e-3 * max(1.0, p.n / 1000.0)
+    half = len(w["step"]) // 2
+    kin = [a + b for a, b in zip(w["e_rot"], w["e_trans"])]
+    what = f"bench bed ({p.n} spheres) at dt {hdt:.3g} s ({hdt / limit:.2f} x the accepted limit), {hold_steps} steps"
+    return [
+        _row(f"{what}: rotational energy gain, max over 2nd half (J)", 0.0,
+             max(0.0, max(w["e_rot"][half:]) - w["e_rot"][0]), tol=tol, absolute=True),
+        _row(f"{what}: kinetic energy gain, max over 2nd half (J)", 0.0, max(0.0, max(kin[half:]) - kin[0]), tol=tol,
+             absolute=True),
+        _row(f"{what}: floor force / weight, end vs start", w["floor_ratio"][0], w["floor_ratio"][-1], tol=0.01),
+        _row(f"{what}: mean height change (mm)", 0.0, 1e3 * w["dz"][-1], tol=0.05, absolute=True),
+    ]
+
+
+def make_bed(n_side: int, layers: int, seed: int = 0, dmin: float = 0.1, dmax: float = 0.3, dt: float | None = None,
+             threads: int | None = 1, material: Material | None = None) -> Simulation:
+    """A box of five frictional walls with a loose lattice of spheres (diameters uniform dmin-dmax);
+    ``dt`` None: the engine's automatic step."""
     rng = np.random.default_rng(seed)
     pitch = dmax * 1.1
     g = np.stack(np.meshgrid(np.arange(n_side), np.arange(n_side), np.arange(layers), indexing="ij"), -1)
     x = g.reshape(-1, 3) * pitch + 0.5 * pitch + rng.uniform(-0.02, 0.02, (g.size // 3, 3)) * pitch
     r = 0.5 * rng.uniform(dmin, dmax, len(x))
-    mat = Material(density=2500.0, youngs_modulus=1e8, poisson_ratio=0.3, restitution=0.1, friction=0.5,
-                   rolling_friction=0.2)
+    mat = material or Material(density=2500.0, youngs_modulus=1e8, poisson_ratio=0.3, restitution=0.1, friction=0.5,
+                               rolling_friction=0.2)
     L = n_side * pitch
     w = Walls()
     w.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0), friction=0.5, rolling_friction=0.2)
@@ -278,6 +414,22 @@ def make_bed(n_side: int, layers: int, seed: int = 0, dmin: float = 0.1, dmax: f
     return Simulation(p, mat, w, dt=dt, threads=threads)
 
 
+def rejected_step(dt: float = 2e-4) -> list[dict]:
+    """The engine refuses ``dt`` (issue 19's 2e-4 s) for the benchmark bed's material at its
+    smallest sphere (r 0.05 m): above the damped rotational limit, where a resting bed gains
+    energy (:func:`resting_bed` at that step fails)."""
+    from granrom.core.dem.timestep import UnstableTimeStepError
+
+    p = Particles.from_arrays(np.array([[0.0, 0.0, 0.2]]), np.array([0.05]), 2500.0)
+    try:
+        Simulation(p, Material(), _floor(0.5, 0.2), dt=dt)
+        refused = 0.0
+    except UnstableTimeStepError:
+        refused = 1.0
+    return [_row(f"dt {dt:g} s refused for E 1e8, e 0.1, r 0.05 m (1 = refused)", 1.0, refused, tol=0.0,
+                 absolute=True)]
+
+
 SUITE = {
     "hertz": hertz_impacts,
     "restitution": restitution,
@@ -287,6 +439,9 @@ SUITE = {
     "momentum": momentum,
     "tunnelling": no_tunnelling,
     "settled": settled_bed,
+    "resting": resting_bed,
+    "rejected": rejected_step,
+    "resting_bench": resting_bench_bed,
 }
 
 

@@ -60,8 +60,7 @@ def _reference(pack, start, nbr, hist, hrol, n, prm, dt, mu, mu_r):
             vr = pack[i, 4:7] - pack[j, 4:7] - np.cross(ri * wi + rj * wj, nrm)
             wr = wi - wj
             out = C.contact_law(ri + rj - dist, nrm[0], nrm[1], nrm[2], vr[0], vr[1], vr[2], wr[0], wr[1], wr[2],
-                                ri * rj / (ri + rj), m_eff, hist, hrol, k, prm.e_star, prm.g_star, prm.damp,
-                                prm.tangential_damping, prm.rolling_stiffness, mu, mu_r, dt)
+                                ri * rj / (ri + rj), m_eff, hist, hrol, k, prm.law, mu, mu_r, dt)
             f, ftan, froll = np.array(out[0:3]), np.array(out[3:6]), np.array(out[6:9])
             fn = out[9]
             sliding += fn > 0 and np.linalg.norm(ftan) >= mu * fn * (1 - 1e-9)
@@ -98,8 +97,7 @@ def test_pair_kernel_matches_scalar_law(mu_r):
     blk = np.full((1, C.BLOCK_FIELDS * C.PAIR_BLOCK), np.nan)
     blk_idx = np.full((1, 3, C.PAIR_BLOCK), -1, dtype=np.int64)
     h, r = hist.copy(), hrol.copy()
-    C.pair_forces(pack, nl.start, nl.nbr, h, r, bounds, halo, ft, hbuf, cnt, blk, blk_idx, prm.e_star, prm.g_star,
-                  prm.damp, prm.tangential_damping, prm.rolling_stiffness, prm.friction, mu_r, sim.dt)
+    C.pair_forces(pack, nl.start, nl.nbr, h, r, bounds, halo, ft, hbuf, cnt, blk, blk_idx, prm.law, prm.friction, mu_r, sim.dt)
     assert cnt[0] == touching
     scale = np.abs(ref_ft).max(axis=0)
     assert np.all(np.abs(ft[:n] - ref_ft) <= 1e-11 * scale)
@@ -181,8 +179,7 @@ def test_wall_block_matches_scalar_law():
             ri = p.radius[i]
             vr = p.v[i] - wv - np.cross(ri * p.w[i], nrm)
             out = C.contact_law(-gap, n0, n1, n2, vr[0], vr[1], vr[2], p.w[i, 0], p.w[i, 1], p.w[i, 2], ri, p.mass[i],
-                                ref_h, ref_r, kk, prm.e_star, prm.g_star, prm.damp, prm.tangential_damping,
-                                prm.rolling_stiffness, w.friction[wl], w.rolling_friction[wl], sim.dt)
+                                ref_h, ref_r, kk, prm.law, w.friction[wl], w.rolling_friction[wl], sim.dt)
             f, ftan, froll = np.array(out[0:3]), np.array(out[3:6]), np.array(out[6:9])
             ref_f[i] += f
             ref_t[i] -= ri * np.cross(nrm, ftan) + ri * np.cross(nrm, froll)
@@ -201,7 +198,7 @@ def test_wall_block_matches_scalar_law():
                   p.radius, p.mass, p.inertia, p.flags, nl.wstart, nl.widx, K.csr_rows(nl.wstart, n), wh, wr, w.point,
                   w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, sim._depth_now, w.friction,
                   w.rolling_friction, w.body, bodies.position, bodies.velocity, f, tq, bf, bt, wcount, blk, blk_idx,
-                  prm.e_star, prm.g_star, prm.damp, prm.tangential_damping, prm.rolling_stiffness, sim.dt, 0.0, 0.0,
+                  prm.law, sim.dt, 0.0, 0.0,
                   0.0, False)
     assert wcount[0] == touching
     assert np.all(np.abs(f[:n] - ref_f) <= 1e-11 * np.abs(ref_f).max())

@@ -89,8 +89,7 @@ def test_pair_forces_independent_of_chunking(nchunks):
         cnt = np.zeros(m, dtype=np.int64)
         blk = np.full((m, C.BLOCK_FIELDS * C.PAIR_BLOCK), np.nan)
         blk_idx = np.full((m, 3, C.PAIR_BLOCK), -1, dtype=np.int64)
-        C.pair_forces(pack, nl.start, nl.nbr, hist, hrol, bounds, halo, ft, hbuf, cnt, blk, blk_idx, prm.e_star,
-                      prm.g_star, prm.damp, prm.tangential_damping, prm.rolling_stiffness, prm.friction,
+        C.pair_forces(pack, nl.start, nl.nbr, hist, hrol, bounds, halo, ft, hbuf, cnt, blk, blk_idx, prm.law, prm.friction,
                       prm.rolling_friction, sim.dt)
         # the finish pass without walls and kick only adds the halos
         w = Walls()
@@ -99,8 +98,7 @@ def test_pair_forces_independent_of_chunking(nchunks):
                       np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
                       np.zeros((0, 3)), np.zeros((0, 3)), w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, 1.0,
                       w.friction, w.rolling_friction, w.body, np.zeros((0, 3)), np.zeros((0, 3)), f, tq, z, z.copy(),
-                      np.zeros(1, dtype=np.int64), blk, blk_idx, prm.e_star, prm.g_star, prm.damp,
-                      prm.tangential_damping, prm.rolling_stiffness, sim.dt, 0.0, 0.0, 0.0, False)
+                      np.zeros(1, dtype=np.int64), blk, blk_idx, prm.law, sim.dt, 0.0, 0.0, 0.0, False)
         return f[:n], tq[:n], hist, hrol, cnt.sum()
 
     f1, t1, h1, r1, c1 = forces(1)

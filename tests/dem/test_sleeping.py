@@ -11,7 +11,7 @@ def test_sleep_and_wake():
     w.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0))
     p = Particles.from_arrays(np.array([[0.0, 0, 0.0505], [1.0, 0, 0.0505]]), np.array([0.05, 0.05]), 2500.0)
     pol = SleepPolicy()
-    sim = Simulation(p, Material(), w, dt=1e-4, threads=1, sleeping=pol)
+    sim = Simulation(p, Material(), w, dt=5e-5, threads=1, sleeping=pol)
     sim.run(0.6)
     assert pol.n_sleeping == 2 and np.all(p.flags[:2] & SLEEPING)
     z = p.x[:2, 2].copy()

@@ -15,7 +15,7 @@ def _sim():
     w.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0))
     w.add("plate", (1.0, 0.0, 0.5), (0, 1, 0), (0, 0, 1), 0.5, 0.2, one_sided=False, body=0,
           body_position=b.position[0])
-    return Simulation(p, Material(), w, b, dt=1e-4, threads=1)
+    return Simulation(p, Material(), w, b, dt=5e-5, threads=1)
 
 
 def test_snapshot_writer_and_state_roundtrip(tmp_path):

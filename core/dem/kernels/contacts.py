@@ -41,21 +41,26 @@ def _rotate_history(h0, h1, h2, n0, n1, n2):
 
 
 @numba.njit(inline="always", **JIT)
-def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hist, hrol, k,
-                e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt):
+def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hist, hrol, k, law, mu, mu_r, dt):
     """Force on the first body (3 values) and the tangential/rolling forces (for torques).
 
     Args: overlap delta (m); unit normal n toward the first body; contact-point relative velocity
     vr (m/s); relative angular velocity wr (rad/s); effective radius (m) and mass (kg); history
-    arrays (K, 3) with row k updated in place.
+    arrays (K, 3) with row k updated in place; ``law``: the
+    :attr:`~granrom.core.dem.contact_law.ContactParameters.law` array (11,).
     Returns (fx, fy, fz, ftx, fty, ftz, frx, fry, frz, fn) with F = fn n + ft.
     """
+    e_star = law[0]
+    g_star = law[1]
+    damp = law[2]
+    tdamp = law[3]
     a = math.sqrt(r_eff * delta)
     vn = vr0 * n0 + vr1 * n1 + vr2 * n2
     gam = damp * math.sqrt(m_eff * a)
     fn = 4.0 / 3.0 * e_star * a * delta - gam * vn
-    if fn < 0.0:
+    if fn < 0.0 and law[10] != 0.0:
         fn = 0.0
+    fcrit = abs(fn)
     # tangential (Mindlin spring + dashpot, Coulomb slider)
     vt0 = vr0 - vn * n0
     vt1 = vr1 - vn * n1
@@ -69,7 +74,7 @@ def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, h
     ft0 = -kt * h0 - gt * vt0
     ft1 = -kt * h1 - gt * vt1
     ft2 = -kt * h2 - gt * vt2
-    fmax = mu * fn
+    fmax = mu * fcrit
     ftm2 = ft0 * ft0 + ft1 * ft1 + ft2 * ft2
     if ftm2 > fmax * fmax:
         if ftm2 > 0.0:
@@ -95,11 +100,12 @@ def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, h
         g0 += vl0 * dt
         g1 += vl1 * dt
         g2 += vl2 * dt
-        kr = kroll * kt
-        fr0 = -kr * g0 - gt * vl0
-        fr1 = -kr * g1 - gt * vl1
-        fr2 = -kr * g2 - gt * vl2
-        frmax = mu_r * fn
+        kr = law[4] * kt + law[6]
+        gr = law[8] * gam + law[9]
+        fr0 = -kr * g0 - gr * vl0
+        fr1 = -kr * g1 - gr * vl1
+        fr2 = -kr * g2 - gr * vl2
+        frmax = mu_r * fcrit
         frm2 = fr0 * fr0 + fr1 * fr1 + fr2 * fr2
         if frm2 > frmax * frmax:
             if frm2 > 0.0:
@@ -107,13 +113,19 @@ def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, h
                 fr0 *= s
                 fr1 *= s
                 fr2 *= s
-            g0 = -(fr0 + gt * vl0) / kr
-            g1 = -(fr1 + gt * vl1) / kr
-            g2 = -(fr2 + gt * vl2) / kr
+            g0 = -(fr0 + gr * vl0) / kr
+            g1 = -(fr1 + gr * vl1) / kr
+            g2 = -(fr2 + gr * vl2) / kr
         hrol[k, 0] = g0
         hrol[k, 1] = g1
         hrol[k, 2] = g2
     return (fn * n0 + ft0, fn * n1 + ft1, fn * n2 + ft2, ft0, ft1, ft2, fr0, fr1, fr2, fn)
+
+
+@numba.njit(inline="always", **JIT)
+def law_tuple(lawv):
+    """The law array (11,) as a tuple of scalars (what :func:`_law` takes)."""
+    return (lawv[0], lawv[1], lawv[2], lawv[3], lawv[4], lawv[5], lawv[6], lawv[7], lawv[8], lawv[9], lawv[10])
 
 
 PAIR_BLOCK = 64
@@ -134,18 +146,19 @@ def _law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hi0, hi1
     Same law to round-off, with 3 divisions instead of up to 13: one reciprocal serves both
     history rescalings and 1/k_t, one both Coulomb sliders (squared lengths below 1e-140 count
     as zero there, i.e. a history shorter than 1e-70 m restarts from zero). Args as
-    :func:`contact_law` with the tangential history hi, the rolling history gi (m) and ``law`` =
-    (e_star, g_star, damp, tdamp, kroll, 1/kroll) (scalars, not tuples: numba's parfor analysis
-    rejects tuple phis). Returns (fn, ft (3), fr (3), h' (3), g' (3)) flat; with ``mu_r == 0``
-    fr = 0 and g' = gi (the rolling history is left as it is).
+    :func:`contact_law` with the tangential history hi, the rolling history gi (m) and ``law``
+    the tuple of the 11 scalars of :data:`~granrom.core.dem.contact_law.LAW_FIELDS`
+    (:func:`law_tuple`, built once per kernel call). Returns (fn, ft (3), fr (3), h' (3), g' (3))
+    flat; with ``mu_r == 0`` fr = 0 and g' = gi (the rolling history is left as it is).
     """
-    e_star, g_star, damp, tdamp, kroll, ikroll = law
-    # normal: Hertz + damping, no attraction
+    e_star, g_star, damp, tdamp, kr_rel, ikr_rel, kr_abs, ikr_abs, gr_rel, gr_abs, clip = law
+    # normal: Hertz + damping, no attraction (limit_damping; else the sliders use |fn|)
     a = math.sqrt(r_eff * delta)
     vn = vr0 * n0 + vr1 * n1 + vr2 * n2
     gam = damp * math.sqrt(m_eff * a)
     fn = 4.0 / 3.0 * e_star * a * delta - gam * vn
-    fn = 0.0 if fn < 0.0 else fn
+    fn = 0.0 if (fn < 0.0) & (clip != 0.0) else fn
+    fcrit = abs(fn)
     vt0 = vr0 - vn * n0
     vt1 = vr1 - vn * n1
     vt2 = vr2 - vn * n2
@@ -197,13 +210,14 @@ def _law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hi0, hi1
     g0 += vl0 * dt
     g1 += vl1 * dt
     g2 += vl2 * dt
-    kr = kroll * kt
-    fr0 = -kr * g0 - gt * vl0
-    fr1 = -kr * g1 - gt * vl1
-    fr2 = -kr * g2 - gt * vl2
+    kr = kr_rel * kt + kr_abs
+    gr = gr_rel * gam + gr_abs
+    fr0 = -kr * g0 - gr * vl0
+    fr1 = -kr * g1 - gr * vl1
+    fr2 = -kr * g2 - gr * vl2
     # Coulomb sliders (one reciprocal for both)
-    fmax = mu * fn
-    frmax = mu_r * fn
+    fmax = mu * fcrit
+    frmax = mu_r * fcrit
     ftm2 = ft0 * ft0 + ft1 * ft1 + ft2 * ft2
     frm2 = fr0 * fr0 + fr1 * fr1 + fr2 * fr2
     sl = ftm2 > fmax * fmax
@@ -222,10 +236,10 @@ def _law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hi0, hi1
     fr0 = fr0 * sr if rsl else fr0
     fr1 = fr1 * sr if rsl else fr1
     fr2 = fr2 * sr if rsl else fr2
-    ikr = ikt * ikroll
-    g0 = -(fr0 + gt * vl0) * ikr if rsl else g0
-    g1 = -(fr1 + gt * vl1) * ikr if rsl else g1
-    g2 = -(fr2 + gt * vl2) * ikr if rsl else g2
+    ikr = ikt * ikr_rel + ikr_abs
+    g0 = -(fr0 + gr * vl0) * ikr if rsl else g0
+    g1 = -(fr1 + gr * vl1) * ikr if rsl else g1
+    g2 = -(fr2 + gr * vl2) * ikr if rsl else g2
     roll = mu_r > 0.0
     fr0 = fr0 if roll else 0.0
     fr1 = fr1 if roll else 0.0
@@ -339,8 +353,7 @@ def _wall_block(m, bb, law, dt):
 
 
 @numba.njit(**JIT_PARALLEL_HOT)
-def pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, e_star, g_star,
-                damp, tdamp, kroll, mu, mu_r, dt):
+def pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, lawv, mu, mu_r, dt):
     """Pair contact forces/torques: rows of chunk c go to ft, its halo rows to hbuf[c].
 
     Chunk c (one per thread) owns rows ``bounds[c]:bounds[c+1]``; its half-list partners j > i
@@ -366,11 +379,14 @@ def pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontac
         ncontact: (nchunks,) int64, number of touching pairs found by each chunk.
         blk: (nchunks, BLOCK_FIELDS * PAIR_BLOCK) float64 and blk_idx: (nchunks, 3, PAIR_BLOCK)
             int64 scratch block buffers (contents irrelevant).
+        lawv: (11,) the law array (:attr:`~granrom.core.dem.contact_law.ContactParameters.law`).
+        mu, mu_r: friction and rolling friction coefficients. dt: s (0 re-evaluates the springs
+            without advancing them).
     """
     nchunks = bounds.shape[0] - 1
     if blk.shape[0] < nchunks or blk.shape[1] < BLOCK_FIELDS * _B or blk_idx.shape[2] < _B:
         raise ValueError("pair_forces: block buffers smaller than (nchunks, BLOCK_FIELDS * PAIR_BLOCK)")
-    law = (e_star, g_star, damp, tdamp, kroll, 1.0 / kroll)
+    law = law_tuple(lawv)
     for c in numba.prange(nchunks):
         bb = blk[c]
         ib = blk_idx[c]

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numba
 
 from granrom.core.jitflags import JIT, JIT_HOT, JIT_PARALLEL_HOT
-from granrom.core.dem.kernels.contacts import BLOCK_FIELDS, NONDYN, PAIR_BLOCK, _wall_block, pair_forces
+from granrom.core.dem.kernels.contacts import BLOCK_FIELDS, NONDYN, PAIR_BLOCK, _wall_block, law_tuple, pair_forces
 from granrom.core.dem.kernels.integrate import half_kick, kick_drift
 from granrom.core.dem.kernels.neighbours import wall_gap
 
@@ -60,8 +60,8 @@ def _flush_walls(m, bb, ib, law, dt, x, f, tq, whist, whrol, body_pos, bf, bt):
 @numba.njit(**JIT_PARALLEL_HOT)
 def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, inertia, flags, wstart, widx, wrow,
                 whist, whrol, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r,
-                wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, blk, blk_idx, e_star, g_star,
-                damp, tdamp, kroll, dt, g0, g1, g2, kick):
+                wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, blk, blk_idx, lawv, dt, g0, g1,
+                g2, kick):
     """Halos + walls (+ second half kick of dynamic rows when ``kick``) for rows 0..n-1.
 
     Args:
@@ -79,6 +79,7 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
         wcount: (nrc,) int64 per-chunk number of wall contacts (overwritten).
         blk, blk_idx: (>= nrc, BLOCK_FIELDS * PAIR_BLOCK) float64 / (>= nrc, 3, PAIR_BLOCK) int64
             scratch block buffers (as for the pair kernel).
+        lawv: (11,) the law array (:attr:`~granrom.core.dem.contact_law.ContactParameters.law`).
         dt: s. g0, g1, g2: gravity, m/s^2. kick: apply the half kick ``v += (f/m + g) dt/2``,
             ``w += tq/I dt/2``.
 
@@ -94,7 +95,7 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
     # notice a change in contacts.py): a stale build must not write past smaller buffers
     if blk.shape[0] < nrc or blk.shape[1] < BLOCK_FIELDS * _B or blk_idx.shape[2] < _B:
         raise ValueError("finish_step: block buffers smaller than (nrc, BLOCK_FIELDS * PAIR_BLOCK)")
-    law = (e_star, g_star, damp, tdamp, kroll, 1.0 / kroll)
+    law = law_tuple(lawv)
     for c in numba.prange(nrc):
         bf = body_fbuf[c]
         bt = body_tbuf[c]
@@ -177,7 +178,7 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
 def run_steps(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_build, move_reduced, pack, start, nbr,
               hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, row_bounds, wstart, widx, wrow, whist, whrol,
               point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r, wall_body, body_pos,
-              body_vel, body_fbuf, body_tbuf, wcount, e_star, g_star, damp, tdamp, kroll, mu, mu_r, dt, g0, g1, g2):
+              body_vel, body_fbuf, body_tbuf, wcount, lawv, mu, mu_r, dt, g0, g1, g2):
     """Up to ``nsteps`` whole velocity-Verlet steps in one call (no bodies, operations, sleeping).
 
     Each step is the same three parallel kernels as a step driven from Python:
@@ -196,10 +197,10 @@ def run_steps(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_b
                                      move_reduced, pack)
         if not (m_step <= skin * skin) or 4.0 * m_build > skin * skin:
             return s, m_step, m_build
-        pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, e_star, g_star,
-                    damp, tdamp, kroll, mu, mu_r, dt)
+        pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, lawv, mu, mu_r,
+                    dt)
         finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, inertia, flags, wstart, widx, wrow,
                     whist, whrol, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r,
-                    wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, blk, blk_idx, e_star, g_star,
-                    damp, tdamp, kroll, dt, g0, g1, g2, True)
+                    wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, blk, blk_idx, lawv, dt, g0, g1,
+                    g2, True)
     return nsteps, 0.0, 0.0
