@@ -41,7 +41,10 @@ class MaterialSpec:
     """Particle material (paper: 2500 kg/m^3, E 1e8 Pa, friction 0.5, rolling 0.2).
 
     The paper uses restitution 0.0 with an implicit solver; a penalty (Hertz) contact needs
-    e > 0, so the default is the low value 0.1.
+    e > 0, so the default is the low value 0.1. The contact-law options (restitution convention,
+    tangential damping, rolling law, limit_damping) are those of
+    :class:`granrom.core.dem.state.Material`; their defaults are granrom's own conventions
+    (docs/lammps.md maps each to LAMMPS ``pair_style granular``).
     """
 
     density: float = 2500.0
@@ -50,13 +53,36 @@ class MaterialSpec:
     restitution: float = 0.1
     friction: float = 0.5
     rolling_friction: float = 0.2
+    restitution_model: str = "calibrated"
+    tangential_damping: float = 1.0
+    rolling_model: str = "relative"
+    rolling_stiffness: float = 1.0
+    rolling_damping: float | None = None
+    limit_damping: bool = True
 
     def to_material(self):
         from granrom.core.dem.state import Material
 
         return Material(density=self.density, youngs_modulus=self.youngs_modulus,
                         poisson_ratio=self.poisson_ratio, restitution=self.restitution,
-                        friction=self.friction, rolling_friction=self.rolling_friction)
+                        friction=self.friction, rolling_friction=self.rolling_friction,
+                        restitution_model=self.restitution_model, tangential_damping=self.tangential_damping,
+                        rolling_model=self.rolling_model, rolling_stiffness=self.rolling_stiffness,
+                        rolling_damping=self.rolling_damping, limit_damping=self.limit_damping)
+
+
+def _material_value(name: str, value: Any) -> Any:
+    """A material field from plain data: strings for the model names, bool for limit_damping,
+    None or float for rolling_damping, float otherwise."""
+    if name in ("restitution_model", "rolling_model"):
+        return str(value)
+    if name == "limit_damping":
+        if isinstance(value, str):
+            return value.strip().lower() in ("1", "true", "yes", "on")
+        return bool(value)
+    if name == "rolling_damping" and value is None:
+        return None
+    return float(value)
 
 
 def _scale_shape(base_extent: float, base_n: int, extent: float) -> int:
@@ -364,7 +390,7 @@ def _coerce(cls, data: dict[str, Any]) -> dict[str, Any]:
                 bad = set(v) - mk
                 if bad:
                     raise ValueError(f"unknown material field(s) {sorted(bad)}; known: {sorted(mk)}")
-                out[k] = MaterialSpec(**{kk: float(vv) for kk, vv in v.items()})
+                out[k] = MaterialSpec(**{kk: _material_value(kk, vv) for kk, vv in v.items()})
         elif isinstance(v, list):
             out[k] = tuple(v)
         else:
