@@ -1,13 +1,25 @@
-"""`granrom bench dem`: particle-steps per second on a settled polydisperse bed (and LAMMPS).
+"""`granrom bench dem`: particle-steps per second of granrom and LAMMPS on the same scene.
 
-The bed: diameters uniform 0.1-0.3 m, 2500 kg/m^3, E 1e8 Pa, nu 0.3, e 0.1, mu 0.5, rolling 0.2,
-a box of five frictional walls, dt 2e-4 s. It is poured and settled once per N and cached as a
-state file; every case (engine x threads) is then timed for K steps from that same state (one
-warm-up run of 50 steps first, so JIT compilation and the first neighbour build are excluded),
-followed by a shorter step-by-step run for the per-phase profile.
-With ``vs_lammps`` the same state runs in LAMMPS GRANULAR (one MPI rank, one thread) in a
-subprocess; the ratio is granrom(1 thread) / LAMMPS particle-steps/s. Each case records the
-1-minute load average when it started (the machine may be shared: read the speeds with it).
+Two cases from one settled polydisperse bed (diameters uniform 0.1-0.3 m, 2500 kg/m^3, E 1e8 Pa,
+nu 0.3, e 0.1, mu 0.5, rolling 0.2, a box of five frictional walls):
+
+- ``settled``: the bed at rest in its box.
+- ``collapse``: the same state with the wall at x = L removed at t = 0: the column collapses and
+  flows out over the open floor (a flowing scene: neighbour lists rebuilt every few steps).
+
+Same physics in both engines: the material uses the LAMMPS conventions (``restitution_model
+"lammps"`` = ``damping coeff_restitution``, ``rolling_model "sds"`` with the absolute stiffness and
+damping written in the result, ``limit_damping``), and every ``pair_style granular`` /
+``fix wall/gran`` keyword is written in the JSON (``lammps_keywords``). The step is granrom's
+automatic step for that material (the largest it accepts is ``stable_dt``); LAMMPS runs the same
+step. The bed is poured and settled once per N at that step until it is at rest (every speed
+below 1e-3 m/s) and cached as a state file (contact history is not stored: each timed run first
+re-runs ``rest_steps`` steps to rebuild it, untimed, in both engines). Each case (engine x
+threads x case) is then timed for K steps from that state after a warm-up, followed (granrom) by
+a shorter step-by-step run for the per-phase profile. Both engines report CPU time, contacts per
+particle, neighbour builds and the time share of the neighbour builds (granrom: its timer;
+LAMMPS: the ``Neigh`` row of its timing breakdown). Each case records the 1-minute load average
+when it started (the machine may be shared: read the speeds with it).
 
 Each granrom case runs in its own process (``python -m granrom.core.dem.bench CASE.json``) with
 ``NUMBA_NUM_THREADS`` set to the case's thread count, so no idle worker thread exists, and with
@@ -27,13 +39,58 @@ import time
 
 import numpy as np
 
+from granrom.core.dem.contact_law import lammps_damping_constant
 from granrom.core.dem.simulation import Simulation
 from granrom.core.dem.snapshot import load_state, save_state
 from granrom.core.dem.state import Material, Walls
 
+_BASE = Material(density=2500.0, youngs_modulus=1e8, poisson_ratio=0.3, restitution=0.1, friction=0.5,
+                 rolling_friction=0.2)
+
+
+def _typical_rolling() -> tuple[float, float]:
+    """SDS rolling stiffness (N/m) and damping (N s/m) of the bench: granrom's relative law
+    (k_r = k_t, gamma_r = gamma_t) evaluated at a typical contact, two 0.2 m spheres (R* 0.05 m,
+    m* = m/2) at an overlap of 1e-4 m."""
+    m = _BASE
+    nu = m.poisson_ratio
+    e_star = m.youngs_modulus / (2 * (1 - nu * nu))
+    g_star = m.G / (2 * (2 - nu))
+    a = np.sqrt(0.05 * 1e-4)
+    m_eff = 0.5 * m.density * 4.0 / 3.0 * np.pi * 0.1**3
+    gamma = lammps_damping_constant(m.restitution) * np.sqrt(4.0 / 3.0 * e_star) * np.sqrt(m_eff * a)
+    return float(8.0 * g_star * a), float(gamma)
+
+
+KR, GR = _typical_rolling()
 MATERIAL = Material(density=2500.0, youngs_modulus=1e8, poisson_ratio=0.3, restitution=0.1, friction=0.5,
-                    rolling_friction=0.2)
-DT = 2e-4
+                    rolling_friction=0.2, restitution_model="lammps", rolling_model="sds", rolling_stiffness=KR,
+                    rolling_damping=GR, limit_damping=True)
+R_MIN = 0.05
+CASES = ("settled", "collapse")
+SKIN = 0.02
+"""Verlet skin of both engines, m (granrom's default 0.4 r_min; ``--skin`` changes both)."""
+
+
+def bench_dt() -> float:
+    """The step of the benchmark, s: granrom's automatic step for MATERIAL at r 0.05 m."""
+    from granrom.core.dem.state import Particles
+
+    return Simulation(Particles.empty(1), MATERIAL, min_radius=R_MIN).dt
+
+
+DT = bench_dt()
+
+
+def lammps_keywords(skin: float = SKIN) -> dict:
+    """The LAMMPS settings of the benchmark (same physics as granrom with MATERIAL)."""
+    m = MATERIAL
+    model = (f"hertz/material {m.youngs_modulus:.17g} {m.restitution:.17g} {m.poisson_ratio:.17g} "
+             f"tangential mindlin NULL {m.tangential_damping:.17g} {m.friction:.17g} "
+             f"rolling sds {KR:.17g} {GR:.17g} {m.rolling_friction:.17g} damping coeff_restitution limit_damping")
+    return {"pair_style": "granular", "pair_coeff": f"* * {model}", "wall_gran": f"granular {model}",
+            "neighbor": f"{skin:.17g} bin", "neigh_modify": "delay 0 every 1 check yes", "newton": "off",
+            "comm_modify": "vel yes", "fix_integrate": "nve/sphere", "timestep": DT, "units": "si"}
 
 
 def box_side(n: int) -> float:
@@ -41,21 +98,28 @@ def box_side(n: int) -> float:
     return float(np.ceil(np.sqrt(n / 12.0))) * 0.33
 
 
-def box_walls(side: float) -> Walls:
+def box_walls(side: float, case: str = "settled") -> Walls:
+    """The box of the bed: floor, x0, x1 (not in the ``collapse`` case), y0, y1."""
+    if case not in CASES:
+        raise ValueError(f"case must be one of {CASES}, got {case!r}")
     w = Walls()
     kw = dict(friction=MATERIAL.friction, rolling_friction=MATERIAL.rolling_friction)
     w.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0), **kw)
     w.add("x0", (0, 0, 0), (0, 1, 0), (0, 0, 1), **kw)
-    w.add("x1", (side, 0, 0), (0, 0, 1), (0, 1, 0), **kw)
+    if case == "settled":
+        w.add("x1", (side, 0, 0), (0, 0, 1), (0, 1, 0), **kw)
     w.add("y0", (0, 0, 0), (0, 0, 1), (1, 0, 0), **kw)
     w.add("y1", (0, side, 0), (1, 0, 0), (0, 0, 1), **kw)
     return w
 
 
-def settled_bed(n: int, cache: str, seed: int = 0, max_settle: float = 6.0, threads: int | None = None) -> str:
-    """Path of the cached settled state of n spheres (poured and settled when missing)."""
+def settled_bed(n: int, cache: str, seed: int = 0, max_settle: float = 12.0, threads: int | None = None,
+                v_rest: float = 1e-3) -> str:
+    """Path of the cached settled state of n spheres (poured and settled when missing): poured
+    at the bench step and run until every sphere moves slower than ``v_rest`` (m/s; the largest
+    speed, not the mean), at most ``max_settle`` s (the state records ``v_max`` and ``w_max``)."""
     os.makedirs(cache, exist_ok=True)
-    path = os.path.join(cache, f"bed_{n}_seed{seed}.h5")
+    path = os.path.join(cache, f"bed_{n}_seed{seed}_v2.h5")
     if os.path.exists(path):
         return path
     from granrom.core.dem.state import Particles
@@ -72,27 +136,39 @@ def settled_bed(n: int, cache: str, seed: int = 0, max_settle: float = 6.0, thre
     print(f"pouring and settling a bed of {n} spheres (cached in {path}) ...", file=sys.stderr, flush=True)
     while sim.t < max_settle:
         sim.run(0.25)
-        if np.linalg.norm(p.v[: p.n], axis=1).mean() < 1e-3:
+        if np.linalg.norm(p.v[: p.n], axis=1).max() < v_rest:
             break
-    save_state(sim, path, side=side, seed=seed)
+    v_max = float(np.linalg.norm(p.v[: p.n], axis=1).max())
+    w_max = float(np.abs(p.w[: p.n]).max())
+    if v_max >= v_rest:
+        print(f"warning: bed of {n} not at rest after {max_settle} s (v_max {v_max:.3g} m/s)", file=sys.stderr)
+    save_state(sim, path, side=side, seed=seed, v_max=v_max, w_max=w_max, settle_time=sim.t)
     return path
 
 
-def time_granrom(path: str, threads: int, steps: int, profile_steps: int | None = None) -> dict:
-    """Time ``steps`` steps of the settled state as the engine runs them (whole steps between
-    neighbour rebuilds inside one kernel call), then ``profile_steps`` (default min(steps, 500))
-    more driven step by step from Python with the per-phase timers, for the profile fractions
-    (``profile_fraction``, of that run's wall time; its speed is ``profiled_particle_steps_per_s``).
-    ``neighbour_builds`` counts the builds during the timed steps.
+REST_STEPS = 200
+"""Untimed steps after loading a state (both engines): the contact history, which state files do
+not store, builds up again."""
+
+
+def time_granrom(path: str, threads: int, steps: int, profile_steps: int | None = None, case: str = "settled",
+                 skin: float = SKIN) -> dict:
+    """Time ``steps`` steps of the state (``case`` "settled" or "collapse") as the engine runs
+    them (whole steps between neighbour rebuilds inside one kernel call), after ``REST_STEPS``
+    untimed ones, then ``profile_steps`` (default min(steps, 500)) more driven step by step from
+    Python with the per-phase timers, for the profile fractions (``profile_fraction``, of that
+    run's wall time; its speed is ``profiled_particle_steps_per_s``). ``neighbour_builds`` and
+    ``neighbour_share`` (time share of the builds) are those of the timed steps.
     """
     p, _, info = load_state(path)
-    sim = Simulation(p, MATERIAL, box_walls(float(info["side"])), dt=DT, threads=threads)
+    sim = Simulation(p, MATERIAL, box_walls(float(info["side"]), case), dt=DT, threads=threads, skin=skin)
     sim.step(1)
-    # rows in the engine's cell order from the start (it reorders every ``sort_every`` builds,
-    # i.e. only every ~2000 steps in this bed; the state file keeps the order of the pour)
+    # rows in the engine's cell order from the start (it reorders every ``sort_every`` builds;
+    # the state file keeps the order of the pour)
     p.permute(np.argsort(sim.nlist.cell_of, kind="stable"))
-    sim.step(49)
+    sim.step(REST_STEPS - 1)
     builds0 = sim.nlist.builds
+    nb0 = sim.timers["neighbours"]
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -100,7 +176,9 @@ def time_granrom(path: str, threads: int, steps: int, profile_steps: int | None 
     el = time.perf_counter() - t0
     cpu = time.process_time() - c0
     builds = sim.nlist.builds - builds0
+    nshare = (sim.timers["neighbours"] - nb0) / el
     cpp = sim.contacts_per_particle()
+    pairs, walls = sim.n_contacts
     # per-phase profile: the same kernels driven one step at a time from Python
     ps = int(profile_steps) if profile_steps is not None else min(steps, 500)
     sim.fused_steps = False
@@ -112,10 +190,12 @@ def time_granrom(path: str, threads: int, steps: int, profile_steps: int | None 
     el1 = time.perf_counter() - t1
     prof = {k: round(v / el1, 3) for k, v in sim.timers.items() if k != "fused_steps"}
     prof["python_overhead"] = round(max(0.0, 1.0 - sum(prof.values())), 3)
-    return {"engine": "granrom", "n": p.n, "threads": threads, "steps": steps, "seconds": el, "cpu_seconds": cpu,
-            "particle_steps_per_s": p.n * steps / el, "contacts_per_particle": cpp, "neighbour_builds": builds,
-            "profile_fraction": prof, "profiled_particle_steps_per_s": p.n * ps / el1 if el1 > 0 else None,
-            "load_average": load}
+    return {"engine": "granrom", "case": case, "n": p.n, "threads": threads, "steps": steps, "dt": DT, "skin": skin,
+            "seconds": el, "cpu_seconds": cpu, "particle_steps_per_s": p.n * steps / el,
+            "simulated_s_per_s": steps * DT / el, "contacts_per_particle": cpp,
+            "pair_contacts_per_particle": 2.0 * pairs / p.n, "neighbour_builds": builds,
+            "neighbour_share": nshare, "profile_fraction": prof,
+            "profiled_particle_steps_per_s": p.n * ps / el1 if el1 > 0 else None, "load_average": load}
 
 
 LAMMPS_INPUT = """\
@@ -127,17 +207,18 @@ newton off
 comm_modify vel yes
 read_data {data}
 pair_style granular
-pair_coeff * * hertz/material {E} {e} {nu} tangential mindlin NULL 1.0 {mu} rolling sds {kr} {gr} {mur} damping coeff_restitution
-neighbor {skin} bin
-neigh_modify delay 0 every 1 check yes
+pair_coeff {pair_coeff}
+neighbor {neighbor}
+neigh_modify {neigh_modify}
 fix grav all gravity 9.81 vector 0 0 -1
 fix int all nve/sphere
-fix w1 all wall/gran granular hertz/material {E} {e} {nu} tangential mindlin NULL 1.0 {mu} rolling sds {kr} {gr} {mur} damping coeff_restitution zplane 0.0 NULL
-fix w2 all wall/gran granular hertz/material {E} {e} {nu} tangential mindlin NULL 1.0 {mu} rolling sds {kr} {gr} {mur} damping coeff_restitution xplane 0.0 {L}
-fix w3 all wall/gran granular hertz/material {E} {e} {nu} tangential mindlin NULL 1.0 {mu} rolling sds {kr} {gr} {mur} damping coeff_restitution yplane 0.0 {L}
+fix w1 all wall/gran {wall} zplane 0.0 NULL
+fix w2 all wall/gran {wall} xplane {xplane}
+fix w3 all wall/gran {wall} yplane 0.0 {L}
+compute cn all contact/atom
 timestep {dt}
 thermo 0
-run 50
+run {rest}
 run {steps}
 """
 
@@ -150,65 +231,92 @@ def _lammps_env() -> dict:
     return env
 
 
-_LAMMPS_RUNNER = """
-import sys, time
-from lammps import lammps
-lmp = lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+_LAMMPS_RUNNER = r"""
+import re, sys, time
+from lammps import lammps, LMP_STYLE_ATOM, LMP_TYPE_VECTOR
+screen = sys.argv[2]
+lmp = lammps(cmdargs=["-log", "none", "-screen", screen, "-nocite"])
 lines = open(sys.argv[1]).read().splitlines()
 for ln in lines[:-1]:
     lmp.command(ln)
 t0 = time.perf_counter()
+c0 = time.process_time()
 lmp.command(lines[-1])
 print("SECONDS", time.perf_counter() - t0)
+print("CPU", time.process_time() - c0)
 print("NATOMS", lmp.get_natoms())
+cn = lmp.numpy.extract_compute("cn", LMP_STYLE_ATOM, LMP_TYPE_VECTOR)
+print("CONTACTS", float(cn.mean()))
+lmp.close()
+txt = open(screen).read().split("Loop time")[-1]
+m = re.search(r"^Neigh\s*\|.*\|\s*([0-9.]+)\s*$", txt, re.M)
+print("NEIGH_SHARE", float(m.group(1)) / 100.0 if m else -1.0)
+m = re.search(r"Neighbor list builds = (\d+)", txt)
+print("BUILDS", int(m.group(1)) if m else -1)
 """
 
 
-def time_lammps(path: str, steps: int) -> dict:
-    """Run the settled state in LAMMPS GRANULAR (1 rank) and time ``steps`` steps."""
+def _write_data(path: str, p, side: float) -> None:
+    n = p.n
+    lo = p.x[:n].min(0) - 1.0
+    hi = p.x[:n].max(0) + 1.0
+    lo = np.minimum(lo, [-0.5, -0.5, -0.5])
+    hi = np.maximum(hi, [3 * side + 0.5, side + 0.5, 1.0])  # room for the collapse to flow out
+    with open(path, "w") as f:
+        f.write(f"granrom settled bed\n\n{n} atoms\n1 atom types\n\n")
+        f.write(f"{lo[0]} {hi[0]} xlo xhi\n{lo[1]} {hi[1]} ylo yhi\n{lo[2]} {hi[2]} zlo zhi\n\nAtoms # sphere\n\n")
+        for i in range(n):
+            f.write(f"{i + 1} 1 {2 * p.radius[i]:.17g} {MATERIAL.density:.17g} "
+                    f"{p.x[i, 0]:.17g} {p.x[i, 1]:.17g} {p.x[i, 2]:.17g}\n")
+        f.write("\nVelocities\n\n")
+        for i in range(n):
+            f.write(f"{i + 1} {p.v[i, 0]:.17g} {p.v[i, 1]:.17g} {p.v[i, 2]:.17g} "
+                    f"{p.w[i, 0]:.17g} {p.w[i, 1]:.17g} {p.w[i, 2]:.17g}\n")
+
+
+def lammps_input(data: str, side: float, steps: int, case: str = "settled", skin: float = SKIN,
+                 rest: int = REST_STEPS) -> str:
+    """The LAMMPS input of a case (the keywords of :func:`lammps_keywords`)."""
+    kw = lammps_keywords(skin)
+    return LAMMPS_INPUT.format(data=data, pair_coeff=kw["pair_coeff"], neighbor=kw["neighbor"],
+                               neigh_modify=kw["neigh_modify"], wall=kw["wall_gran"],
+                               xplane=f"0.0 {side}" if case == "settled" else "0.0 NULL", L=side, dt=DT,
+                               rest=rest, steps=steps)
+
+
+def time_lammps(path: str, steps: int, case: str = "settled", skin: float = SKIN) -> dict:
+    """Run the state in LAMMPS GRANULAR (1 rank) and time ``steps`` steps after ``REST_STEPS``."""
     p, _, info = load_state(path)
     n = p.n
     side = float(info["side"])
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         data = os.path.join(tmp, "bed.data")
-        lo = p.x[:n].min(0) - 1.0
-        hi = p.x[:n].max(0) + 1.0
-        lo = np.minimum(lo, [-0.5, -0.5, -0.5])
-        hi = np.maximum(hi, [side + 0.5, side + 0.5, 1.0])
-        with open(data, "w") as f:
-            f.write(f"granrom settled bed\n\n{n} atoms\n1 atom types\n\n")
-            f.write(f"{lo[0]} {hi[0]} xlo xhi\n{lo[1]} {hi[1]} ylo yhi\n{lo[2]} {hi[2]} zlo zhi\n\nAtoms # sphere\n\n")
-            for i in range(n):
-                f.write(f"{i + 1} 1 {2 * p.radius[i]:.17g} {MATERIAL.density:.17g} "
-                        f"{p.x[i, 0]:.17g} {p.x[i, 1]:.17g} {p.x[i, 2]:.17g}\n")
-            f.write("\nVelocities\n\n")
-            for i in range(n):
-                f.write(f"{i + 1} {p.v[i, 0]:.17g} {p.v[i, 1]:.17g} {p.v[i, 2]:.17g} "
-                        f"{p.w[i, 0]:.17g} {p.w[i, 1]:.17g} {p.w[i, 2]:.17g}\n")
-        # rolling stiffness ~ our k_r = k_t at a typical contact; damping from the same scale
-        kr = 8.0 * MATERIAL.G / (2 * (2 - MATERIAL.poisson_ratio)) * np.sqrt(0.05 * 1e-4)
+        _write_data(data, p, side)
         inp = os.path.join(tmp, "in.bed")
         with open(inp, "w") as f:
-            f.write(LAMMPS_INPUT.format(data=data, E=MATERIAL.youngs_modulus, e=MATERIAL.restitution,
-                                        nu=MATERIAL.poisson_ratio, mu=MATERIAL.friction, kr=kr, gr=0.0,
-                                        mur=MATERIAL.rolling_friction, skin=0.02, dt=DT, L=side, steps=steps))
+            f.write(lammps_input(data, side, steps, case, skin))
         runner = os.path.join(tmp, "run.py")
         with open(runner, "w") as f:
             f.write(_LAMMPS_RUNNER)
-        out = subprocess.run([sys.executable, runner, inp], capture_output=True, text=True, env=_lammps_env(),
-                             timeout=3600)
+        out = subprocess.run([sys.executable, runner, inp, os.path.join(tmp, "screen.txt")], capture_output=True,
+                             text=True, env=_lammps_env(), timeout=3600)
     if out.returncode != 0:
         raise RuntimeError(f"LAMMPS failed:\n{out.stderr[-3000:]}")
-    secs = float([ln for ln in out.stdout.splitlines() if ln.startswith("SECONDS")][0].split()[1])
-    return {"engine": "lammps", "n": n, "threads": 1, "steps": steps, "seconds": secs,
-            "particle_steps_per_s": n * steps / secs, "contacts_per_particle": None, "load_average": load}
+    vals = {ln.split()[0]: float(ln.split()[1]) for ln in out.stdout.splitlines() if len(ln.split()) == 2}
+    secs = vals["SECONDS"]
+    return {"engine": "lammps", "case": case, "n": n, "threads": 1, "steps": steps, "dt": DT, "skin": skin,
+            "seconds": secs, "cpu_seconds": vals["CPU"], "particle_steps_per_s": n * steps / secs,
+            "simulated_s_per_s": steps * DT / secs, "contacts_per_particle": None,
+            "pair_contacts_per_particle": vals["CONTACTS"], "neighbour_builds": int(vals["BUILDS"]),
+            "neighbour_share": vals["NEIGH_SHARE"], "load_average": load}
 
 
 WAIT_POLICIES = ("active", "passive")
 
 
-def time_granrom_isolated(path: str, threads: int, steps: int, wait_policy: str = "active") -> dict:
+def time_granrom_isolated(path: str, threads: int, steps: int, wait_policy: str = "active", case: str = "settled",
+                          skin: float = SKIN) -> dict:
     """:func:`time_granrom` in a fresh process with exactly ``threads`` numba threads and
     ``OMP_WAIT_POLICY=wait_policy``; the result carries ``wait_policy``."""
     if wait_policy not in WAIT_POLICIES:
@@ -217,7 +325,8 @@ def time_granrom_isolated(path: str, threads: int, steps: int, wait_policy: str 
     with tempfile.TemporaryDirectory() as tmp:
         spec = os.path.join(tmp, "case.json")
         with open(spec, "w") as f:
-            json.dump({"path": os.path.abspath(path), "threads": int(threads), "steps": int(steps)}, f)
+            json.dump({"path": os.path.abspath(path), "threads": int(threads), "steps": int(steps), "case": case,
+                       "skin": float(skin)}, f)
         out = subprocess.run([sys.executable, "-m", "granrom.core.dem.bench", spec], capture_output=True,
                              text=True, env=env, timeout=3600)
         if out.returncode != 0:
@@ -237,50 +346,83 @@ def _best(runs: list[dict]) -> dict:
 
 
 def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
-        cache: str = ".cache/bench_dem", repeat: int = 1, wait_policy: str = "active") -> dict:
-    """All cases; returns {"cases": [...], "ratio_vs_lammps_1thread": float|None}.
+        cache: str = ".cache/bench_dem", repeat: int = 1, wait_policy: str = "active",
+        cases: tuple[str, ...] = CASES, skin: float = SKIN) -> dict:
+    """All cases; returns {"cases": [...], "ratio_vs_lammps_1thread": {case: float}|None, ...}.
 
     ``repeat`` > 1 times every case that many times, the engines interleaved (granrom, LAMMPS,
     granrom, ...), and keeps the fastest run of each (the one least disturbed by other load on
     a shared machine; both engines get the same treatment); all rates are in ``repeats``.
-    Every granrom case runs in its own process with ``wait_policy`` (see the module docstring)."""
+    Every granrom case runs in its own process with ``wait_policy`` (see the module docstring).
+    Both engines run the same step (``dt``, granrom's automatic step for the material), so the
+    ratio per simulated second equals the ratio per step."""
     if steps < 1:
         raise ValueError("steps must be >= 1")
     if repeat < 1:
         raise ValueError("repeat must be >= 1")
-    cases = []
+    for c in cases:
+        if c not in CASES:
+            raise ValueError(f"case must be one of {CASES}, got {c!r}")
+    out = []
+    beds = {}
     for n in ns:
         path = settled_bed(n, cache)
-        runs: dict[tuple, list[dict]] = {}
-        for _ in range(repeat):
-            for th in threads:
-                runs.setdefault(("granrom", th), []).append(time_granrom_isolated(path, th, steps, wait_policy))
-            if vs_lammps:
-                runs.setdefault(("lammps", 1), []).append(time_lammps(path, steps))
-        cases.extend(_best(r) for r in runs.values())
+        p, _, info = load_state(path)
+        beds[n] = {"v_max": info.get("v_max"), "w_max": info.get("w_max"), "settle_time": info.get("settle_time")}
+        for case in cases:
+            runs: dict[tuple, list[dict]] = {}
+            for _ in range(repeat):
+                for th in threads:
+                    runs.setdefault(("granrom", th), []).append(
+                        time_granrom_isolated(path, th, steps, wait_policy, case, skin))
+                if vs_lammps:
+                    runs.setdefault(("lammps", 1), []).append(time_lammps(path, steps, case, skin))
+            out.extend(_best(r) for r in runs.values())
     ratio = None
     if vs_lammps:
-        ratios = []
-        for n in ns:
-            g = [c for c in cases if c["engine"] == "granrom" and c["n"] == n and c["threads"] == 1]
-            lm = [c for c in cases if c["engine"] == "lammps" and c["n"] == n]
-            if g and lm:
-                ratios.append(g[0]["particle_steps_per_s"] / lm[0]["particle_steps_per_s"])
-        ratio = float(min(ratios)) if ratios else None
-    return {"cases": cases, "ratio_vs_lammps_1thread": ratio, "wait_policy": wait_policy}
+        ratio = {}
+        for case in cases:
+            rs = []
+            for n in ns:
+                g = [c for c in out if c["engine"] == "granrom" and c["n"] == n and c["threads"] == 1
+                     and c["case"] == case]
+                lm = [c for c in out if c["engine"] == "lammps" and c["n"] == n and c["case"] == case]
+                if g and lm:
+                    rs.append(g[0]["particle_steps_per_s"] / lm[0]["particle_steps_per_s"])
+            ratio[case] = float(min(rs)) if rs else None
+    return {"cases": out, "ratio_vs_lammps_1thread": ratio, "wait_policy": wait_policy, "dt": DT,
+            "stable_dt": _stable(), "material": _material_dict(), "lammps_keywords": lammps_keywords(skin),
+            "beds": beds}
+
+
+def _stable() -> float:
+    from granrom.core.dem.state import Particles
+
+    return Simulation(Particles.empty(1), MATERIAL, min_radius=R_MIN).stable_dt()
+
+
+def _material_dict() -> dict:
+    from dataclasses import asdict
+
+    return asdict(MATERIAL)
 
 
 def format_table(res: dict) -> str:
-    out = [f"{'engine':<8} {'n':>7} {'threads':>7} {'Mpart-steps/s':>14} {'contacts/part':>14} {'load':>5}  profile"]
+    out = [f"dt {res.get('dt', DT):.4g} s (granrom's automatic step; stable limit {res.get('stable_dt', 0):.4g} s), "
+           f"same step in both engines",
+           f"{'engine':<8} {'case':<9} {'n':>6} {'th':>3} {'Mpart-st/s':>10} {'sim s/s':>8} {'cpu s':>7} "
+           f"{'pair c/p':>8} {'builds':>6} {'neigh':>6} {'load':>5}  profile"]
     for c in res["cases"]:
-        cpp = "-" if c["contacts_per_particle"] is None else f"{c['contacts_per_particle']:.2f}"
         prof = " ".join(f"{k}={v:.0%}" for k, v in c.get("profile_fraction", {}).items())
         load = c.get("load_average")
         load = "-" if load is None else f"{load:.1f}"
-        out.append(f"{c['engine']:<8} {c['n']:>7} {c['threads']:>7} {c['particle_steps_per_s'] / 1e6:>14.2f} "
-                   f"{cpp:>14} {load:>5}  {prof}")
-    if res.get("ratio_vs_lammps_1thread") is not None:
-        out.append(f"ratio granrom(1 thread) / LAMMPS: {res['ratio_vs_lammps_1thread']:.2f}")
+        out.append(f"{c['engine']:<8} {c.get('case', 'settled'):<9} {c['n']:>6} {c['threads']:>3} "
+                   f"{c['particle_steps_per_s'] / 1e6:>10.2f} {c.get('simulated_s_per_s', 0):>8.3f} "
+                   f"{c.get('cpu_seconds', 0):>7.2f} {c.get('pair_contacts_per_particle', 0):>8.2f} "
+                   f"{c.get('neighbour_builds', -1):>6} {c.get('neighbour_share', 0):>6.1%} {load:>5}  {prof}")
+    r = res.get("ratio_vs_lammps_1thread")
+    if r:
+        out.append("ratio granrom(1 thread) / LAMMPS: " + ", ".join(f"{k} {v:.2f}" for k, v in r.items() if v))
     return "\n".join(out)
 
 
@@ -288,7 +430,8 @@ def _main(spec_path: str) -> None:
     """Run one case described by the JSON file ``spec_path`` and write the result over it."""
     with open(spec_path) as f:
         spec = json.load(f)
-    res = time_granrom(spec["path"], spec["threads"], spec["steps"])
+    res = time_granrom(spec["path"], spec["threads"], spec["steps"], case=spec.get("case", "settled"),
+                       skin=spec.get("skin", SKIN))
     with open(spec_path, "w") as f:
         json.dump(res, f)
 

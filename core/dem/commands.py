@@ -8,7 +8,8 @@ import json
 def _validate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="FILE", help="write {'tests': [...]} here")
     p.add_argument("--only", default="", help="comma-separated subset of: hertz, restitution, oblique, "
-                   "sliding, rolling, momentum, tunnelling, settled")
+                   "sliding, rolling, momentum, tunnelling, settled, resting, rejected, resting_bench (the "
+                   "benchmark's 5,000 bed held 6,000 steps at the accepted step)")
 
 
 def _validate(args: argparse.Namespace) -> int:
@@ -46,6 +47,8 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wait-policy", choices=("active", "passive"), default="active",
                    help="OpenMP wait policy of the timed granrom processes (default active: the bench "
                         "times dedicated cores; granrom itself defaults to passive)")
+    p.add_argument("--case", default="settled,collapse", help="cases (comma-separated): settled, collapse")
+    p.add_argument("--skin", type=float, default=None, help="Verlet skin of both engines, m (default 0.02)")
     p.add_argument("--json", metavar="FILE", help="write the results here")
 
 
@@ -53,7 +56,8 @@ def _bench(args: argparse.Namespace) -> int:
     from granrom.core.dem import bench
 
     res = bench.run(_ints(args.n), _ints(args.threads), args.steps, args.vs_lammps, args.cache, args.repeat,
-                    args.wait_policy)
+                    args.wait_policy, tuple(c for c in args.case.split(",") if c),
+                    args.skin if args.skin is not None else bench.SKIN)
     print(bench.format_table(res))
     if args.json:
         with open(args.json, "w") as f:
@@ -64,5 +68,5 @@ def _bench(args: argparse.Namespace) -> int:
 def register(tree) -> None:
     tree.add("validate", "dem", help="DEM engine vs theory (Chung & Ooi 1-4, sliding, rolling, conservation)",
              configure=_validate_args, handler=_validate)
-    tree.add("bench", "dem", help="DEM particle-steps/s on a settled polydisperse bed (optionally vs LAMMPS)",
+    tree.add("bench", "dem", help="DEM particle-steps/s on a settled polydisperse bed and its collapse (optionally vs LAMMPS)",
              configure=_bench_args, handler=_bench)
