@@ -16,6 +16,8 @@ def _run(order=None) -> Particles:
     p.w[:2] = [[0.0, 2.0, 0.0], [0.0, -3.0, 1.0]]
     sim = Simulation(p, Material(), gravity=(0.0, 0.0, 0.0), dt=2e-6, threads=1, sort_every=0)
     sim.step(40)
+    # the swap happens with a live rolling (and tangential) history: the case LAMMPS gets wrong
+    assert np.abs(sim.nlist.hist_r).max() > 0 and np.abs(sim.nlist.hist_t).max() > 0
     if order is not None:
         p.permute(np.array(order))  # [0, 1] rebuilds the list the same way without swapping
     sim.step(40)
