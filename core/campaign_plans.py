@@ -59,7 +59,7 @@ class BladeProfile:
     depth_max: float = 0.2
     above_fraction: float = 0.1
     above_height: float = 0.3   # m above the bed surface for the empty-grid runs
-    dt: float | None = 1.5e-4  # s; None = the engine's automatic (conservative) step
+    dt: float | None = None  # s; None = the engine's automatic step (1.5e-4 before issue 19: unstable)
     scene_overrides: dict = field(default_factory=dict)  # BladeSpec fields, e.g. a thinner bed
     # the model's controls (J); the vertical velocity is constant 0 in the pushes
     controls: tuple[str, ...] = ("blade_velocity",)
