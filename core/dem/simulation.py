@@ -105,6 +105,10 @@ class Simulation:
         self.timers = {"neighbours": 0.0, "pairs": 0.0, "walls_kick": 0.0, "integrate": 0.0, "operations": 0.0,
                        "fused_steps": 0.0}
         self.fused_steps = True
+        self.reach_criterion = True
+        """Rebuild when the two largest displacements since the build sum to more than the skin
+        (:func:`granrom.core.dem.kernels.neighbours.pair_reach`; False: when twice the largest
+        does, the half-skin rule of LAMMPS). Either keeps every touching pair listed."""
         self._update_radius_limits()
         if self._user_dt is None and not np.isfinite(self.dt):
             raise ValueError("dt=None needs particles or min_radius to set the automatic time step")
@@ -292,7 +296,9 @@ class Simulation:
                     f"{self.t:.6g} s; reduce dt (now {dt:.3g} s) or raise the skin")
             d_build = np.sqrt(m_build)
             packed = True
-            if 2.0 * d_build > skin or d_build + self.nlist.body_displacement(b.position) > skin:
+            moved = 2.0 * d_build > skin and (not self.reach_criterion
+                                              or K.pair_reach(n, p.x, self.nlist.x_build) > skin)
+            if moved or d_build + self.nlist.body_displacement(b.position) > skin:
                 self._rebuild()
                 packed = False  # rows may have been reordered
             self._compute_forces(kick=True, packed=packed)
@@ -327,7 +333,8 @@ class Simulation:
             self._ft, self._hbuf, self._ncontact, self._blk, self._blk_idx, self._row_bounds, nl.wstart, nl.widx,
             self._wrow, nl.whist_t, nl.whist_r, w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided,
             self._depth_now, w.friction, w.rolling_friction, w.body, b.position, b.velocity, self._body_fbuf,
-            self._body_tbuf, self._wcount, self._law, prm.friction, prm.rolling_friction, self.dt, g0, g1, g2)
+            self._body_tbuf, self._wcount, self._law, prm.friction, prm.rolling_friction, self.dt, g0, g1, g2,
+            self.reach_criterion)
         self.timers["fused_steps"] += time.perf_counter() - t0
         if done:
             self._n_pair_contacts = int(self._ncontact.sum())

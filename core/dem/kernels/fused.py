@@ -18,7 +18,7 @@ import numba
 from granrom.core.jitflags import JIT, JIT_HOT, JIT_PARALLEL_HOT
 from granrom.core.dem.kernels.contacts import BLOCK_FIELDS, NONDYN, PAIR_BLOCK, _wall_block, law_tuple, pair_forces
 from granrom.core.dem.kernels.integrate import half_kick, kick_drift
-from granrom.core.dem.kernels.neighbours import wall_gap
+from granrom.core.dem.kernels.neighbours import pair_reach, wall_gap
 
 _B = PAIR_BLOCK
 
@@ -178,14 +178,16 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
 def run_steps(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_build, move_reduced, pack, start, nbr,
               hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, row_bounds, wstart, widx, wrow, whist, whrol,
               point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r, wall_body, body_pos,
-              body_vel, body_fbuf, body_tbuf, wcount, lawv, mu, mu_r, dt, g0, g1, g2):
+              body_vel, body_fbuf, body_tbuf, wcount, lawv, mu, mu_r, dt, g0, g1, g2, reach=True):
     """Up to ``nsteps`` whole velocity-Verlet steps in one call (no bodies, operations, sleeping).
 
     Each step is the same three parallel kernels as a step driven from Python:
     :func:`~granrom.core.dem.kernels.integrate.kick_drift`, :func:`pair_forces`,
     :func:`finish_step` (with the second half kick). The loop stops after the kick-drift of a
     step whose state needs the caller: a non-finite row, a displacement above ``skin`` (m) in one
-    step, or a neighbour rebuild (twice the largest displacement since the build above the skin).
+    step, or a neighbour rebuild (the two largest displacements since the build sum to more than
+    the skin, :func:`~granrom.core.dem.kernels.neighbours.pair_reach`; with ``reach=False``: twice
+    the largest, the half-skin criterion of LAMMPS).
     Arguments are those of the three kernels.
 
     Returns (steps completed, m_step, m_build): when fewer than ``nsteps`` steps completed, step
@@ -195,7 +197,9 @@ def run_steps(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_b
     for s in range(nsteps):
         m_step, m_build = kick_drift(n, x, v, w, f, tq, radius, mass, inertia, flags, dt, g0, g1, g2, x_build,
                                      move_reduced, pack)
-        if not (m_step <= skin * skin) or 4.0 * m_build > skin * skin:
+        if not (m_step <= skin * skin):
+            return s, m_step, m_build
+        if 4.0 * m_build > skin * skin and (not reach or pair_reach(n, x, x_build) > skin):
             return s, m_step, m_build
         pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, lawv, mu, mu_r,
                     dt)

@@ -88,22 +88,24 @@ def _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, 
         if fill:
             k = start[i]
         xi0, xi1, xi2, ri = x[i, 0], x[i, 1], x[i, 2], radius[i]
-        for t in range(27):
-            cc = neighbour_cell(cx, cy, cz, t, nx, ny, nz)
-            if cc < 0:
-                continue
-            for q in range(cell_start[cc], cell_start[cc + 1]):
-                j = cell_rows[q]
-                if j <= i:
-                    continue
-                a = xi0 - x[j, 0]
-                b = xi1 - x[j, 1]
-                e = xi2 - x[j, 2]
-                cut = ri + radius[j] + skin
-                if a * a + b * b + e * e < cut * cut:
-                    if fill:
-                        nbr[k] = j
-                    k += 1
+        x0 = max(cx - 1, 0)
+        x1 = min(cx + 1, nx - 1)
+        for z in range(max(cz - 1, 0), min(cz + 2, nz)):
+            for y in range(max(cy - 1, 0), min(cy + 2, ny)):
+                # cells x0..x1 of this (y, z) line are consecutive: one run of cell_rows
+                base = nx * (y + ny * z)
+                for q in range(cell_start[base + x0], cell_start[base + x1 + 1]):
+                    j = cell_rows[q]
+                    if j <= i:
+                        continue
+                    a = xi0 - x[j, 0]
+                    b = xi1 - x[j, 1]
+                    e = xi2 - x[j, 2]
+                    cut = ri + radius[j] + skin
+                    if a * a + b * b + e * e < cut * cut:
+                        if fill:
+                            nbr[k] = j
+                        k += 1
         if not fill:
             start[i + 1] = k
 
@@ -121,22 +123,24 @@ def _pair_pass_capped(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, 
         cx = c % nx
         k = 0
         xi0, xi1, xi2, ri = x[i, 0], x[i, 1], x[i, 2], radius[i]
-        for t in range(27):
-            cc = neighbour_cell(cx, cy, cz, t, nx, ny, nz)
-            if cc < 0:
-                continue
-            for q in range(cell_start[cc], cell_start[cc + 1]):
-                j = cell_rows[q]
-                if j <= i:
-                    continue
-                a = xi0 - x[j, 0]
-                b = xi1 - x[j, 1]
-                e = xi2 - x[j, 2]
-                cut = ri + radius[j] + skin
-                if a * a + b * b + e * e < cut * cut:
-                    if k < cap:
-                        tmp[i, k] = j
-                    k += 1
+        x0 = max(cx - 1, 0)
+        x1 = min(cx + 1, nx - 1)
+        for z in range(max(cz - 1, 0), min(cz + 2, nz)):
+            for y in range(max(cy - 1, 0), min(cy + 2, ny)):
+                # cells x0..x1 of this (y, z) line are consecutive: one run of cell_rows
+                base = nx * (y + ny * z)
+                for q in range(cell_start[base + x0], cell_start[base + x1 + 1]):
+                    j = cell_rows[q]
+                    if j <= i:
+                        continue
+                    a = xi0 - x[j, 0]
+                    b = xi1 - x[j, 1]
+                    e = xi2 - x[j, 2]
+                    cut = ri + radius[j] + skin
+                    if a * a + b * b + e * e < cut * cut:
+                        if k < cap:
+                            tmp[i, k] = j
+                        k += 1
         count[i + 1] = k
 
 
@@ -153,6 +157,31 @@ def _prefix(start, n):
     start[0] = 0
     for i in range(n):
         start[i + 1] += start[i]
+
+
+@numba.njit(**JIT)
+def pair_reach(n, x, x_build):
+    """Sum of the two largest displacements of rows 0..n-1 since the build, m.
+
+    A pair (i, j) not in the list was at least ``skin`` apart (surface to surface) at the build;
+    its gap has shrunk by at most ``|d_i - d_j| <= |d_i| + |d_j|``, which is at most this sum. So
+    the list holds every touching pair while it is <= skin (the usual "twice the largest
+    displacement" bound is the case d_i = d_j = largest; a static wall needs |d_i| > skin, also
+    covered)."""
+    a1 = 0.0
+    a2 = 0.0
+    for i in range(n):
+        a = x[i, 0] - x_build[i, 0]
+        b = x[i, 1] - x_build[i, 1]
+        c = x[i, 2] - x_build[i, 2]
+        s = a * a + b * b + c * c
+        if s > a2:
+            if s > a1:
+                a2 = a1
+                a1 = s
+            else:
+                a2 = s
+    return np.sqrt(a1) + np.sqrt(a2)
 
 
 SHORT_AXIS_FASTEST = True
@@ -258,11 +287,51 @@ def _wall_pass(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u,
             wstart[i + 1] = k
 
 
+@numba.njit(**JIT_PARALLEL)
+def _wall_pass_once(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u, half_v, one_sided, near,
+                    wstart):
+    """One pass of :func:`_wall_pass`: ``near[i, w]`` = wall w within ``skin`` of row i, and the
+    number of such walls into ``wstart[i + 1]``."""
+    nw = point.shape[0]
+    for i in numba.prange(n):
+        k = 0
+        for w in range(nw):
+            g, _a, _b, _c, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], radius[i], w, point, normal, axis_u,
+                                          axis_v, half_u, half_v, one_sided, depth)
+            ok = hit and g < skin
+            near[i, w] = ok
+            if ok:
+                k += 1
+        wstart[i + 1] = k
+
+
+@numba.njit(**JIT_PARALLEL)
+def _gather_walls(near, wstart, n, widx):
+    nw = near.shape[1]
+    for i in numba.prange(n):
+        k = wstart[i]
+        for w in range(nw):
+            if near[i, w]:
+                widx[k] = w
+                k += 1
+
+
 def build_wall_candidates(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u, half_v, one_sided):
-    """Per-row CSR (wstart (n+1,), widx (K,)) of walls within ``skin`` (m) of each sphere."""
+    """Per-row CSR (wstart (n+1,), widx (K,)) of walls within ``skin`` (m) of each sphere (one
+    pass over the wall gaps into an n x walls table, then a gather; above ``_TABLE_BYTES``
+    counting then filling, the same list)."""
     wstart = np.zeros(n + 1, dtype=np.int64)
-    if point.shape[0] == 0:
+    nw = point.shape[0]
+    if nw == 0:
         return wstart, np.empty(0, dtype=np.int64)
+    if n * nw <= _TABLE_BYTES:
+        near = np.empty((n, nw), dtype=np.bool_)
+        _wall_pass_once(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u, half_v, one_sided, near,
+                        wstart)
+        _prefix(wstart, n)
+        widx = np.empty(int(wstart[n]), dtype=np.int64)
+        _gather_walls(near, wstart, n, widx)
+        return wstart, widx
     _wall_pass(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u, half_v, one_sided,
                wstart, wstart[:0], False)
     _prefix(wstart, n)
