@@ -42,7 +42,9 @@ class PileProfile:
     fill_fraction: tuple[float, float] = (0.35, 0.8)  # of the hopper volume
     rate_fraction: tuple[float, float] = (0.3, 1.0)   # of the emitter's maximum mass rate
     settle_time: float = 1.5
-    dt: float | None = 1.5e-4  # s; None = the engine's automatic (conservative) step
+    # s; None = the engine's automatic step (1.5e-4 s before issue 19: above the damped
+    # rotational limit of a resting polydisperse bed, ~8e-5 s measured, docs/dem.md)
+    dt: float | None = None
 
 
 @dataclass(frozen=True)
@@ -57,7 +59,7 @@ class BladeProfile:
     depth_max: float = 0.2
     above_fraction: float = 0.1
     above_height: float = 0.3   # m above the bed surface for the empty-grid runs
-    dt: float | None = 1.5e-4  # s; None = the engine's automatic (conservative) step
+    dt: float | None = None  # s; None = the engine's automatic step (1.5e-4 before issue 19: unstable)
     scene_overrides: dict = field(default_factory=dict)  # BladeSpec fields, e.g. a thinner bed
     # the model's controls (J); the vertical velocity is constant 0 in the pushes
     controls: tuple[str, ...] = ("blade_velocity",)
