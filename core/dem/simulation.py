@@ -162,6 +162,13 @@ class Simulation:
             p.permute(np.argsort(nl.cell_of, kind="stable"))
         self._depth_now = self._depth()
         nl.build(p, self.walls, self.bodies.position, self._depth_now)
+        self._index_lists()
+        self.timers["neighbours"] += time.perf_counter() - t0
+
+    def _index_lists(self) -> None:
+        """Work chunks and buffers derived from the current neighbour list (after a build, or
+        after :func:`granrom.core.dem.restart.restore` put a saved list in place)."""
+        p, nl = self.particles, self.nlist
         th, cap, n = self.threads, p.capacity, p.n
         # pair chunks (one per thread, balanced by pairs + rows) and the rows each chunk's partners
         # reach beyond its own (its halo, summed into f by the fused finish pass)
@@ -175,7 +182,6 @@ class Simulation:
         if self._pack.shape[0] != cap:
             self._pack = np.zeros((cap, 12))
             self._ft = np.zeros((cap, 6))
-        self.timers["neighbours"] += time.perf_counter() - t0
 
     def _compute_forces(self, kick: bool = False, packed: bool = False, advance_history: bool = True) -> None:
         """Contact forces into ``particles.f``/``tq`` (and the body reactions); with ``kick`` the

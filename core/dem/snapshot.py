@@ -135,9 +135,14 @@ def count_snapshots(path: str | os.PathLike) -> int:
 
 
 def save_state(sim: Any, path: str | os.PathLike, controls: ControlSource = None, **attrs) -> None:
-    """Write the current state of ``sim`` (one frame) so a later run can start from it."""
+    """Write the current state of ``sim`` (one frame) so a later run can start from it, with the
+    contact history and the rest of the engine state for an exact restart (``/restart``, see
+    :mod:`granrom.core.dem.restart`)."""
+    from granrom.core.dem.restart import RestartState
+
     with h5py.File(path, "w") as f:
         Snapshot.of(sim, _controls(controls, sim)).write(f.create_group("frames").create_group("000000"))
+        RestartState.of(sim).write(f.create_group("restart"))
         s = f.create_group("state")
         s.attrs["dt"] = float(sim.dt)
         s.attrs["next_id"] = int(sim.particles.next_id)
@@ -149,19 +154,28 @@ def save_state(sim: Any, path: str | os.PathLike, controls: ControlSource = None
 def load_state(path: str | os.PathLike) -> tuple[Particles, KinematicBodies, dict]:
     """Read a state file written by :func:`save_state`.
 
-    Returns (particles, bodies, info) with info = {"t", "step", "dt", "controls", **attrs}.
-    Contact history is not stored (it rebuilds within a few steps of a settled state).
+    Returns (particles, bodies, info) with info = {"t", "step", "dt", "controls", "restart",
+    **attrs}; ``info["restart"]`` is the :class:`~granrom.core.dem.restart.RestartState` (contact
+    history and the rest of the engine state) that :func:`granrom.core.dem.restart.restore`
+    applies to a new Simulation for an exact continuation. Files written before restarts were
+    exact have no ``/restart`` group: they load as before, with ``info["restart"] = None`` (an
+    empty contact history, which rebuilds within a few steps of a settled state).
     """
+    from granrom.core.dem.restart import RestartState
+
     with h5py.File(path, "r") as f:
         if "state" not in f:
             raise ValueError(f"{path}: not a state file (no /state group)")
         snap = Snapshot.read(f["frames"]["000000"])
         info = {k: (v.item() if hasattr(v, "item") and np.ndim(v) == 0 else v) for k, v in f["state"].attrs.items()}
+        restart = RestartState.read(f["restart"]) if "restart" in f else None
     n = len(snap.ids)
     p = Particles.empty(max(n, 1))
     p.x[:n], p.v[:n], p.w[:n] = snap.x, snap.v, snap.w
     p.radius[:n], p.mass[:n], p.ids[:n], p.flags[:n] = snap.radius, snap.mass, snap.ids, snap.flags
-    p.inertia[:n] = 0.4 * snap.mass * snap.radius**2
+    p.inertia[:n] = 0.4 * snap.mass * snap.radius**2 if restart is None else restart.inertia
+    if restart is not None:
+        p.f[:n], p.tq[:n] = restart.f, restart.tq
     p.n = n
     p.next_id = int(info.pop("next_id", int(snap.ids.max(initial=-1)) + 1))
     p.version = 1
@@ -169,7 +183,7 @@ def load_state(path: str | os.PathLike) -> tuple[Particles, KinematicBodies, dic
     masses = np.atleast_1d(info.pop("body_mass", np.zeros(len(snap.body_names))))
     for i, name in enumerate(snap.body_names):
         bodies.add(name, snap.body_position[i], float(masses[i]), snap.body_velocity[i])
-    info.update(t=snap.t, step=snap.step, controls=snap.controls)
+    info.update(t=snap.t, step=snap.step, controls=snap.controls, restart=restart)
     return p, bodies, info
 
 

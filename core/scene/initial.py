@@ -2,7 +2,9 @@
 
 State files are the engine's HDF5 state files (:func:`granrom.core.dem.snapshot.save_state`)
 with a JSON ``extra`` attribute (scene spec, seed, how it was made, bed surface height).
-Contact history is not stored: a settled state re-settles within a few steps after loading.
+They carry the contact history for exact restarts (:mod:`granrom.core.dem.restart`), but a
+scene built from one (``build_scene(spec, state=...)``) is a new start: its springs begin at
+zero and a settled state re-settles within a few steps.
 
 Cached states live in ``$GRANROM_CACHE_DIR`` (default ``~/.cache/granrom/states``), named by a
 hash of the spec and the recipe, so tests and campaigns reuse them.
