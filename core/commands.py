@@ -14,6 +14,7 @@ MODULES = (
     "granrom.core.campaign_commands",
     "granrom.core.rom.commands",
     "granrom.core.rom.bench_commands",
+    "granrom.core.io.commands",
 )
 
 
