@@ -8,7 +8,11 @@ of the grid in each frame, m (it moves with a co-moving grid). Field variables a
 ``(time, z, y, x)`` (CF order, x fastest: the transpose of granrom's (nx, ny, nz) C order),
 vectors split per component (``velocity_x``, ``velocity_y``, ``velocity_z``); the surface is
 ``surface_height(time, y, x)``; forces ``<name>(time, component)``. Each variable carries
-``units`` and ``long_name``.
+``units`` and ``long_name``; frames without a variable (a sample a recording lacks) read as
+NaN. Text attributes are fixed-length (netCDF ``NC_CHAR``), as the netCDF-C readers of VTK and
+ParaView need; the spatial coordinates have no ``axis`` attribute (VTK would take X/Y as
+longitude/latitude), the time coordinate has ``axis = "T"``. In ParaView (NetCDF CF reader)
+pick the Dimensions ``(z, y, x)`` for the voxel fields or ``(y, x)`` for the surface.
 """
 from __future__ import annotations
 
@@ -27,6 +31,16 @@ FIELD_INFO = {
     "temperature": ("m2 s-2", "granular temperature (mass-weighted <|v - u|^2>)"),
     "occupancy": ("1", "occupancy H(P): mass density above the threshold"),
 }
+
+
+def _text(v: Any) -> np.bytes_:
+    """A fixed-length text attribute (NC_CHAR; h5py writes str as variable-length NC_STRING)."""
+    return np.bytes_(str(v).encode("utf-8"))
+
+
+def _set(attrs: Any, **kv: Any) -> None:
+    for k, v in kv.items():
+        attrs[k] = v if isinstance(v, (int, float, np.number)) and not isinstance(v, bool) else _text(v)
 
 
 def _h5netcdf():
@@ -57,23 +71,18 @@ class NetCDFFields:
         xc, yc, zc = (np.asarray(c, dtype=np.float64).reshape(-1) for c in centres)
         self.shape = (len(xc), len(yc), len(zc))
         f = self.f
-        f.attrs["Conventions"] = "CF-1.8"
-        f.attrs["source"] = "granrom export"
-        for k, v in (attrs or {}).items():
-            f.attrs[k] = v if isinstance(v, (int, float, str)) else str(v)
+        _set(f.attrs, Conventions="CF-1.8", source="granrom export", **(attrs or {}))
         dims = {"time": None, "x": len(xc), "y": len(yc), "vector": 3}
         if len(zc):
             dims["z"] = len(zc)
         f.dimensions = dims
         t = f.create_variable("time", ("time",), "f8", chunks=(1024,))
-        t.attrs.update(units="s", long_name="simulated time", axis="T")
+        _set(t.attrs, units="s", long_name="simulated time", axis="T")
         for name, c in (("x", xc), ("y", yc), ("z", zc)):
             if name == "z" and not len(zc):
                 continue
             v = f.create_variable(name, (name,), "f8", data=c)
-            v.attrs.update(units="m", long_name=f"{name} of the voxel centres", axis=name.upper(), frame=frame)
-        o = f.create_variable("grid_origin", ("time", "vector"), "f8", chunks=(1024, 3))
-        o.attrs.update(units="m", long_name="world lower corner of the grid")
+            _set(v.attrs, units="m", long_name=f"{name} of the voxel centres", frame=frame)
         self._vars: dict[str, Any] = {}
 
     def _var(self, name: str, dims: tuple[str, ...], dtype: str, units: str, long_name: str):
@@ -84,7 +93,7 @@ class NetCDFFields:
             # frames without this variable (a sample the recorder did not get) read as NaN
             fill = {"fillvalue": np.nan} if dtype in ("f4", "f8") else {}
             v = self.f.create_variable(name, dims, dtype, chunks=tuple(sizes[d] for d in dims), **fill)
-            v.attrs.update(units=units, long_name=long_name)
+            _set(v.attrs, units=units, long_name=long_name)
             if self.n:
                 self.f.resize_dimension("time", self.n)
             self._vars[name] = v
@@ -105,7 +114,6 @@ class NetCDFFields:
         self.n += 1
         self.f.resize_dimension("time", self.n)
         self.f["time"][k] = float(t)
-        self.f["grid_origin"][k] = np.asarray(origin, dtype=np.float64).reshape(3)
         nx, ny, nz = self.shape
         for name, a in (fields or {}).items():
             a = np.asarray(a)
@@ -132,6 +140,8 @@ class NetCDFFields:
             self._var(name, ("time", dim), "f8", "N", f"{name} (world frame)")[k] = a
         for name, val in scalars.items():
             self._var(name, ("time",), "f8" if isinstance(val, float) else "i8", "1", name)[k] = val
+        self._var("grid_origin", ("time", "vector"), "f8", "m", "world lower corner of the grid")[k] = \
+            np.asarray(origin, dtype=np.float64).reshape(3)
 
     def close(self) -> None:
         if self.f is not None:
