@@ -197,9 +197,8 @@ def _export_recording(inp: RecordingInput, out: Path, fields: str, every: int, p
     if not idx:
         raise ValueError(f"{inp.path}: the recording has no frames")
     nx, ny, nz = inp.shape
-    origins = np.array([inp.frame(i).origin for i in (idx[0], idx[-1])])
     f0 = inp.frame(idx[0])
-    moving = not np.allclose(origins[0], origins[1])
+    moving = inp.moving
     base = np.zeros(3) if moving else f0.origin
     nc = None
     if fields in ("both", "netcdf"):
@@ -209,7 +208,8 @@ def _export_recording(inp: RecordingInput, out: Path, fields: str, every: int, p
         nc = NetCDFFields(out / "fields.nc", (xc, yc, zc if nz else np.zeros(0)),
                           frame="grid lower corner (grid_origin)" if moving else "world",
                           attrs={"granrom_input": inp.path.name, "granrom_kind": "recording",
-                                 **{k: v for k, v in inp.attrs.items() if isinstance(v, (int, float, str))}})
+                                 **{f"recording_{k}": v for k, v in inp.attrs.items()
+                                    if isinstance(v, (int, float, str)) and k not in ("format", "version")}})
         res.netcdf = nc.path
     if nz == 0:
         res.notes.append("the recording has no voxel fields (only the surface)")

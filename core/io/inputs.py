@@ -229,6 +229,13 @@ class RecordingInput(_Input):
     def __len__(self) -> int:
         return len(self.ticks)
 
+    @property
+    def moving(self) -> bool:
+        """True when the grid's world corner changes during the recording (a co-moving grid)."""
+        out = self.f["outputs"]
+        return any(float(np.ptp(out[k]["origin"][()], axis=0).max(initial=0.0)) > 0.0
+                   for k in GRID_KEYS if k in self.keys and out[k]["origin"].shape[0])
+
     def frame(self, i: int) -> RecordingFrame:
         out = self.f["outputs"]
         rows = self._rows[i]

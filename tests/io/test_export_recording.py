@@ -68,7 +68,7 @@ def test_recording_to_vtk_and_netcdf(tmp_path):
         # the grid moves, so coordinates are relative to its corner, which is given per frame
         np.testing.assert_allclose(ds.x.values, (np.arange(4) + 0.5) * 0.125)
         np.testing.assert_allclose(ds.grid_origin.values[:, 0], [1.01, 1.02, 1.03, 1.05], rtol=1e-6)
-        assert ds.attrs["profile"] == "blade-push"
+        assert ds.attrs["recording_profile"] == "blade-push" and "format" not in ds.attrs
     finally:
         ds.close()
 
