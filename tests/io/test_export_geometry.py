@@ -1,7 +1,7 @@
 """Wall quads cut to the scene box, and frames without particles (an empty hopper's start)."""
 import meshio
 import numpy as np
-from conftest import read_pvd
+from export_readers import read_pvd
 
 from granrom.core.dem.snapshot import Snapshot, SnapshotWriter
 from granrom.core.dem.state import Walls

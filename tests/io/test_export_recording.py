@@ -3,7 +3,7 @@ netCDF, the surface as VTU, the blade force in the netCDF file."""
 import meshio
 import numpy as np
 import xarray as xr
-from conftest import read_pvd, read_vti
+from export_readers import read_pvd, read_vti
 
 from granrom.clients.recorder import Recorder
 from granrom.clients.session import Output

@@ -7,7 +7,7 @@ import meshio
 import numpy as np
 import pytest
 import xarray as xr
-from conftest import read_pvd, read_vti
+from export_readers import read_pvd, read_vti
 
 from granrom.core.cli import main
 from granrom.core.dem.snapshot import Snapshot, SnapshotWriter
