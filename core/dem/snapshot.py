@@ -142,7 +142,8 @@ def save_state(sim: Any, path: str | os.PathLike, controls: ControlSource = None
 
     with h5py.File(path, "w") as f:
         Snapshot.of(sim, _controls(controls, sim)).write(f.create_group("frames").create_group("000000"))
-        RestartState.of(sim).write(f.create_group("restart"))
+        if hasattr(sim, "nlist"):  # an engine Simulation (not a stand-in with particles and bodies only)
+            RestartState.of(sim).write(f.create_group("restart"))
         s = f.create_group("state")
         s.attrs["dt"] = float(sim.dt)
         s.attrs["next_id"] = int(sim.particles.next_id)

@@ -2,7 +2,7 @@
 
 ``granrom export vtk RUN.h5 --out DIR`` (:mod:`.commands`) reads a run (the snapshot file of
 ``granrom simulate --out``), a state file or a service recording (``granrom client drive
---out``) (:mod:`.inputs`) and writes, per frame, particles and walls as VTU and coarse-grained
+--out``) (:mod:`.inputs`) and writes, per frame, particles, walls and bodies as VTU and coarse-grained
 fields as VTI image data (:mod:`.vtk`), each series with a ``.pvd`` time index, and the fields
 of all frames as one CF netCDF file with coordinates (:mod:`.netcdf`); :mod:`.export` joins the
 parts, :mod:`.walls` turns walls and plates into finite quads.

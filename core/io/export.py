@@ -4,6 +4,7 @@ Output folder layout (``NNNNNN`` = the frame's index in the input file)::
 
     DIR/particles.pvd   DIR/particles/particles_NNNNNN.vtu   (runs and state files)
     DIR/walls.pvd       DIR/walls/walls_NNNNNN.vtu           (when the scene spec is known)
+    DIR/bodies.pvd      DIR/bodies/bodies_NNNNNN.vtu         (kinematic bodies, if any)
     DIR/fields.pvd      DIR/fields/fields_NNNNNN.vti         (voxel fields; fields="vti"/"both")
     DIR/surface.pvd     DIR/surface/surface_NNNNNN.vtu       (surface height per grid column)
     DIR/fields.nc                                            (all frames; fields="netcdf"/"both")
@@ -142,6 +143,8 @@ def _export_run(inp: RunInput, out: Path, fields: str, every: int, method: str, 
             res.add("particles", vtk.write_particles(_file(out, "particles", i, "vtu"), snap), snap.t)
             if walls is not None:
                 res.add("walls", vtk.write_walls(_file(out, "walls", i, "vtu"), walls, snap, box), snap.t)
+            if len(snap.body_position):
+                res.add("bodies", vtk.write_bodies(_file(out, "bodies", i, "vtu"), snap), snap.t)
             if grid is not None and fields != "none":
                 origin, arrays, surface = _coarse_grain(snap, grid, method)
                 if fields in ("both", "vti"):

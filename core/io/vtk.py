@@ -10,6 +10,9 @@ Arrays written (docs/units.md has the conventions):
 - walls (VTU, one quad per wall; cell data): ``wall`` index, ``body`` index (-1 static),
   ``one_sided``, ``friction``, ``body_velocity`` (W, 3) m/s and ``body_reaction`` (W, 3) N of the
   wall's body (zero for static walls).
+- bodies (VTU, one vertex per kinematic body at its reference point; point data): ``body``
+  index, ``velocity`` (B, 3) m/s, ``reaction`` (B, 3) N (force of the carrier on the body),
+  ``contact_force`` (B, 3) N (sum of the particle forces on its plates).
 - fields (VTI, cell data: one cell per voxel, x fastest as VTK stores it): the arrays given,
   scalars (nx, ny, nz) or vectors (nx, ny, nz, 3) in granrom's C order.
 - surface (VTU, one flat quad per grid column at the surface height; cell data ``height`` m).
@@ -78,6 +81,20 @@ def write_walls(path: str | Path, walls: Walls, snap: Any, box: np.ndarray) -> P
           "one_sided": np.asarray(walls.one_sided, dtype=np.uint8),
           "friction": np.asarray(walls.friction, dtype=np.float64), "body_velocity": bvel, "body_reaction": brea}
     mesh = meshio.Mesh(pts, [("quad", quads)], cell_data={k: [v] for k, v in cd.items()})
+    meshio.write(os.fspath(path), mesh, file_format="vtu", binary=True)
+    return Path(path)
+
+
+def write_bodies(path: str | Path, snap: Any) -> Path:
+    """The kinematic bodies of a snapshot (reference points, velocity, reaction) as a binary VTU."""
+    meshio = _meshio()
+    pos = np.asarray(snap.body_position, dtype=np.float64).reshape(-1, 3)
+    b = len(pos)
+    pd = {"body": np.arange(b, dtype=np.int32),
+          "velocity": np.asarray(snap.body_velocity, dtype=np.float64).reshape(b, 3),
+          "reaction": np.asarray(snap.body_reaction, dtype=np.float64).reshape(b, 3),
+          "contact_force": np.asarray(snap.body_contact_force, dtype=np.float64).reshape(b, 3)}
+    mesh = meshio.Mesh(pos, [("vertex", np.arange(b, dtype=np.int64).reshape(b, 1))], point_data=pd)
     meshio.write(os.fspath(path), mesh, file_format="vtu", binary=True)
     return Path(path)
 

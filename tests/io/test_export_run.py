@@ -68,7 +68,7 @@ def blade_run(tmp_path_factory):
 def test_blade_run_to_vtk_and_netcdf(blade_run, tmp_path):
     path, frames = blade_run
     res = export(path, tmp_path, progress=False)
-    assert res.frames == 3 and set(res.pvd) == {"particles", "walls", "fields", "surface"}
+    assert res.frames == 3 and set(res.pvd) == {"particles", "walls", "bodies", "fields", "surface"}
 
     # particles: every array back as written, in the frame's row order
     entries = read_pvd(tmp_path / "particles.pvd")
@@ -102,6 +102,10 @@ def test_blade_run_to_vtk_and_netcdf(blade_run, tmp_path):
     plate = walls.names.index("blade_lower")
     normal = np.cross(*(w.points[quads[plate]][[1, 3]] - w.points[quads[plate]][0]))
     np.testing.assert_allclose(normal / np.linalg.norm(normal), walls.normal[plate], atol=1e-12)
+
+    b = meshio.read(read_pvd(tmp_path / "bodies.pvd")[2][0])
+    np.testing.assert_array_equal(b.points, [_edge(TIMES[2])])
+    np.testing.assert_array_equal(b.point_data["reaction"], frames[2].body_reaction)
 
     # fields: the probe voxel holds the probe's mass and velocity; the grid moves with the blade
     grid = BLADE.grid()
