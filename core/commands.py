@@ -14,6 +14,7 @@ MODULES = (
     "granrom.core.campaign.commands",
     "granrom.core.rom.commands",
     "granrom.core.experiments.commands",
+    "granrom.core.io.commands",
 )
 
 
