@@ -133,6 +133,26 @@ PROFILES: dict[str, dict[str, object]] = {
         "blade": BladeProfile(scale=0.25, runs=0, duration=1.5, dt=None,
                               controls=("blade_velocity", "blade_vertical_velocity"), standard_beds=(10, 40)),
     },
+    # the paper's full-width blade (scale 1: 1.6 m blade, 3.0 m wide bed; issue 14), at the
+    # automatic step and a 2.5 m front margin (the 6 m push builds a heap about 1.7 m long; with
+    # it the bed holds about 12,500 spheres).
+    # "paper": pushes and trajectory runs on bed seed = --seed (use 100); "paper-exact": the
+    # standard trajectory itself, one run per bed, beds 110-115 (the benchmark's beds 0-2 unseen)
+    "paper": {
+        # the scale-0.5 hopper of pile-fill-paper: initial states from nearly empty to nearly
+        # full, outlet velocities up to 1.2 m/s (the schedule's 1 m/s plus 20 %), at the
+        # engine's automatic step (the one of the resolved reference runs)
+        "pile": PileProfile(scale=0.5, n_initial=10, runs=40, duration=6.0, transient=1.5,
+                            j_max=1.2, fill_fraction=(0.05, 0.95), rate_fraction=(0.8, 1.0), dt=None),
+        "blade": BladeProfile(scale=1.0, runs=16, duration=1.5, dt=None,
+                              scene_overrides={"bed_front_margin": 2.5},
+                              controls=("blade_velocity", "blade_vertical_velocity"), trajectory_runs=48),
+    },
+    "paper-exact": {
+        "blade": BladeProfile(scale=1.0, runs=0, duration=1.5, dt=None,
+                              scene_overrides={"bed_front_margin": 2.5},
+                              controls=("blade_velocity", "blade_vertical_velocity"), standard_beds=(110, 116)),
+    },
     "matched-push": {
         "blade": BladeProfile(scale=0.25, runs=0, duration=1.5, dt=None,
                               controls=("blade_velocity", "blade_vertical_velocity"), trajectory_runs=40,
