@@ -2,8 +2,7 @@
 
 ::
 
-    from granrom.clients.config import ConnectionConfig
-    from granrom.clients.session import GranromClient
+    from granrom.clients import ConnectionConfig, GranromClient
 
     with GranromClient(ConnectionConfig(connect=["tcp/127.0.0.1:7447"])) as c:
         c.wait_alive()
@@ -16,9 +15,15 @@
 Threading: zenoh delivers every output into one bounded ``RingChannel`` (latest wins, the
 network is never blocked and no work happens in a zenoh callback). One receiver thread takes
 samples out of the ring, stamps their arrival time, decodes them (docs/wire.md) and appends them
-to a bounded deque that the caller reads (:meth:`poll`, :meth:`outputs`, :meth:`wait_for`). The
-receiver thread is woken for shutdown by a session-local put, then every entity is undeclared
-before the session closes.
+to a bounded deque that the caller reads (:meth:`poll`, :meth:`outputs`, :meth:`wait_for`) and
+to a bounded history per key (:meth:`history`, ``wait_for(..., history=True)``). The receiver
+thread is woken for shutdown by a session-local put, then every entity is undeclared before the
+session closes.
+
+This is the one zenoh client of granrom: operators' and HIL programs, the examples, the test
+harness (:class:`granrom.server.testing.ServiceHarness`) and the benchmarks (``granrom bench
+loop``, ``granrom bench reliability``) all use it; :meth:`publish` and :meth:`query` reach any
+key of the instance for tests that send malformed input on purpose.
 
 Latency: every control message carries a sequence number (and the sender's clock); the service
 echoes the last applied one in each output header (``control_seq``). The first output that
@@ -37,8 +42,8 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from granrom.clients.config import ConnectionConfig
 from granrom.core import wire
+from granrom.core.connection import ConnectionConfig
 
 log = logging.getLogger("granrom.clients")
 
@@ -142,10 +147,13 @@ class GranromClient:
         realtime: publish controls with ``Priority.REAL_TIME`` (for real-time services); off,
             controls use the default priority, the same lane as step queries, so a control sent
             before a lockstep step request reaches the loop before it.
+        on_output: called with every decoded :class:`Output` in the receiver thread (keep it
+            cheap: it delays the next sample), e.g. to time arrivals.
     """
 
     def __init__(self, conn: ConnectionConfig | None = None, *, keys=DATA_KEYS + EVENT_KEYS, ring: int = 256,
-                 keep: int = 4096, realtime: bool = True) -> None:
+                 keep: int = 4096, realtime: bool = True,
+                 on_output: Callable[[Output], None] | None = None) -> None:
         bad = set(keys) - set(DATA_KEYS + EVENT_KEYS)
         if bad:
             raise ValueError(f"unknown output keys {sorted(bad)}; choose from {DATA_KEYS + EVENT_KEYS}")
@@ -162,13 +170,16 @@ class GranromClient:
         self.dropped = 0
         self.seq = 0
         self._queue: collections.deque[Output] = collections.deque(maxlen=int(keep))
+        self._history: dict[str, collections.deque[Output]] = {k: collections.deque(maxlen=int(keep)) for k in keys}
         self._latest: dict[str, Output] = {}
+        self.on_output = on_output
         self._cv = threading.Condition()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._session = None
         self._sub = None
         self._pubs: dict[str, object] = {}
+        self._raw_pubs: dict[tuple[str, bool], object] = {}
 
     # -- lifecycle ---------------------------------------------------------------------------
     def open(self) -> "GranromClient":
@@ -206,9 +217,10 @@ class GranromClient:
                 log.debug("wake-up put failed", exc_info=True)
             self._thread.join(5.0)
             self._thread = None
-        for p in self._pubs.values():
+        for p in list(self._pubs.values()) + list(self._raw_pubs.values()):
             p.undeclare()
         self._pubs = {}
+        self._raw_pubs = {}
         if self._sub is not None:
             self._sub.undeclare()
             self._sub = None
@@ -255,8 +267,14 @@ class GranromClient:
                 if len(self._queue) == self._queue.maxlen:
                     self.dropped += 1
                 self._queue.append(out)
+                self._history[rel].append(out)
                 self._latest[rel] = out
                 self._cv.notify_all()
+            if self.on_output is not None:
+                try:
+                    self.on_output(out)
+                except Exception:  # a failing hook must not end the receiver
+                    log.exception("on_output failed")
 
     @staticmethod
     def _decode(rel: str, payload: bytes, t: float) -> Output:
@@ -295,14 +313,30 @@ class GranromClient:
         with self._cv:
             return self._latest.get(key)
 
-    def wait_for(self, key: str, pred: Callable[[Output], bool] = lambda o: True, timeout: float = 10.0) -> Output:
-        """Block until the latest output on ``key`` satisfies ``pred``; raises TimeoutError."""
+    def history(self, key: str) -> list[Output]:
+        """The outputs received on ``key`` since the start (or :meth:`clear_history`), oldest
+        first; at most ``keep`` of them."""
+        with self._cv:
+            return list(self._history.get(key, ()))
+
+    def clear_history(self) -> None:
+        """Forget the history of every key (and the latest outputs)."""
+        with self._cv:
+            for d in self._history.values():
+                d.clear()
+            self._latest.clear()
+
+    def wait_for(self, key: str, pred: Callable[[Output], bool] = lambda o: True, timeout: float = 10.0, *,
+                 history: bool = False) -> Output:
+        """Block until the latest output on ``key`` satisfies ``pred`` (with ``history``: the
+        first output in the key's history that does); raises TimeoutError."""
         deadline = time.monotonic() + timeout
         with self._cv:
             while True:
-                o = self._latest.get(key)
-                if o is not None and pred(o):
-                    return o
+                cand = self._history.get(key, ()) if history else [self._latest.get(key)]
+                for o in list(cand):
+                    if o is not None and pred(o):
+                        return o
                 left = deadline - time.monotonic()
                 if left <= 0 or self._session is None:
                     raise TimeoutError(f"no {key} output matched within {timeout} s "
@@ -335,19 +369,46 @@ class GranromClient:
         self.session
         self._pubs["in/height_map"].put(wire.encode_array(h, origin=o[:3], spacing=d[:3]))
 
+    def publisher(self, rel: str, *, block: bool = False):
+        """The zenoh publisher of key ``rel`` (relative to the instance, e.g. ``"in/control"``,
+        or any other key a test wants to send to), declared on first use. ``block``: congestion
+        control BLOCK (a flood is sent in full instead of dropped at the sender)."""
+        if not block and rel in self._pubs:
+            return self._pubs[rel]
+        pub = self._raw_pubs.get((rel, block))
+        if pub is None:
+            cc = self._zenoh.CongestionControl.BLOCK if block else self._zenoh.CongestionControl.DROP
+            pub = self._raw_pubs[(rel, block)] = self.session.declare_publisher(self.keys.key(rel),
+                                                                               congestion_control=cc)
+        return pub
+
+    def publish(self, rel: str, payload: bytes, *, block: bool = False) -> None:
+        """Publish raw ``payload`` bytes on key ``rel`` (see :meth:`publisher`); no checks."""
+        self.publisher(rel, block=block).put(payload)
+
     # -- queries -------------------------------------------------------------------------------
+    def query(self, rel: str, payload: bytes | None = None, timeout: float = 10.0) -> list[tuple[bool, bytes]]:
+        """Send a raw query to key ``rel``; the replies as ``(ok, payload bytes)``."""
+        out = []
+        for r in self.session.get(self.keys.key(rel), payload=payload, timeout=timeout):
+            if r.ok is not None:
+                out.append((True, r.ok.payload.to_bytes()))
+            else:
+                out.append((False, r.err.payload.to_bytes()))
+        return out
+
     def _query(self, rel: str, payload: bytes | None, timeout: float):
-        replies = list(self.session.get(self.keys.key(rel), payload=payload, timeout=timeout))
+        replies = self.query(rel, payload, timeout)
         if not replies:
             raise ClientError(f"no reply to {rel} within {timeout} s: is the service running "
                               f"(instance {self.keys.instance!r}, endpoints {self.conn.connect})?")
-        r = replies[0]
-        if r.ok is not None:
-            return wire.decode_json(r.ok.payload.to_bytes(), max_bytes=1 << 20)
+        ok, body = replies[0]
+        if ok:
+            return wire.decode_json(body, max_bytes=1 << 20)
         try:
-            reason = wire.decode_json(r.err.payload.to_bytes()).get("error")
+            reason = wire.decode_json(body).get("error")
         except Exception:
-            reason = r.err.payload.to_bytes().decode("utf-8", "replace")
+            reason = body.decode("utf-8", "replace")
         raise ClientError(f"{rel}: {reason}")
 
     def status(self, timeout: float = 5.0) -> dict:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from granrom.core.cli import register_modules
 
-MODULES = ("granrom.server.serve_commands", "granrom.server.reliability_commands")
+MODULES = ("granrom.server.serve", "granrom.server.bench.commands")
 
 
 def register(tree) -> None:

@@ -1,6 +1,6 @@
 """The service object: settings + registry + zenoh bridge + loop, started and stopped together.
 
-The FastAPI app (granrom.server.app) holds one :class:`Service` and starts it in its lifespan;
+The FastAPI app (granrom.server.api.app) holds one :class:`Service` and starts it in its lifespan;
 tests and benchmarks can also drive a Service directly.
 """
 from __future__ import annotations
@@ -26,33 +26,26 @@ class ServiceError(RuntimeError):
 
 
 def scene_grid(scene: str):
-    """The scene's voxel grid from granrom.core.scene, or None if that is not available."""
-    try:
-        from granrom.core.scene.spec import load_scene_spec  # type: ignore[attr-defined]
-    except ImportError:
-        return None
-    try:
-        spec = load_scene_spec(scene)
-    except Exception:  # pragma: no cover - scene module in progress
-        log.warning("could not load scene spec %r; models are checked against each other only", scene)
-        return None
-    g = getattr(spec, "grid", None)
-    return g if g is not None and hasattr(g, "n_voxels") else None
+    """The scene's voxel grid at scale 1 (the paper's; :meth:`granrom.core.scene.spec.PileSpec.grid`)."""
+    from granrom.core.scene.spec import load_scene_spec
+
+    return load_scene_spec(scene).grid()
 
 
 def make_runtime(mode: str, model, predictor, settings: Settings):
-    """A Runtime for ``mode`` (see granrom.server.runtime)."""
+    """A Runtime for ``mode`` (see :mod:`granrom.server.runtimes`); a mode this model cannot run
+    (e.g. a grid that is not its scene's) raises :class:`ServiceError` (HTTP 409)."""
     if mode == "predict":
-        from granrom.server.runtime import PredictRuntime
+        from granrom.server.runtimes.predict import PredictRuntime
 
         return PredictRuntime(model, predictor, bulk_density=settings.bulk_density,
                               default_fill=settings.default_fill, predict_every=settings.predict_every)
     if mode in ("reduced", "adaptive"):
-        from granrom.server.reduced_runtime import ReducedRuntime
+        from granrom.server.runtimes.scene import SceneRuntime
 
         try:
-            return ReducedRuntime(model, predictor, settings, mode=mode)
-        except ValueError as exc:  # e.g. a model whose grid is not its scene's (HTTP 409)
+            return SceneRuntime.from_settings(model, predictor, settings, mode=mode)
+        except ValueError as exc:
             raise ServiceError(f"cannot run mode {mode!r} for this model: {exc}") from None
     raise ValueError(f"unknown mode {mode!r}; choose one of {RUNTIME_MODES}")
 
@@ -91,7 +84,7 @@ class Service:
         s = self.settings
         sys.setswitchinterval(s.gil_switch_interval_ms / 1e3)  # process-wide (see Settings)
         if s.lock_memory:
-            from granrom.server.realtime import lock_memory
+            from granrom.server.loop.realtime import lock_memory
 
             self.memory = lock_memory()
             if self.memory != "locked":
@@ -110,10 +103,9 @@ class Service:
                                     f"start with --model FILE; registry {self.registry.root}")
             log.warning(self.startup_message)
         if s.zenoh:
-            from granrom.server.zenoh_bridge import ZenohBridge, make_config
+            from granrom.server.loop.bridge import ZenohBridge, bridge_config
 
-            self.bridge = ZenohBridge(self.keys, make_config(s.zenoh_mode, s.zenoh_listen, s.zenoh_connect,
-                                                             s.zenoh_multicast))
+            self.bridge = ZenohBridge(self.keys, bridge_config(s.connection()))
         cfg = LoopConfig.from_settings(s)
         if self.model is not None:
             cfg.ranges = allowed_ranges(self.model, s.control_margin, dict(s.control_limits))

@@ -5,7 +5,13 @@ Examples::
 
     GRANROM_SCENE=blade GRANROM_PORT=8010 granrom serve
     GRANROM_ZENOH_MODE=client GRANROM_ZENOH_CONNECT='["tcp/10.0.0.2:7447"]' granrom serve
+    GRANROM_ZENOH_MODE=client GRANROM_ZENOH_CONNECT=tcp/10.0.0.2:7447,tcp/10.0.0.3:7447 granrom serve
     granrom serve --config service.toml
+
+Endpoint lists (``zenoh_listen``, ``zenoh_connect``) take a JSON list or comma-separated
+endpoints, in the environment as in a file, the same as the clients' ``GRANROM_ZENOH_CONNECT``
+(:func:`granrom.core.connection.parse_endpoints`); :meth:`Settings.connection` is the session's
+:class:`~granrom.core.connection.ConnectionConfig`.
 """
 from __future__ import annotations
 
@@ -14,10 +20,15 @@ import json
 import os
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, SecretStr, field_validator, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from granrom.core.connection import DEFAULT_ENDPOINT, ConnectionConfig, parse_endpoints
+
+Endpoints = Annotated[list[str], NoDecode]
+"""A list of zenoh endpoints; from the environment as a JSON list or comma-separated."""
 
 
 def default_model_dir() -> Path:
@@ -50,7 +61,7 @@ class Settings(BaseSettings):
                                    "on another grid than the running one is refused at activation, 409)")
     mode: Literal["predict", "reduced", "adaptive"] = Field(
         "predict", description="runtime: 'predict' = predictor on the (sensed or default) surface; "
-        "'reduced'/'adaptive' = reduced DEM of the model's scene (granrom.server.scene_runtime); "
+        "'reduced'/'adaptive' = reduced DEM of the model's scene (granrom.server.runtimes.scene); "
         "`granrom serve` defaults to 'reduced' unless the mode is set in the environment or the config file")
     bulk_density: float = Field(1500.0, gt=0, description="kg/m^3 of occupied voxels in predict mode")
     default_fill: float = Field(0.5, ge=0, le=1, description="default surface height as a fraction "
@@ -112,9 +123,16 @@ class Settings(BaseSettings):
     key_prefix: str = "granrom"
     zenoh: bool = Field(True, description="open a zenoh session (off: REST only)")
     zenoh_mode: Literal["peer", "client"] = "peer"
-    zenoh_listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    zenoh_connect: list[str] = Field(default_factory=list)
+    zenoh_listen: Endpoints = Field(default_factory=lambda: [DEFAULT_ENDPOINT],
+                                    description="peer listen endpoints (JSON list or comma-separated)")
+    zenoh_connect: Endpoints = Field(default_factory=list, description="endpoints to connect to (client mode: the "
+                                     "router's); JSON list or comma-separated")
     zenoh_multicast: bool = False
+
+    @field_validator("zenoh_listen", "zenoh_connect", mode="before")
+    @classmethod
+    def _endpoints(cls, v):
+        return parse_endpoints(v)
 
     @field_validator("control_limits")
     @classmethod
@@ -146,6 +164,12 @@ class Settings(BaseSettings):
                 raise ValueError(f"settings file {p} must hold a table/object")
         data.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**data)
+
+    def connection(self) -> ConnectionConfig:
+        """The service's zenoh session settings (mode, endpoints, multicast, instance, prefix)."""
+        return ConnectionConfig(mode=self.zenoh_mode, listen=list(self.zenoh_listen) if self.zenoh_mode == "peer" else [],
+                                connect=list(self.zenoh_connect), instance=self.instance, prefix=self.key_prefix,
+                                multicast=self.zenoh_multicast)
 
     def token_value(self) -> str | None:
         return self.token.get_secret_value() if self.token else None

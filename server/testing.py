@@ -4,23 +4,20 @@ Used by tests/server (and the clients' tests)::
 
     with ServiceHarness(tmp_path, lockstep=True) as h:
         h.client.get("/status")                 # fastapi TestClient (REST)
-        h.zc.publish_control(1, {"outlet_velocity": 0.2})
+        h.zc.send_control({"outlet_velocity": 0.2}, seq=1)
         h.step(1)                               # lockstep step over REST
-        frame = h.zc.wait_for("out/velocity", lambda f: f.control_seq >= 1)
+        out = h.zc.wait_for("velocity", lambda o: o.control_seq >= 1, history=True)
 
 zenoh runs in peer mode on a random free loopback port with multicast scouting off; the
-harness's own zenoh session (:class:`ZenohTestClient`) connects to it.
+harness's zenoh session is the clients' :class:`granrom.clients.session.GranromClient`
+(``.zc``), connected to it. Test tooling: this module (and ``granrom.server.bench``) may use
+the clients package; the service itself never does.
 """
 from __future__ import annotations
 
-import collections
-import json
 import socket
-import threading
 import time
 from pathlib import Path
-
-from granrom.core import wire
 
 
 def die_with_parent() -> None:
@@ -54,97 +51,18 @@ def make_test_model(path: str | Path, scene: str = "pile", seed: int = 0) -> Pat
     return Path(train_synthetic_model(path, scene=scene, seed=seed))
 
 
-class ZenohTestClient:
-    """A zenoh peer that talks to a service: publishes inputs, records outputs, sends queries.
+def connect_client(instance_keys, endpoint: str, **kwargs):
+    """An open :class:`~granrom.clients.session.GranromClient` to the service instance
+    ``instance_keys`` (``wire.Keys``) at ``endpoint``, in peer mode; ``kwargs`` go to the client
+    (e.g. ``keys`` (the outputs to follow), ``keep``; default ``realtime=False``: controls at the
+    default priority)."""
+    from granrom.clients.session import GranromClient
+    from granrom.core.connection import ConnectionConfig
 
-    Outputs are recorded in bounded deques per key (callbacks only append; no work in them).
-    """
-
-    def __init__(self, keys: wire.Keys, endpoint: str, keep: int = 2000) -> None:
-        import zenoh
-
-        from granrom.server.zenoh_bridge import make_config
-
-        self.keys = keys
-        self._zenoh = zenoh
-        self.session = zenoh.open(make_config("peer", listen=(), connect=(endpoint,)))
-        self.received: dict[str, collections.deque] = collections.defaultdict(lambda: collections.deque(maxlen=keep))
-        self._cv = threading.Condition()
-        self._sub = self.session.declare_subscriber(keys.key("out/**"), self._on_sample)
-        self._pubs: dict[str, object] = {}
-
-    def _on_sample(self, s) -> None:
-        k = str(s.key_expr)[len(self.keys.base) + 1:]
-        with self._cv:
-            self.received[k].append((time.perf_counter(), s.payload.to_bytes()))
-            self._cv.notify_all()
-
-    def publish(self, rel: str, payload: bytes) -> None:
-        pub = self._pubs.get(rel)
-        if pub is None:
-            pub = self._pubs[rel] = self.session.declare_publisher(self.keys.key(rel))
-        pub.put(payload)
-
-    def publish_control(self, seq: int, controls: dict, t_sent: float | None = None) -> None:
-        self.publish("in/control", wire.encode_control(seq, controls, t_sent))
-
-    def wait_for(self, rel: str, pred=lambda x: True, timeout: float = 10.0, decode: bool = True):
-        """The first received payload on ``rel`` (decoded) satisfying ``pred``; since the start."""
-        deadline = time.monotonic() + timeout
-        with self._cv:
-            seen = 0
-            while True:
-                items = list(self.received[rel])
-                for _, p in items[seen:] if seen <= len(items) else items:
-                    x = self._decode(rel, p) if decode else p
-                    if pred(x):
-                        return x
-                seen = len(items)
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise TimeoutError(f"nothing on {rel} matched within {timeout} s "
-                                       f"({len(items)} received)")
-                self._cv.wait(min(left, 0.1))
-
-    @staticmethod
-    def _decode(rel: str, p: bytes):
-        if rel in ("out/status", "out/error"):
-            return json.loads(p)
-        return wire.decode_array(p)
-
-    def errors(self) -> list[dict]:
-        with self._cv:
-            return [json.loads(p) for _, p in self.received["out/error"]]
-
-    def clear(self) -> None:
-        with self._cv:
-            self.received.clear()
-
-    def query(self, rel: str, payload: bytes | None = None, timeout: float = 10.0):
-        """Send a query; returns a list of (ok: bool, payload bytes)."""
-        replies = self.session.get(self.keys.key(rel), payload=payload, timeout=timeout)
-        out = []
-        for r in replies:
-            if r.ok is not None:
-                out.append((True, r.ok.payload.to_bytes()))
-            else:
-                out.append((False, r.err.payload.to_bytes()))
-        return out
-
-    def wait_alive(self, timeout: float = 10.0) -> bool:
-        """True once the service's liveliness token is visible."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if list(self.session.liveliness().get(self.keys.alive, timeout=1.0)):
-                return True
-            time.sleep(0.05)
-        return False
-
-    def close(self) -> None:
-        for p in self._pubs.values():
-            p.undeclare()
-        self._sub.undeclare()
-        self.session.close()
+    kwargs.setdefault("realtime", False)
+    conn = ConnectionConfig(mode="peer", connect=[endpoint], instance=instance_keys.instance,
+                            prefix=instance_keys.prefix)
+    return GranromClient(conn, **kwargs).open()
 
 
 class ServiceHarness:
@@ -154,7 +72,8 @@ class ServiceHarness:
         root: a temporary directory (model registry and model files go here).
         lockstep: lockstep (True) or real-time (False) loop.
         model: a model file to start with; default: a fresh synthetic model for ``scene``.
-        zenoh_client: also open a :class:`ZenohTestClient` (``.zc``).
+        zenoh_client: also open a :class:`~granrom.clients.session.GranromClient` (``.zc``; controls at
+            the default priority, the lane of step queries, and a history of every output).
         **overrides: further Settings fields.
     """
 
@@ -174,12 +93,12 @@ class ServiceHarness:
         self.overrides = opts
         self.want_zc = zenoh_client
         self.client = None
-        self.zc: ZenohTestClient | None = None
+        self.zc = None
 
     def __enter__(self) -> "ServiceHarness":
         from fastapi.testclient import TestClient
 
-        from granrom.server.app import create_app
+        from granrom.server.api.app import create_app
         from granrom.server.settings import Settings
 
         self.settings = Settings(**self.overrides)
@@ -189,9 +108,8 @@ class ServiceHarness:
         self.client = self._tc.__enter__()
         try:
             if self.want_zc and self.settings.zenoh:
-                self.zc = ZenohTestClient(self.service.keys, self.endpoint)
-                if not self.zc.wait_alive():
-                    raise RuntimeError("the service's liveliness token did not appear")
+                self.zc = connect_client(self.service.keys, self.endpoint)
+                self.zc.wait_alive()
         except BaseException:
             self.__exit__(None, None, None)
             raise

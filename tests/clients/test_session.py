@@ -11,7 +11,7 @@ from granrom.core import wire
 
 def test_connection_config_validation():
     with pytest.raises(ValueError, match="mode"):
-        ConnectionConfig(mode="router")
+        ConnectionConfig(mode="warp")
     with pytest.raises(ValueError, match="needs at least one"):
         ConnectionConfig(mode="client", connect=[])
     with pytest.raises(ValueError, match="endpoint"):

@@ -15,8 +15,8 @@ from .conftest import Served
 # Runs `granrom serve` with the view router mounted if the app does not include it (yet).
 LAUNCH = """
 import sys
-import granrom.server.app as appmod
-from granrom.server.routers import view
+import granrom.server.api.app as appmod
+from granrom.server.api.routers import view
 _orig = appmod.create_app
 def create_app(*a, **k):
     app = _orig(*a, **k)

@@ -9,7 +9,8 @@ import io
 import pytest
 
 from granrom.core import wire
-from granrom.server import reliability as rel
+from granrom.server.bench import reliability as rel
+from granrom.server.testing import connect_client
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -39,7 +40,7 @@ def test_zenoh_bad_inputs_rejected_counted_reported(svc, models):
     from granrom.server.modelinfo import allowed_ranges
 
     m = load_model(models[0])
-    L = rel.Listener(wire.Keys(), svc.endpoint)
+    L = connect_client(wire.Keys(), svc.endpoint, keys=rel.LISTEN_KEYS, keep=8192)
     try:
         cases = []
         for only in ("bad_magic", "truncated_data", "height_map.nan", "wrong_grid", "control.nan",

@@ -119,7 +119,7 @@ def case_resolved(tmp: Path) -> dict[str, np.ndarray]:
 
 def _runtime(tmp: Path, scene: str, mode: str, **kw):
     from granrom.server.service import load_predictor
-    from granrom.server.scene_runtime import SceneRuntime
+    from granrom.server.runtimes.scene import SceneRuntime
 
     scale = PILE_SCALE if scene == "pile" else BLADE_SCALE
     model, pred = load_predictor(_model(tmp, scene, scale))

@@ -34,12 +34,12 @@ def test_bench_loop_json(tmp_path, model_files):
 def test_reduced_runtime_in_lockstep(tmp_path, model_files):
     with ServiceHarness(tmp_path, lockstep=True, model=model_files["pile"], mode="reduced",
                         reduced_particles=500) as h:
-        h.zc.publish_control(1, {"outlet_velocity": 0.3})
+        h.zc.send_control({"outlet_velocity": 0.3}, seq=1)
         h.drain()
         h.step(3)
         st = h.client.get("/status").json()
         assert st["mode"] == "reduced" and st["particles"]["reduced"] == 500
-        d = h.zc.wait_for("out/density", lambda f: f.tick == 3)
+        d = h.zc.wait_for("density", lambda f: f.tick == 3, history=True)
         assert d.data.sum() > 0 and np.isfinite(d.data).all()
         assert h.client.post("/scene/mode", json={"mode": "predict"}).json()["active_from_tick"] == 4
         r = h.client.post("/scene/mode", json={"mode": "adaptive"})
@@ -57,7 +57,7 @@ def test_mode_switch_keeps_the_material_where_it_is(tmp_path, model_files):
     counts; predict -> reduced starts from the initial state."""
     with ServiceHarness(tmp_path, lockstep=True, model=model_files["pile"], mode="reduced",
                         reduced_particles=400) as h:
-        h.zc.publish_control(1, {"outlet_velocity": 0.5})
+        h.zc.send_control({"outlet_velocity": 0.5}, seq=1)
         h.drain()
         h.step(30)
         rt = h.service.loop.runtime
@@ -117,7 +117,7 @@ def test_serve_refuses_public_bind_without_token(tmp_path):
 
 
 def test_shipped_state_is_found_beside_the_model(tmp_path):
-    from granrom.server.serve_commands import shipped_state
+    from granrom.server.serve import shipped_state
 
     model = tmp_path / "pile-1.h5"
     model.write_bytes(b"")
@@ -128,7 +128,7 @@ def test_shipped_state_is_found_beside_the_model(tmp_path):
 
 
 def test_shipped_model_is_the_highest_version_not_the_last_name(tmp_path):
-    from granrom.server.serve_commands import shipped_model
+    from granrom.server.serve import shipped_model
 
     assert shipped_model("blade", root=tmp_path) is None
     for name in ("blade-5.h5", "blade-10.h5", "blade-9.h5", "pile-1.h5"):

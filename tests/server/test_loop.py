@@ -11,9 +11,9 @@ from granrom.core import wire
 from granrom.core.rom.modelfile import load_model
 from granrom.core.rom.predictor import Predictor
 from granrom.server.loop import Loop, LoopConfig
-from granrom.server.loopio import MemoryIO, Oversized
-from granrom.server.runtime import PredictRuntime
-from granrom.server.stats import Window
+from granrom.server.loop.io import MemoryIO, Oversized
+from granrom.server.runtimes.predict import PredictRuntime
+from granrom.server.loop.stats import Window
 
 
 def _runtime(path):
@@ -276,7 +276,7 @@ def test_a_failing_stage_is_reported_and_the_loop_ticks_on(model_files, monkeypa
     thread keeps running (real-time mode)."""
     io = MemoryIO()
     loop = Loop(LoopConfig(rate_hz=200.0), _runtime(model_files["pile"]), io=io)
-    import granrom.server.loop as loop_mod
+    import granrom.server.loop.loop as loop_mod
 
     def broken(*a, **k):
         raise RuntimeError("validator bug")

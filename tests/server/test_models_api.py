@@ -158,3 +158,19 @@ def test_chunked_upload_over_limit_413(api):
     with pytest.raises(TooLarge):
         reg.store_stream(io.BytesIO(b"\0" * 5000), "pile", "x")
     assert not list((api.root / "r2").glob(".upload-*"))
+
+
+def test_status_and_models_have_a_schema_and_replies_pass_through(api):
+    """/status and /models are described in OpenAPI by pydantic models; a reply is the service's
+    dict unchanged (extra fields allowed, nothing added)."""
+    h = api
+    schema = h.client.get("/openapi.json").json()
+    ok = schema["paths"]["/status"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+    assert ok == {"$ref": "#/components/schemas/Status"}
+    lst = schema["paths"]["/models"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+    assert lst["items"] == {"$ref": "#/components/schemas/ModelEntry"}
+    props = schema["components"]["schemas"]["Status"]["properties"]
+    assert {"tick", "work_ms", "inputs", "watchdog", "zenoh"} <= set(props)
+    st = h.client.get("/status").json()
+    assert set(st) == set(h.service.status())
+    assert h.client.get("/models").json() == h.service.registry.list()

@@ -15,10 +15,10 @@ import pytest
 
 from granrom.core.rom.modelfile import load_model
 from granrom.core.rom.predictor import Predictor
-from granrom.server import realtime
+from granrom.server.loop import realtime
 from granrom.server.loop import Loop, LoopConfig
-from granrom.server.loopio import MemoryIO
-from granrom.server.runtime import PredictRuntime
+from granrom.server.loop.io import MemoryIO
+from granrom.server.runtimes.predict import PredictRuntime
 
 
 def _in_thread(fn):
@@ -69,7 +69,7 @@ def test_loop_status_reports_the_loop_threads_scheduling(model_files):
 
 def test_lock_memory_answers_locked_or_why_not():
     # in a child process: MCL_FUTURE would pin every later page of the test process
-    code = "from granrom.server.realtime import lock_memory; print(lock_memory())"
+    code = "from granrom.server.loop.realtime import lock_memory; print(lock_memory())"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     ans = out.stdout.strip()

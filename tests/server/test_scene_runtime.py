@@ -9,7 +9,7 @@ from granrom.core.dem.state import OUTLET
 
 from granrom.core.scene.geometry import distance_to_walls, inside_hopper, pile_walls
 from granrom.core.scene.spec import load_scene_spec
-from granrom.server.scene_runtime import SceneRuntime, spec_for
+from granrom.server.runtimes.scene import SceneRuntime, spec_for
 
 
 @dataclass
@@ -146,11 +146,11 @@ def test_service_lockstep_publishes_scene_outputs(tmp_path, model_files):
     from granrom.server.testing import ServiceHarness
 
     with ServiceHarness(tmp_path, lockstep=True, scene="blade", model=model_files["blade"], mode="reduced") as h:
-        h.zc.publish_control(1, {"blade_velocity": 0.5})
+        h.zc.send_control({"blade_velocity": 0.5}, seq=1)
         h.drain()
         h.step(3)
         for key in ("out/velocity", "out/density", "out/surface", "out/blade_force"):
-            f = h.zc.wait_for(key, lambda f: f.tick == 3)
+            f = h.zc.wait_for(key.removeprefix("out/"), lambda f: f.tick == 3, history=True)
             assert np.isfinite(f.data).all()
         st = h.client.get("/status").json()
         assert st["mode"] == "reduced" and st["particles"]["reduced"] > 1000

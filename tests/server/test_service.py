@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -21,16 +20,16 @@ def test_health_status_and_outputs_lockstep(lockstep):
     assert h.client.get("/health/live").json() == {"live": True}
     assert h.client.get("/health/ready").json()["ready"] is True
     mid, _, _ = _envelope_mid(h)
-    h.zc.publish_control(7, {"outlet_velocity": mid})
+    h.zc.send_control({"outlet_velocity": mid}, seq=7)
     h.drain()
     assert h.step(2) == {"tick": 2, "sim_time": pytest.approx(2 / 60)}
     g = h.service.loop.runtime.grid
-    v = h.zc.wait_for("out/velocity", lambda f: f.tick == 2)
+    v = h.zc.wait_for("velocity", lambda f: f.tick == 2, history=True)
     assert v.data.shape == (*g.shape, 3) and v.data.dtype == np.float32
     assert v.control_seq == 7 and v.spacing == pytest.approx(tuple(g.voxel_size))
-    d = h.zc.wait_for("out/density", lambda f: f.tick == 2)
+    d = h.zc.wait_for("density", lambda f: f.tick == 2, history=True)
     assert d.data.shape == g.shape and set(np.unique(d.data)) <= {0.0, np.float32(h.settings.bulk_density)}
-    s = h.zc.wait_for("out/surface", lambda f: f.tick == 2)
+    s = h.zc.wait_for("surface", lambda f: f.tick == 2, history=True)
     assert s.data.shape == g.shape[:2]
     st = h.client.get("/status").json()
     for k in ("scene", "model", "tick", "sim_time", "real_time_factor", "work_ms", "lateness_ms",
@@ -50,7 +49,7 @@ def test_zenoh_step_and_status_queries(lockstep):
     assert ok and json.loads(body)["tick"] == 3
     (ok, body), = h.zc.query("q/step", b'{"n": -1}')
     assert not ok and "step count" in json.loads(body)["error"]
-    st = h.zc.wait_for("out/status", lambda s: s["tick"] == 3)
+    st = h.zc.wait_for("status", lambda o: o.data["tick"] == 3, history=True).data
     assert st["lockstep"] is True
 
 
@@ -58,7 +57,7 @@ def test_sensor_height_map_changes_occupancy(lockstep):
     h = lockstep
     g = h.service.loop.runtime.grid
     h.step(1)
-    d0 = h.zc.wait_for("out/density", lambda f: f.tick == 1).data
+    d0 = h.zc.wait_for("density", lambda f: f.tick == 1, history=True).data
     # a map covering the grid with a surface at 90% of its height
     z = g.origin[2] + 0.9 * g.extent[2]
     hm = np.full((20, 10), z, np.float32)
@@ -67,10 +66,10 @@ def test_sensor_height_map_changes_occupancy(lockstep):
     h.zc.publish("in/height_map", wire.encode_array(hm, origin=origin, spacing=spacing))
     h.drain()
     h.step(1)
-    f = h.zc.wait_for("out/density", lambda f: f.tick == 2)
+    f = h.zc.wait_for("density", lambda f: f.tick == 2, history=True)
     assert f.flags & wire.FLAG_SENSOR_SURFACE
     assert np.count_nonzero(f.data) > np.count_nonzero(d0)
-    s = h.zc.wait_for("out/surface", lambda f: f.tick == 2).data
+    s = h.zc.wait_for("surface", lambda f: f.tick == 2, history=True).data
     np.testing.assert_allclose(s, z, rtol=1e-6)
 
 
@@ -99,16 +98,16 @@ BAD_INPUTS = [
 def test_every_bad_input_is_rejected_and_last_good_kept(lockstep):
     h = lockstep
     mid, _, _ = _envelope_mid(h)
-    h.zc.publish_control(1, {"outlet_velocity": mid})
+    h.zc.send_control({"outlet_velocity": mid}, seq=1)
     h.drain()
     h.step(1)
-    good = h.zc.wait_for("out/velocity", lambda f: f.tick == 1).data.copy()
+    good = h.zc.wait_for("velocity", lambda f: f.tick == 1, history=True).data.copy()
     for i, (key, payload, kind, reason) in enumerate(BAD_INPUTS):
         h.zc.publish(key, payload)
-        err = h.zc.wait_for("out/error", lambda e, n=i: e["count"] >= 1 and e.get("_seen") is None
-                            and reason in e["reason"] and e["key"] == key)
+        err = h.zc.wait_for("error", lambda o: o.data["count"] >= 1 and reason in o.data["reason"]
+                            and o.data["key"] == key, history=True).data
         assert err["kind"] == kind
-        h.zc.clear()
+        h.zc.clear_history()
     h.step(1)
     st = h.client.get("/status").json()
     rej = st["inputs"]["rejected"]
@@ -116,7 +115,7 @@ def test_every_bad_input_is_rejected_and_last_good_kept(lockstep):
     assert rej["height_map"] == sum(k == "height_map" for _, _, k, _ in BAD_INPUTS)
     assert rej["other"] == 1
     assert st["inputs"]["controls"]["outlet_velocity"] == mid and st["inputs"]["control_seq"] == 1
-    after = h.zc.wait_for("out/velocity", lambda f: f.tick == 2)
+    after = h.zc.wait_for("velocity", lambda f: f.tick == 2, history=True)
     assert not after.flags & wire.FLAG_SENSOR_SURFACE
     np.testing.assert_array_equal(after.data, good)
     assert st["tick"] == 2
@@ -125,7 +124,7 @@ def test_every_bad_input_is_rejected_and_last_good_kept(lockstep):
 def test_out_of_range_clamped_when_configured(tmp_path, model_files):
     with ServiceHarness(tmp_path, lockstep=True, model=model_files["pile"], out_of_range="clamp",
                         control_limits={"outlet_velocity": (0.0, 1.0)}) as h:
-        h.zc.publish_control(3, {"outlet_velocity": 9.0})
+        h.zc.send_control({"outlet_velocity": 9.0}, seq=3)
         h.drain()
         h.step(1)
         st = h.client.get("/status").json()
@@ -147,7 +146,7 @@ def test_realtime_ticks_and_model_swap_while_ticking(realtime, model_files):
     st = h.client.get("/status").json()
     assert st["model"]["id"] == "pile/v2" and st["swaps"][-1]["tick"] == t_swap
     h.wait_until(lambda: h.client.get("/status").json()["tick"] > t_swap + 5)
-    frames = [wire.decode_array(p) for _, p in list(h.zc.received["out/velocity"])]
+    frames = h.zc.history("velocity")
     ticks = [f.tick for f in frames]
     assert ticks == sorted(ticks) and any(t >= t_swap for t in ticks)
     st = h.client.get("/status").json()
@@ -160,11 +159,11 @@ def test_realtime_ticks_and_model_swap_while_ticking(realtime, model_files):
 def test_realtime_control_roundtrip_and_watchdog(realtime):
     h = realtime
     mid, _, _ = _envelope_mid(h)
-    h.zc.publish_control(42, {"outlet_velocity": mid}, t_sent=time.perf_counter())
-    f = h.zc.wait_for("out/velocity", lambda f: f.control_seq == 42)
+    h.zc.send_control({"outlet_velocity": mid}, seq=42)
+    f = h.zc.wait_for("velocity", lambda f: f.control_seq == 42, history=True)
     assert not f.flags & wire.FLAG_WATCHDOG
     # no more controls: after watchdog_s the outputs carry the watchdog flag
-    f = h.zc.wait_for("out/velocity", lambda f: f.flags & wire.FLAG_WATCHDOG)
+    f = h.zc.wait_for("velocity", lambda f: f.flags & wire.FLAG_WATCHDOG, history=True)
     assert h.client.get("/status").json()["watchdog"]["trips"] >= 1
 
 
@@ -196,10 +195,10 @@ def test_step_refused_in_realtime(realtime):
 def test_blade_force_published(tmp_path, model_files):
     with ServiceHarness(tmp_path, lockstep=True, scene="blade", model=model_files["blade"]) as h:
         names = h.service.loop.runtime.control_names
-        h.zc.publish_control(5, {names[0]: 0.5})
+        h.zc.send_control({names[0]: 0.5}, seq=5)
         h.drain()
         h.step(2)
-        f = h.zc.wait_for("out/blade_force", lambda f: f.tick == 2)
+        f = h.zc.wait_for("blade_force", lambda f: f.tick == 2, history=True)
         assert f.data.shape == (len(h.service.loop.runtime.force_names),) and np.isfinite(f.data).all()
         assert f.control_seq == 5
         assert h.client.get("/status").json()["scene"] == "blade"
@@ -212,23 +211,26 @@ def test_blade_force_published(tmp_path, model_files):
 def test_flood_on_other_keys_keeps_latest_control(lockstep):
     h = lockstep
     mid, _, _ = _envelope_mid(h)
+    # blocking publishers: the whole flood and the control reach the service (none is dropped at
+    # the sender), so what is tested is the service's per-key latest-value rings
     for i in range(200):
-        h.zc.publish("in/bogus", b"x")
-        h.zc.publish("in/height_map", b"bad")
-    h.zc.publish_control(9, {"outlet_velocity": mid})
+        h.zc.publish("in/bogus", b"x", block=True)
+        h.zc.publish("in/height_map", b"bad", block=True)
+    h.zc.publish("in/control", wire.encode_control(9, {"outlet_velocity": mid}), block=True)
     h.drain(0.2)
     h.step(1)
     st = h.client.get("/status").json()
     assert st["inputs"]["control_seq"] == 9 and st["inputs"]["rejected"]["control"] == 0
     assert st["inputs"]["rejected"]["other"] >= 1 and st["inputs"]["rejected"]["height_map"] >= 1
-    assert h.zc.wait_for("out/velocity", lambda f: f.tick == 1).control_seq == 9
+    assert h.zc.wait_for("velocity", lambda f: f.tick == 1, history=True).control_seq == 9
 
 
 def test_400_digit_control_over_zenoh_keeps_the_loop(realtime):
     """The control that once ended the loop thread: rejected on out/error, outputs go on."""
     h = realtime
     h.zc.publish("in/control", ('{"seq": 9, "controls": {"outlet_velocity": ' + "9" * 400 + "}}").encode())
-    err = h.zc.wait_for("out/error", lambda e: e["kind"] == "control" and "float64" in e["reason"])
+    err = h.zc.wait_for("error", lambda o: o.data["kind"] == "control" and "float64" in o.data["reason"],
+                        history=True).data
     assert err["key"] == "in/control"
     tick = h.client.get("/status").json()["tick"]
     h.wait_until(lambda: h.client.get("/status").json()["tick"] > tick + 5)

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from granrom.server import stall_probe as P
+from granrom.server.bench import stalls as P
 
 
 @pytest.mark.parametrize("kw, cause", [

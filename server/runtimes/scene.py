@@ -1,5 +1,5 @@
 """The scene runtime: the core's reduced scene behind the loop's
-:class:`~granrom.server.runtime.Runtime` interface.
+:class:`~granrom.server.runtimes.base.Runtime` interface.
 
 The scene itself -- walls, outlet, emitter, blade body, co-moving grid, initial packing, the
 reduced or adaptive DEM -- is :class:`granrom.core.rom.scene.ReducedScene`, the one the
@@ -11,7 +11,7 @@ experiments of ``granrom bench rom`` run. This runtime adds only what the servic
   ``initial_fill`` of the pile, the blade bed with the cutting edge ``blade_depth`` below it);
 - clamping of the controls (``emitter_rate`` and ``outlet_velocity`` at >= 0, ``emitter_x`` and
   ``blade_vertical_velocity`` to the scene's range; the loop already enforced the allowed ranges);
-- the :class:`~granrom.server.runtime.Outputs` of each tick (float32 fields; the particle
+- the :class:`~granrom.server.runtimes.base.Outputs` of each tick (float32 fields; the particle
   surface refreshed every :attr:`SceneRuntime.SURFACE_EVERY` ticks);
 - status (the scene's numbers, the spec's source, extrapolation) and the model swap checks.
 
@@ -29,10 +29,10 @@ import numpy as np
 from granrom.core.grid import GridSpec
 from granrom.core.rom.reduced import MODES
 from granrom.core.rom.scene import ReducedScene
-from granrom.core.rom.scene_setup import (InitialState, blade_edge, initial_state, resolve_scene_spec,
-                                          scale_diameters)
+from granrom.core.rom.scene_setup import (InitialState, blade_edge, fit_diameter_scale, initial_state,
+                                          resolve_scene_spec, scale_diameters)
 from granrom.server.modelinfo import control_names_of, force_names_of, grid_of
-from granrom.server.runtime import Outputs
+from granrom.server.runtimes.base import Outputs
 
 
 def spec_for(model, settings=None):
@@ -94,6 +94,16 @@ class SceneRuntime:
         self._ranges = self.scene.control_ranges
         self.n_initial = int(initial.particles.n)
         self._reset_outputs()
+
+    @classmethod
+    def from_settings(cls, model, predictor, settings, mode: str = "reduced") -> "SceneRuntime":
+        """The service's runtime: ``settings.diameter_scale`` applied (0: shrink the diameters
+        just enough that ``reduced_particles`` fit the pile's hopper)."""
+        ds = getattr(settings, "diameter_scale", 1.0)
+        if ds == 0:
+            n = getattr(settings, "reduced_particles", None)
+            ds = fit_diameter_scale(model, int(n)) if n else 1.0
+        return cls(model, predictor, settings, mode=mode, diameter_scale=float(ds))
 
     # -- the scene's parts -------------------------------------------------------------------
     @property

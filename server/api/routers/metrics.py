@@ -9,7 +9,7 @@ from fastapi.responses import Response
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, generate_latest
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 
-from granrom.server.deps import get_service
+from granrom.server.api.deps import get_service
 
 router = APIRouter(tags=["status"])
 

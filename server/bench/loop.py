@@ -2,8 +2,9 @@
 control-to-output latency seen by a client on loopback.
 
 Each case runs the real loop thread (absolute deadlines) with a real zenoh bridge (peer on a free
-loopback port) for ``--seconds`` of wall time while a client in the same process publishes a
-control message every period and times the first output that echoes its sequence number. Cases:
+loopback port) for ``--seconds`` of wall time while a client in the same process (the clients'
+:class:`~granrom.clients.session.GranromClient`) publishes a control message every period and
+times the first output that echoes its sequence number (or a later one). Cases:
 ``predict`` (the sensor-driven predictor runtime) and, for each ``--particles`` count, the fully
 reduced runtime with that many particles. Prints a table and writes JSON
 ``{"cases": [{"particles", "mode", "seconds", "ticks", "missed", "work_ms_p50", "work_ms_p99",
@@ -22,7 +23,7 @@ import numpy as np
 
 
 def _model_path(args, tmp: str):
-    from granrom.server.serve_commands import shipped_model
+    from granrom.server.serve import shipped_model
     from granrom.server.testing import make_test_model
 
     if args.model:
@@ -38,30 +39,27 @@ def run_case(runtime, seconds: float, rate: float, controls_names, envelope, thr
              priority: int = 0) -> dict:
     """Run the loop with ``runtime`` for ``seconds``; returns timing stats and latencies (ms)."""
     from granrom.core import wire
+    from granrom.core.connection import ConnectionConfig
     from granrom.server.loop import Loop, LoopConfig
-    from granrom.server.testing import ZenohTestClient, free_port
-    from granrom.server.zenoh_bridge import ZenohBridge, make_config
+    from granrom.server.loop.bridge import ZenohBridge, bridge_config
+    from granrom.server.testing import connect_client, free_port
 
     keys = wire.Keys("bench")
     ep = f"tcp/127.0.0.1:{free_port()}"
-    bridge = ZenohBridge(keys, make_config("peer", listen=(ep,)))
+    bridge = ZenohBridge(keys, bridge_config(ConnectionConfig(mode="peer", listen=[ep], connect=[])))
     n_window = int(math.ceil(seconds * rate)) + 100
     loop = Loop(LoopConfig(rate_hz=rate, stats_window=n_window, watchdog_s=1.0, threads=threads,
-                                 priority=priority), runtime,
-                io=bridge)
-    zc = ZenohTestClient(keys, ep)
+                           priority=priority), runtime, io=bridge)
     sent: dict[int, float] = {}
     got: dict[int, float] = {}
     lock = threading.Lock()
 
-    def on_velocity(sample) -> None:  # header only: cheap
-        t = time.perf_counter()
-        seq = int(np.frombuffer(sample.payload.to_bytes()[:48], dtype="<u8", count=1, offset=40)[0])
+    def on_output(o) -> None:  # arrival of the first output echoing each sequence number
         with lock:
-            if seq not in got:
-                got[seq] = t
+            if o.control_seq not in got:
+                got[o.control_seq] = o.t_recv
 
-    sub = zc.session.declare_subscriber(keys.velocity, on_velocity)
+    zc = connect_client(keys, ep, keys=("velocity",), on_output=on_output)
     try:
         zc.wait_alive()
         loop.start()
@@ -81,7 +79,7 @@ def run_case(runtime, seconds: float, rate: float, controls_names, envelope, thr
             t = time.perf_counter()
             with lock:
                 sent[seq] = t
-            zc.publish_control(seq, val, t_sent=t)
+            zc.send_control(val, seq=seq)
             nxt += period * 1.37  # not phase-locked to the loop
             time.sleep(max(0.0, nxt - time.perf_counter()))
         time.sleep(0.2)
@@ -89,7 +87,6 @@ def run_case(runtime, seconds: float, rate: float, controls_names, envelope, thr
         ticks, missed = loop.tick - t0_tick, loop.missed - m0
     finally:
         loop.stop()
-        sub.undeclare()
         zc.close()
         bridge.close()
     lat = []
@@ -118,13 +115,13 @@ def main(args) -> int:
         args.priority = Settings.model_fields["loop_priority"].default
     memory = "not locked"
     if getattr(args, "lock_memory", False):
-        from granrom.server.realtime import lock_memory
+        from granrom.server.loop.realtime import lock_memory
 
         memory = lock_memory()
         print(f"memory: {memory}")
     from granrom.server.modelinfo import envelope_of
     from granrom.core.rom.scene_setup import fit_diameter_scale
-    from granrom.server.runtime import PredictRuntime
+    from granrom.server.runtimes.predict import PredictRuntime
     from granrom.server.service import load_predictor
 
     counts = [int(float(x)) for x in args.particles.split(",") if x.strip()] if args.particles else []
@@ -146,7 +143,7 @@ def main(args) -> int:
         if mode == "predict":
             rt = PredictRuntime(model, pred)
         else:
-            from granrom.server.scene_runtime import SceneRuntime
+            from granrom.server.runtimes.scene import SceneRuntime
 
             try:
                 rt = SceneRuntime(model, pred, None, mode=mode, n_particles=n, diameter_scale=dscale)

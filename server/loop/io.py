@@ -1,7 +1,7 @@
 """The loop's view of the network: a small interface the zenoh bridge implements.
 
 Keeping the loop behind this interface lets it run without zenoh (REST only, benchmarks) and
-keeps every zenoh call in one module (granrom.server.zenoh_bridge).
+keeps every zenoh call in one module (granrom.server.loop.bridge).
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The service's zenoh session: subscribers, publishers, queryables, liveliness (zenoh 1.x).
 
-Implements :class:`granrom.server.loopio.LoopIO`. No work happens in zenoh callbacks: every
+Implements :class:`granrom.server.loop.io.LoopIO`. No work happens in zenoh callbacks: every
 input and query lands in a ``zenoh.handlers.RingChannel`` (bounded, latest wins, never blocks
 the network) that the loop thread drains with ``try_recv``. Outputs are declared publishers with
 ``CongestionControl.DROP`` and ``Priority.REAL_TIME`` (status and errors: ``DATA_HIGH``).
@@ -8,12 +8,12 @@ Everything is undeclared before ``session.close()``.
 """
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 
 from granrom.core import wire
-from granrom.server.loopio import Oversized
+from granrom.core.connection import ConnectionConfig
+from granrom.server.loop.io import Oversized
 
 log = logging.getLogger("granrom.server.zenoh")
 
@@ -30,22 +30,11 @@ bigger one is dropped by the transport and never buffered."""
 QUERY_RING = 16
 
 
-def make_config(mode: str = "peer", listen=("tcp/127.0.0.1:7447",), connect=(), multicast: bool = False):
-    """A zenoh.Config: peer/client mode, listen/connect endpoints, multicast scouting on/off."""
-    import zenoh
-
-    if mode not in ("peer", "client", "router"):
-        raise ValueError(f"zenoh mode must be 'peer' or 'client', got {mode!r}")
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    if mode != "client":
-        c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    c.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
-    # bound what one received message may occupy (zenoh's default is 1 GiB): a flood of huge
-    # payloads on a ring of n samples then holds at most n * this much memory
-    c.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_MESSAGE_BYTES))
-    return c
+def bridge_config(conn: ConnectionConfig):
+    """The service session's ``zenoh.Config``: ``conn`` (mode, endpoints, multicast scouting)
+    with the received message size bounded to :data:`MAX_MESSAGE_BYTES` (zenoh's default is
+    1 GiB): a flood of huge payloads on a ring of n samples then holds at most n times this."""
+    return conn.zenoh_config(max_message_size=MAX_MESSAGE_BYTES)
 
 
 @dataclass
@@ -81,7 +70,7 @@ class ZenohBridge:
 
     Args:
         keys: the instance's key names.
-        config: a zenoh.Config (see :func:`make_config`).
+        config: a zenoh.Config (see :func:`bridge_config`).
     """
 
     def __init__(self, keys: wire.Keys, config) -> None:

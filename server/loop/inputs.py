@@ -13,7 +13,7 @@ import numpy as np
 
 from granrom.core import wire
 from granrom.core.grid import GridSpec
-from granrom.server.heightmap import columns_from_map
+from granrom.server.runtimes.heightmap import columns_from_map
 
 
 class InputRejected(ValueError):

@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from granrom.server.probe_kernels import spin
+from granrom.server.bench.kernels import spin
 
 
 def _steal_ticks() -> int:
@@ -81,7 +81,7 @@ def classify(wall: float, cpu: float, cpu_median: float, minflt: int, majflt: in
 def run(seconds: float = 60.0, rate_hz: float = 60.0, work_ms: float = 4.0, priority: int = 10,
         slow_factor: float = 2.0, progress=None) -> dict:
     """Run the probe (see the module docstring); returns the JSON-ready result."""
-    from granrom.server.realtime import set_thread_realtime
+    from granrom.server.loop.realtime import set_thread_realtime
 
     if not seconds > 0 or not rate_hz > 0:
         raise ValueError("seconds and rate_hz must be > 0")

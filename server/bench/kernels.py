@@ -1,4 +1,4 @@
-"""The fixed numeric work of the stall probe (``server/stall_probe.py``)."""
+"""The fixed numeric work of the stall probe (:mod:`granrom.server.bench.stalls`)."""
 from __future__ import annotations
 
 import numba

@@ -6,7 +6,7 @@ from typing import Literal
 from fastapi import APIRouter, Depends, HTTPException
 from pydantic import BaseModel, Field
 
-from granrom.server.deps import get_service, require_token
+from granrom.server.api.deps import get_service, require_token
 from granrom.server.service import ServiceError
 
 router = APIRouter(prefix="/scene", tags=["scene"], dependencies=[Depends(require_token)])

@@ -63,7 +63,7 @@ class BodyLimit:
 
 def create_app(settings: Settings | None = None, service: Service | None = None) -> FastAPI:
     """Build the app. ``service`` may be given (already configured, not started) for tests."""
-    from granrom.server.routers import health, metrics, models, scene, status, view
+    from granrom.server.api.routers import health, metrics, models, scene, status, view
 
     svc = service or Service(settings or Settings())
 
@@ -105,7 +105,7 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
             return JSONResponse({"detail": str(exc)}, status_code=status)
         return handler
 
-    for exc_type, status in statuses.items():
-        app.add_exception_handler(exc_type, _reply(status))
+    for exc_type, code in statuses.items():
+        app.add_exception_handler(exc_type, _reply(code))
 
     return app
