@@ -79,6 +79,29 @@ def scores_of(model) -> dict:
     return out
 
 
+INDEX_VALUE_BYTES = 4096
+"""Largest provenance value (as JSON) the registry index copies; longer ones are summarised."""
+INDEX_PROVENANCE_KEYS = 48
+"""Most provenance entries the index copies (a granrom model has about 25)."""
+
+
+def _bounded_provenance(prov: dict) -> dict:
+    import json
+
+    out: dict = {}
+    for i, (k, v) in enumerate(sorted(prov.items())):
+        if i >= INDEX_PROVENANCE_KEYS:
+            out["_omitted"] = f"{len(prov) - INDEX_PROVENANCE_KEYS} more provenance entries (in the file)"
+            break
+        v = _plain(v)
+        try:
+            text = json.dumps(v)
+        except (TypeError, ValueError):
+            text, v = repr(v), repr(v)
+        out[str(k)[:128]] = v if len(text) <= INDEX_VALUE_BYTES else f"<{len(text)} bytes, not indexed; read the file>"
+    return out
+
+
 def describe(model) -> dict:
     """JSON-ready summary: scene, grid, control names/units, envelope, scores, provenance."""
     d = {
@@ -89,6 +112,6 @@ def describe(model) -> dict:
         "force_names": force_names_of(model),
         "envelope": {k: list(v) for k, v in envelope_of(model).items()},
         "scores": scores_of(model),
-        "provenance": _plain(getattr(model, "provenance", None) or {}),
+        "provenance": _bounded_provenance(getattr(model, "provenance", None) or {}),
     }
     return d

@@ -3,8 +3,16 @@
 Layout of ``model_dir``::
 
     index.json                 {"schema": 1, "models": {"<name>/<version>": {...}}, "active": "<name>/<version>" | null}
-    files/<name>--<version>.h5 the model files (never modified after they are stored)
+    files/<sha256>.h5          the model files, content-addressed (never modified after they are
+                               stored; entries with the same content share one file)
     .upload-*.tmp              uploads in flight (removed on start)
+
+File names come from the content, not from name and version, so no two (name, version) pairs
+can collide on one file (``a--b``/``c`` and ``a``/``b--c`` once did), and a file is removed only
+when no entry refers to it. Files that no entry refers to (a crash between storing a file and
+writing the index) are removed at start: such an upload was never acknowledged. Registries
+written before this layout (``files/<name>--<version>.h5``) keep working: each entry records
+its file.
 
 Every write is atomic (temporary file in the same directory, fsync, rename, fsync of the
 directory), so a crash leaves either the old or the new state, never a partial one. An upload is
@@ -84,6 +92,7 @@ class Registry:
         for stale in list(self.root.glob(".upload-*.tmp")) + list(self.files.glob(".*.tmp")):
             stale.unlink(missing_ok=True)
         self._index = self._read_index()
+        self.orphans_removed = self._remove_orphans()
 
     # -- index ---------------------------------------------------------------------------
     @property
@@ -105,6 +114,19 @@ class Registry:
         if idx.get("active") not in idx["models"]:
             idx["active"] = None
         return idx
+
+    def _remove_orphans(self) -> list[str]:
+        """Delete model files that no index entry refers to; returns their names."""
+        used = {v["file"] for v in self._index["models"].values()}
+        gone = []
+        for p in self.files.glob("*.h5"):
+            if p.name not in used:
+                try:
+                    p.unlink()
+                    gone.append(p.name)
+                except OSError:  # pragma: no cover - read-only directory: leave it
+                    pass
+        return gone
 
     def _write_index(self) -> None:
         atomic_write_bytes(self.index_path, json.dumps(self._index, indent=1, sort_keys=True).encode())
@@ -207,10 +229,12 @@ class Registry:
                 old = self._index["models"][mid]
                 raise Conflict(f"model {mid} exists already (sha256 {old['sha256'][:12]}...); versions "
                                "are immutable, upload under a new version")
-            fname = f"{name}--{version}.h5"
+            fname = f"{sha}.h5"
             dest = self.files / fname
-            os.replace(tmp, dest)
-            _fsync_dir(self.files)
+            shared = dest.exists()  # the same content under another name/version: one file
+            if not shared:
+                os.replace(tmp, dest)
+                _fsync_dir(self.files)
             entry = {"name": name, "version": version, "sha256": sha, "size": size, "file": fname,
                      "filename": filename, "stored_at": time.time(), **info}
             self._index["models"][mid] = entry
@@ -218,7 +242,8 @@ class Registry:
                 self._write_index()
             except BaseException:
                 del self._index["models"][mid]
-                dest.unlink(missing_ok=True)
+                if not shared:
+                    dest.unlink(missing_ok=True)
                 raise
             return dict(entry, id=mid, active=False)
 
@@ -243,5 +268,6 @@ class Registry:
                 raise Conflict(f"model {e['id']} is active; activate another one before deleting it")
             del self._index["models"][e["id"]]
             self._write_index()
-            (self.files / e["file"]).unlink(missing_ok=True)
-            _fsync_dir(self.files)
+            if not any(v["file"] == e["file"] for v in self._index["models"].values()):
+                (self.files / e["file"]).unlink(missing_ok=True)
+                _fsync_dir(self.files)

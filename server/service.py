@@ -201,10 +201,18 @@ class Service:
         st["memory"] = self.memory
         return st
 
-    def activate(self, name: str, version: str, timeout: float = 30.0) -> dict:
-        """Validate, warm up and swap in a stored model at a tick boundary; returns the swap tick."""
-        path = self.registry.path_of(name, version)  # NotFound
+    def delete(self, name: str, version: str) -> None:
+        """Delete a stored model; waits for an activation in progress (one lock for both), so a
+        model being activated cannot vanish under the loop."""
         with self._swap_lock:
+            self.registry.delete(name, version)
+
+    def activate(self, name: str, version: str, timeout: float = 30.0) -> dict:
+        """Validate, warm up and swap in a stored model at a tick boundary; returns the swap tick.
+
+        The whole activation holds the swap lock, which :meth:`delete` takes too."""
+        with self._swap_lock:
+            path = self.registry.path_of(name, version)  # NotFound
             try:
                 model, pred = load_predictor(path)
             except ValueError as exc:

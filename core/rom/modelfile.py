@@ -250,6 +250,67 @@ def _need_attr(obj: h5py.HLObject, key: str, where: str) -> Any:
     return obj.attrs[key]
 
 
+MAX_OBJECTS = 64
+"""Most groups + datasets a model file may hold (a granrom model has about 20)."""
+MAX_ATTRS_PER_OBJECT = 64
+"""Most attributes on one group or dataset (the provenance group has about 25)."""
+MAX_ATTR_BYTES = 64 * 1024
+"""Largest attribute value (bytes of its data or text; the scene spec JSON is about 2 KB)."""
+
+
+def _attr_nbytes(v: Any) -> int:
+    if isinstance(v, (bytes, str)):
+        return len(v)
+    a = np.asarray(v)
+    if a.dtype.kind == "O":
+        return sum(len(x) if isinstance(x, (bytes, str)) else 8 for x in a.ravel())
+    return int(a.nbytes)
+
+
+def check_structure(f: h5py.File, where: str) -> None:
+    """Refuse what a model file must not carry, before anything else is read: links to other
+    files (external links, soft links), datasets whose data live elsewhere (external storage,
+    virtual datasets), and more objects or attributes (count or size) than a model needs.
+
+    A model is one self-contained file: its sha256 pins everything the server reads.
+    """
+    objects: list[tuple[str, h5py.HLObject]] = [("/", f)]
+
+    def visit(group: h5py.Group, prefix: str) -> None:
+        for name in group.keys():
+            full = f"{prefix}{name}"
+            link = group.get(name, getlink=True)
+            if isinstance(link, h5py.ExternalLink):
+                raise ModelFileError(f"{where}: /{full} is an external link to {link.filename}:{link.path}; "
+                                     "model files must be self-contained")
+            if isinstance(link, h5py.SoftLink):
+                raise ModelFileError(f"{where}: /{full} is a soft link to {link.path}; model files hold no links")
+            obj = group[name]
+            objects.append((full, obj))
+            if len(objects) > MAX_OBJECTS:
+                raise ModelFileError(f"{where}: more than {MAX_OBJECTS} groups and datasets")
+            if isinstance(obj, h5py.Dataset):
+                if obj.is_virtual:
+                    raise ModelFileError(f"{where}: /{full} is a virtual dataset (its data live in other files)")
+                if obj.external:
+                    raise ModelFileError(f"{where}: /{full} stores its data in external files {obj.external}")
+            elif isinstance(obj, h5py.Group):
+                visit(obj, full + "/")
+
+    visit(f, "")
+    for name, obj in objects:
+        n = len(obj.attrs)
+        if n > MAX_ATTRS_PER_OBJECT:
+            raise ModelFileError(f"{where}: {name} has {n} attributes (at most {MAX_ATTRS_PER_OBJECT})")
+        for k in obj.attrs:
+            if len(k) > 256:
+                raise ModelFileError(f"{where}: {name} has an attribute name of {len(k)} characters")
+            size = obj.attrs.get_id(k).get_storage_size()
+            if size > MAX_ATTR_BYTES or _attr_nbytes(obj.attrs[k]) > MAX_ATTR_BYTES:
+                raise ModelFileError(f"{where}: attribute {name.rstrip('/')}/@{k} is larger than "
+                                     f"{MAX_ATTR_BYTES} bytes")
+
+
 MAX_ARRAY_BYTES = 4 << 30
 """Largest array the loader reads (bytes, after decompression): a tiny gzip-compressed file can
 declare a huge dataset, so shapes and sizes are checked from the metadata before any read."""
@@ -338,6 +399,7 @@ def load_model(path: str | os.PathLike, expect_scene: str | None = None,
         raise ModelFileError(f"{where}: not a readable HDF5 file (truncated or corrupt?): {exc}") from exc
     try:
         with f:
+            check_structure(f, where)
             fmt = _s(f.attrs.get("format", ""))
             if fmt != FORMAT:
                 raise ModelFileError(f"{where}: not a granrom model file (root attribute format={fmt!r}, "

@@ -44,5 +44,5 @@ def activate(name: str, version: str, svc=Depends(get_service)) -> dict:
 @router.delete("/{name}/{version}", dependencies=[Depends(require_token)],
                summary="delete a stored model (not the active one)")
 def delete(name: str, version: str, svc=Depends(get_service)) -> dict:
-    svc.registry.delete(name, version)
+    svc.delete(name, version)
     return {"deleted": f"{name}/{version}"}

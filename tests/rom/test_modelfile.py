@@ -116,3 +116,64 @@ def test_save_refuses_invalid_model(blade_model_file, tmp_path):
     with pytest.raises(ModelFileError, match="non-finite"):
         save_model(tmp_path / "bad.h5", m)
     assert not list(tmp_path.iterdir())
+
+
+def _external_link(f, tmp):
+    other = tmp / "secret.h5"
+    with h5py.File(other, "w") as g:
+        g["data"] = np.arange(3.0)
+    f["provenance/leak"] = h5py.ExternalLink(str(other), "/data")
+
+
+def _external_storage(f, tmp):
+    raw = tmp / "raw.bin"
+    raw.write_bytes(np.zeros(3, dtype="<f8").tobytes())
+    f.create_dataset("provenance/raw", shape=(3,), dtype="<f8", external=[(str(raw), 0, 24)])
+
+
+def _virtual(f, tmp):
+    other = tmp / "src.h5"
+    with h5py.File(other, "w") as g:
+        g["x"] = np.arange(4.0)
+    lay = h5py.VirtualLayout(shape=(4,), dtype="f8")
+    lay[:] = h5py.VirtualSource(str(other), "x", shape=(4,))
+    f["provenance"].create_virtual_dataset("virt", lay)
+
+
+@pytest.mark.parametrize("case, match", [
+    ("external_link", "external link"),
+    ("soft_link", "soft link"),
+    ("external_storage", "external files"),
+    ("virtual", "virtual dataset"),
+    ("huge_attr", "larger than 65536 bytes"),
+    ("huge_vlen_attr", "larger than 65536 bytes"),
+    ("many_attrs", "attributes \\(at most 64\\)"),
+    ("many_objects", "more than 64 groups"),
+])
+def test_loader_refuses_what_a_model_must_not_carry(blade_model_file, tmp_path, case, match):
+    """Issue 16, items 6 and 7: bounded metadata; no links or data outside the file (its sha256
+    must pin everything the server reads)."""
+    p = _copy(blade_model_file, tmp_path)
+
+    def many_objects(f):
+        for i in range(70):
+            f.create_group(f"provenance_extra_{i}")
+
+    def many_attrs(f):
+        for i in range(100):
+            f["provenance"].attrs[f"k{i}"] = i
+
+    edits = {
+        "external_link": lambda f: _external_link(f, tmp_path),
+        "soft_link": lambda f: f.__setitem__("alias", h5py.SoftLink("/velocity/coef")),
+        "external_storage": lambda f: _external_storage(f, tmp_path),
+        "virtual": lambda f: _virtual(f, tmp_path),
+        "huge_attr": lambda f: f.create_group("extra").attrs.__setitem__("blob", np.zeros(20_000, dtype=np.float64)),
+        "huge_vlen_attr": lambda f: f["provenance"].attrs.__setitem__("note", "x" * 200_000),
+        "many_attrs": many_attrs,
+        "many_objects": many_objects,
+    }
+    with h5py.File(p, "r+", libver="latest") as f:  # dense attribute storage for the big one
+        edits[case](f)
+    with pytest.raises(ModelFileError, match=match):
+        load_model(p)

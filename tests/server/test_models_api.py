@@ -158,3 +158,81 @@ def test_chunked_upload_over_limit_413(api):
     with pytest.raises(TooLarge):
         reg.store_stream(io.BytesIO(b"\0" * 5000), "pile", "x")
     assert not list((api.root / "r2").glob(".upload-*"))
+
+
+def test_names_that_looked_alike_do_not_share_a_file(tmp_path, model_files):
+    """Issue 16.2: (a--b, c) and (a, b--c) were one file; deleting one removed the other's."""
+    reg = Registry(tmp_path / "reg", "pile")
+    e1 = reg.store_path(model_files["pile"], "a--b", "c")
+    e2 = reg.store_path(model_files["pile2"], "a", "b--c")
+    assert e1["file"] != e2["file"]
+    assert reg.path_of("a--b", "c").read_bytes() == model_files["pile"].read_bytes()
+    assert reg.path_of("a", "b--c").read_bytes() == model_files["pile2"].read_bytes()
+    reg.delete("a--b", "c")
+    assert reg.path_of("a", "b--c").read_bytes() == model_files["pile2"].read_bytes()
+
+
+def test_same_content_twice_is_one_file_removed_with_its_last_entry(tmp_path, model_files):
+    reg = Registry(tmp_path / "reg", "pile")
+    e1 = reg.store_path(model_files["pile"], "p", "1")
+    e2 = reg.store_path(model_files["pile"], "p", "2")
+    assert e1["file"] == e2["file"] == f"{e1['sha256']}.h5"
+    reg.delete("p", "1")
+    assert reg.path_of("p", "2").is_file()
+    reg.delete("p", "2")
+    assert list((tmp_path / "reg" / "files").glob("*.h5")) == []
+
+
+def test_unindexed_files_are_removed_at_start(tmp_path, model_files):
+    """Issue 16.9: a kill -9 between storing the file and writing the index left a file that
+    stayed forever; it was never acknowledged, so the next start removes it."""
+    root = tmp_path / "reg"
+    reg = Registry(root, "pile")
+    kept = reg.store_path(model_files["pile"], "p", "1")
+    orphan = root / "files" / ("0" * 64 + ".h5")
+    orphan.write_bytes(model_files["pile2"].read_bytes())
+    legacy_orphan = root / "files" / "q--1.h5"
+    legacy_orphan.write_bytes(b"x")
+    reg2 = Registry(root, "pile")
+    assert sorted(reg2.orphans_removed) == sorted([orphan.name, legacy_orphan.name])
+    assert not orphan.exists() and reg2.path_of("p", "1").name == kept["file"]
+
+
+def test_index_copies_bounded_provenance(tmp_path, model_files):
+    """Issue 16.6: the index (and GET /models) copies at most 4 KiB per provenance value."""
+    p = tmp_path / "big.h5"
+    p.write_bytes(model_files["pile"].read_bytes())
+    with h5py.File(p, "r+") as f:
+        f["provenance"].attrs["note"] = "y" * 60_000  # within the file limit, beyond the index's
+    reg = Registry(tmp_path / "reg", "pile")
+    e = reg.store_path(p, "p", "1")
+    assert e["provenance"]["note"].startswith("<") and "not indexed" in e["provenance"]["note"]
+    assert (tmp_path / "reg" / "index.json").stat().st_size < 50_000
+
+
+def test_delete_waits_for_an_activation(api, model_files):
+    """Issue 16.3: activate racing delete of the same model. One lock over the whole activation:
+    the delete either runs first (activate: 404, nothing swapped) or after (409: active)."""
+    import threading
+
+    h = api
+    for k in range(6):
+        ver = f"r{k}"
+        assert _upload(h, model_files["pile2"] if k % 2 else model_files["pile"], "pile", ver).status_code == 201
+        res = {}
+
+        def act():
+            res["a"] = h.client.post(f"/models/pile/{ver}/activate", headers=h.auth()).status_code
+
+        t = threading.Thread(target=act)
+        t.start()
+        res["d"] = h.client.delete(f"/models/pile/{ver}", headers=h.auth()).status_code
+        t.join(60)
+        st = h.client.get("/status").json()
+        ids = [m["id"] for m in h.client.get("/models").json()]
+        active = [m["id"] for m in h.client.get("/models").json() if m["active"]]
+        if res["d"] == 200:
+            assert res["a"] == 404 and f"pile/{ver}" not in ids
+        else:
+            assert res["d"] == 409 and res["a"] == 200
+        assert active == [st["model"]["id"]]  # registry and loop agree

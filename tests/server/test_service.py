@@ -266,3 +266,21 @@ def test_dead_loop_fails_liveness_and_is_restarted(realtime):
     tick = loop.tick
     h.wait_until(lambda: loop.tick > tick + 3)
     assert h.client.get("/status").json()["loop_restarts"] == 1
+
+
+def test_wildcard_flood_cannot_evict_controls(lockstep):
+    """A put on ``in/*`` or ``in/**`` matches every input subscription; each sample is sorted
+    by its exact key, so a flood there lands with the unknown keys and the control stays."""
+    h = lockstep
+    mid, _, _ = _envelope_mid(h)
+    h.zc.publish_control(9, {"outlet_velocity": mid})
+    for i in range(300):
+        h.zc.publish("in/*", b"x")
+        h.zc.publish("in/**", b"y")
+    h.drain(0.3)
+    h.step(1)
+    st = h.client.get("/status").json()
+    assert st["inputs"]["control_seq"] == 9 and st["inputs"]["rejected"]["control"] == 0
+    assert st["inputs"]["rejected"]["height_map"] == 0
+    assert st["inputs"]["rejected"]["other"] >= 1
+    assert h.zc.wait_for("out/velocity", lambda f: f.tick == 1).control_seq == 9
