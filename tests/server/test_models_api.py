@@ -236,3 +236,50 @@ def test_delete_waits_for_an_activation(api, model_files):
         else:
             assert res["d"] == 409 and res["a"] == 200
         assert active == [st["model"]["id"]]  # registry and loop agree
+
+
+class _Counting:
+    """A streamed request body of ``total`` bytes that counts what the server pulled."""
+
+    def __init__(self, total: int, chunk: int = 1 << 16, head: bytes = b"") -> None:
+        self.total, self.chunk, self.head, self.sent = total, chunk, head, 0
+
+    def __iter__(self):
+        if self.head:
+            self.sent += len(self.head)
+            yield self.head
+        while self.sent < self.total:
+            n = min(self.chunk, self.total - self.sent)
+            self.sent += n
+            yield b" " * n
+
+
+def test_refused_before_the_body_is_read(api):
+    """Issue 16.5: the token and the declared size are checked on the headers; a 50 MB body
+    without a token, or a 200 MB upload, is refused without being read (or spooled)."""
+    h = api
+    body = _Counting(50 << 20, head=b'{"mode": "')
+    r = h.client.post("/scene/mode", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 401 and body.sent < (1 << 20)
+    up = _Counting(200 << 20)
+    r = h.client.post("/models", content=up, headers={"content-type": "multipart/form-data; boundary=x"})
+    assert r.status_code == 401 and up.sent < (1 << 20)
+    # with the token, a declared size over the route's limit: 413 before reading
+    r = h.client.post("/scene/mode", content=b"x" * 200_000, headers={**h.auth(), "content-type": "application/json"})
+    assert r.status_code == 413 and "limit" in r.json()["detail"]
+    # ... and a chunked JSON body over the limit is cut off while it streams (the test
+    # transport drains the rest of the generator itself, so only the status is checked)
+    body = _Counting(10 << 20, head=b'{"mode": "')
+    r = h.client.post("/scene/mode", content=body, headers={**h.auth(), "content-type": "application/json"})
+    assert r.status_code == 413
+    assert h.client.get("/health/live").status_code == 200
+
+
+def test_validation_errors_do_not_echo_large_inputs(api):
+    h = api
+    r = h.client.post("/scene/mode", json={"mode": "z" * 50_000}, headers=h.auth())
+    assert r.status_code == 422 and len(r.content) < 2_000
+    (err,) = r.json()["detail"]
+    assert err["loc"] == ["body", "mode"] and "not echoed" in err["input"]
+    r = h.client.post("/scene/mode", json={"mode": "fast"}, headers=h.auth())
+    assert r.status_code == 422 and r.json()["detail"][0]["input"] == "fast"
