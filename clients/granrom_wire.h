@@ -60,7 +60,8 @@ enum grnm_error {
     GRNM_ERR_DTYPE = 4,      /* unknown dtype code */
     GRNM_ERR_NDIM = 5,       /* ndim > 4 or unused shape entries non-zero */
     GRNM_ERR_SIZE = 6,       /* data_bytes does not match shape x itemsize */
-    GRNM_ERR_LENGTH = 7      /* payload length does not match header + data_bytes */
+    GRNM_ERR_LENGTH = 7,     /* payload length does not match header + data_bytes */
+    GRNM_ERR_NONFINITE = 8   /* NaN or infinity in a header float or in float data */
 };
 
 typedef struct grnm_header {
@@ -126,11 +127,23 @@ static inline const char *grnm_strerror(int err) {
         case GRNM_ERR_NDIM: return "bad ndim or shape";
         case GRNM_ERR_SIZE: return "data_bytes does not match the shape";
         case GRNM_ERR_LENGTH: return "payload length does not match the header";
+        case GRNM_ERR_NONFINITE: return "non-finite value (NaN or infinity) in the header or the data";
         default: return "unknown error";
     }
 }
 
-/* Parse and validate the header of `buf` (`len` bytes); on success *data points at the array. */
+/* Finite test on raw little-endian bytes (no <math.h>): the exponent bits are not all ones. */
+static inline int grnm__finite32(const uint8_t *p) {
+    return (grnm__le(p, 4) & 0x7f800000u) != 0x7f800000u;
+}
+static inline int grnm__finite64(const uint8_t *p) {
+    return (grnm__le(p, 8) & 0x7ff0000000000000ull) != 0x7ff0000000000000ull;
+}
+
+/* Parse and validate `buf` (`len` bytes): header fields, element count (checked against
+ * overflow: data_bytes is 32-bit, so count x itemsize must stay below 2^32), payload length,
+ * finite header floats and, for float dtypes, finite data (docs/wire.md's receiver rules).
+ * On success *data points at the array. */
 static inline int grnm_decode(const uint8_t *buf, size_t len, grnm_header *h, const uint8_t **data) {
     unsigned i;
     uint64_t expect;
@@ -155,9 +168,23 @@ static inline int grnm_decode(const uint8_t *buf, size_t len, grnm_header *h, co
         h->origin[i] = grnm__f32(buf + 56 + 4 * i);
         h->spacing[i] = grnm__f32(buf + 68 + 4 * i);
     }
-    expect = grnm_count(h) * grnm_itemsize(h->dtype);
+    if (!grnm__finite64(buf + 32)) return GRNM_ERR_NONFINITE;
+    for (i = 0; i < 6; ++i)
+        if (!grnm__finite32(buf + 56 + 4 * i)) return GRNM_ERR_NONFINITE;
+    expect = grnm_itemsize(h->dtype);
+    for (i = 0; i < h->ndim; ++i) {
+        /* a shape whose byte count would pass 2^32 - 1 (or wrap to 0) is refused */
+        if (h->shape[i] != 0 && expect > 0xffffffffull / h->shape[i]) return GRNM_ERR_SIZE;
+        expect *= h->shape[i];
+    }
     if (expect != h->data_bytes) return GRNM_ERR_SIZE;
     if ((uint64_t)(len - GRNM_HEADER_SIZE) != expect) return GRNM_ERR_LENGTH;
+    if (h->dtype == GRNM_F32 || h->dtype == GRNM_F64) {
+        size_t k, step = grnm_itemsize(h->dtype);
+        const uint8_t *d = buf + GRNM_HEADER_SIZE;
+        for (k = 0; k < (size_t)expect; k += step)
+            if (step == 4 ? !grnm__finite32(d + k) : !grnm__finite64(d + k)) return GRNM_ERR_NONFINITE;
+    }
     if (data) *data = buf + GRNM_HEADER_SIZE;
     return GRNM_OK;
 }

@@ -119,9 +119,10 @@ MAX_NDIM = 4
 MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
 """Default upper bound on an array payload (header + data), bytes."""
 
-INPUT_LIMITS: dict[str, int] = {"in/control": 4096, "in/height_map": 4 * 1024 * 1024}
+INPUT_LIMITS: dict[str, int] = {"in/control": 4096, "in/height_map": 4 * 1024 * 1024 + HEADER_SIZE}
 """Largest payload the service takes on each input key, bytes (a control message is JSON of at
-most 4096 bytes; 4 MiB is a 1024 x 1024 float32 height map). A bigger payload is rejected by
+most 4096 bytes; a height map is at most 1024 x 1024 float32 values, 4 MiB, plus the 80-byte
+header: the 4 MiB limit once refused the documented 1024 x 1024 map by its header). A bigger payload is rejected by
 its length alone, before it is copied out of the network buffer or decoded, so a flood of
 64 MiB messages costs the loop nothing but the count."""
 

@@ -7,6 +7,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from fastapi_offline import FastAPIOffline
 
 from granrom.server.request_guard import RequestGuard, validation_error_detail
 from granrom.server.registry import Conflict, NotFound, RegistryError, StorageError, TooLarge
@@ -28,7 +29,9 @@ def create_app(settings: Settings | None = None, service: Service | None = None)
         finally:
             svc.stop()
 
-    app = FastAPI(title="granrom service", version="1",
+    # FastAPIOffline: /docs and /redoc served with self-hosted Swagger UI / ReDoc assets (the
+    # stock pages load them from a CDN and are blank on a machine without internet)
+    app = FastAPIOffline(title="granrom service", version="1",
                   description="Real-time reduced-order granular simulation: model management, status, "
                               "scene control. Real-time data flows over zenoh (docs/wire.md).",
                   lifespan=lifespan)

@@ -207,3 +207,11 @@ def test_decode_control_refuses_integers_beyond_float64():
     with pytest.raises(wire.WireError):
         wire.decode_json(("[" + "9" * 5000 + "]").encode(), max_bytes=10_000)
     assert wire.decode_control(b'{"seq": 1, "controls": {"a": 12345678901234567890}}').controls["a"] == pytest.approx(1.2345678901234567e19)
+
+
+def test_input_limit_takes_the_documented_1024_map():
+    """docs/wire.md: a 1024 x 1024 float32 height map is the largest accepted (header included)."""
+    ok = wire.encode_array(np.zeros((1024, 1024), dtype=np.float32))
+    assert len(ok) == wire.INPUT_LIMITS["in/height_map"]
+    too_big = wire.encode_array(np.zeros((1024, 1025), dtype=np.float32))
+    assert len(too_big) > wire.INPUT_LIMITS["in/height_map"]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import shutil
+import struct
 import subprocess
 from pathlib import Path
 
@@ -126,6 +127,12 @@ def test_decodes_service_payloads(decoder, pile_lockstep, tmp_path):
     (lambda b: b[:4] + b"\x02\x00" + b[6:], 3),
     (lambda b: b[:6] + b"\x09" + b[7:], 4),
     (lambda b: b[:-4], 7),
+    # a shape whose element count wraps to 0 in 64 bits (2^16 in each of 4 dims) once passed
+    (lambda b: b[:7] + bytes([4]) + (65536).to_bytes(4, "little") * 4 + b[24:52] + (0).to_bytes(4, "little") + b[56:80], 6),
+    # 2^31 int32 elements: 2^33 bytes, beyond the 32-bit data_bytes
+    (lambda b: b[:7] + bytes([1]) + (1 << 31).to_bytes(4, "little") + bytes(12) + b[24:52] + (0).to_bytes(4, "little") + b[56:80], 6),
+    (lambda b: b[:32] + struct.pack("<d", float("nan")) + b[40:], 8),
+    (lambda b: b[:68] + struct.pack("<f", float("inf")) + b[72:], 8),
 ])
 def test_rejects_bad_payloads(decoder, tmp_path, mutate, code):
     good = wire.encode_array(np.arange(6, dtype=np.int32).reshape(2, 3), tick=3)
@@ -133,3 +140,12 @@ def test_rejects_bad_payloads(decoder, tmp_path, mutate, code):
     assert out[0] == 0 and "sum" in out and out[out.index("sum") + 1] == "15"
     bad = _run(decoder, mutate(good), tmp_path, "bad.bin")
     assert bad[0] == 1 and bad[2] == str(code)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_rejects_non_finite_float_data(decoder, tmp_path, bad):
+    for dt in (np.float32, np.float64):
+        a = np.arange(6, dtype=dt)
+        a[4] = bad
+        out = _run(decoder, wire.encode_array(a), tmp_path)
+        assert out[0] == 1 and out[2] == "8"

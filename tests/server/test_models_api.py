@@ -283,3 +283,20 @@ def test_validation_errors_do_not_echo_large_inputs(api):
     assert err["loc"] == ["body", "mode"] and "not echoed" in err["input"]
     r = h.client.post("/scene/mode", json={"mode": "fast"}, headers=h.auth())
     assert r.status_code == 422 and r.json()["detail"][0]["input"] == "fast"
+
+
+def test_api_docs_work_offline(api):
+    """Issue 16.9: /docs loaded Swagger UI from a CDN (blank without internet); its assets are
+    served by the service itself now."""
+    import re
+
+    h = api
+    page = h.client.get("/docs")
+    assert page.status_code == 200
+    urls = re.findall(r"""(?:src|href)=['"]([^'"]+)['"]""", page.text)
+    assert urls and not [u for u in urls if u.startswith(("http://", "https://", "//"))]
+    for u in urls:
+        r = h.client.get(u)
+        assert r.status_code == 200 and len(r.content) > 100, u
+    assert h.client.get("/redoc").status_code == 200
+    assert h.client.get("/openapi.json").json()["info"]["title"] == "granrom service"
