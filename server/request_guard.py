@@ -124,14 +124,20 @@ def validation_error_detail(errors: list[dict], max_errors: int = 20, max_input_
         d = {"type": str(e.get("type", "")), "loc": [x if isinstance(x, (int, str)) else str(x) for x in e.get("loc", ())],
              "msg": str(e.get("msg", ""))[:max_input_chars]}
         if "input" in e:
-            try:
-                text = json.dumps(e["input"])
-            except (TypeError, ValueError):
-                text = repr(e["input"])
-            if len(text) <= max_input_chars:
-                d["input"] = e["input"] if isinstance(e["input"], (int, float, str, bool, type(None))) else text
+            try:  # only what JSON can carry (an input of Infinity once made the 422 a 500)
+                text = json.dumps(e["input"], allow_nan=False)
+                plain = True
+            except (TypeError, ValueError, OverflowError):
+                try:
+                    text = repr(e["input"])[: max_input_chars + 1]
+                except ValueError:  # e.g. an integer past Python's 4300-digit str limit
+                    text = "<" + "x" * max_input_chars + ">"
+                plain = False
+            if len(text) > max_input_chars:
+                d["input"] = f"<{len(text)}+ characters, not echoed>" if not plain else \
+                    f"<{len(text)} characters, not echoed>"
             else:
-                d["input"] = f"<{len(text)} characters, not echoed>"
+                d["input"] = e["input"] if plain and isinstance(e["input"], (int, float, str, bool, type(None))) else text
         out.append(d)
     if len(errors) > max_errors:
         out.append({"type": "truncated", "loc": [], "msg": f"{len(errors) - max_errors} more errors"})
