@@ -174,3 +174,145 @@ def test_status_and_models_have_a_schema_and_replies_pass_through(api):
     st = h.client.get("/status").json()
     assert set(st) == set(h.service.status())
     assert h.client.get("/models").json() == h.service.registry.list()
+
+
+def test_names_that_looked_alike_do_not_share_a_file(tmp_path, model_files):
+    """Issue 16.2: (a--b, c) and (a, b--c) were one file; deleting one removed the other's."""
+    reg = Registry(tmp_path / "reg", "pile")
+    e1 = reg.store_path(model_files["pile"], "a--b", "c")
+    e2 = reg.store_path(model_files["pile2"], "a", "b--c")
+    assert e1["file"] != e2["file"]
+    assert reg.path_of("a--b", "c").read_bytes() == model_files["pile"].read_bytes()
+    assert reg.path_of("a", "b--c").read_bytes() == model_files["pile2"].read_bytes()
+    reg.delete("a--b", "c")
+    assert reg.path_of("a", "b--c").read_bytes() == model_files["pile2"].read_bytes()
+
+
+def test_same_content_twice_is_one_file_removed_with_its_last_entry(tmp_path, model_files):
+    reg = Registry(tmp_path / "reg", "pile")
+    e1 = reg.store_path(model_files["pile"], "p", "1")
+    e2 = reg.store_path(model_files["pile"], "p", "2")
+    assert e1["file"] == e2["file"] == f"{e1['sha256']}.h5"
+    reg.delete("p", "1")
+    assert reg.path_of("p", "2").is_file()
+    reg.delete("p", "2")
+    assert list((tmp_path / "reg" / "files").glob("*.h5")) == []
+
+
+def test_unindexed_files_are_removed_at_start(tmp_path, model_files):
+    """Issue 16.9: a kill -9 between storing the file and writing the index left a file that
+    stayed forever; it was never acknowledged, so the next start removes it."""
+    root = tmp_path / "reg"
+    reg = Registry(root, "pile")
+    kept = reg.store_path(model_files["pile"], "p", "1")
+    orphan = root / "files" / ("0" * 64 + ".h5")
+    orphan.write_bytes(model_files["pile2"].read_bytes())
+    legacy_orphan = root / "files" / "q--1.h5"
+    legacy_orphan.write_bytes(b"x")
+    reg2 = Registry(root, "pile")
+    assert sorted(reg2.orphans_removed) == sorted([orphan.name, legacy_orphan.name])
+    assert not orphan.exists() and reg2.path_of("p", "1").name == kept["file"]
+
+
+def test_index_copies_bounded_provenance(tmp_path, model_files):
+    """Issue 16.6: the index (and GET /models) copies at most 4 KiB per provenance value."""
+    p = tmp_path / "big.h5"
+    p.write_bytes(model_files["pile"].read_bytes())
+    with h5py.File(p, "r+") as f:
+        f["provenance"].attrs["note"] = "y" * 60_000  # within the file limit, beyond the index's
+    reg = Registry(tmp_path / "reg", "pile")
+    e = reg.store_path(p, "p", "1")
+    assert e["provenance"]["note"].startswith("<") and "not indexed" in e["provenance"]["note"]
+    assert (tmp_path / "reg" / "index.json").stat().st_size < 50_000
+
+
+def test_delete_waits_for_an_activation(api, model_files):
+    """Issue 16.3: activate racing delete of the same model. One lock over the whole activation:
+    the delete either runs first (activate: 404, nothing swapped) or after (409: active)."""
+    import threading
+
+    h = api
+    for k in range(6):
+        ver = f"r{k}"
+        assert _upload(h, model_files["pile2"] if k % 2 else model_files["pile"], "pile", ver).status_code == 201
+        res = {}
+
+        def act():
+            res["a"] = h.client.post(f"/models/pile/{ver}/activate", headers=h.auth()).status_code
+
+        t = threading.Thread(target=act)
+        t.start()
+        res["d"] = h.client.delete(f"/models/pile/{ver}", headers=h.auth()).status_code
+        t.join(60)
+        st = h.client.get("/status").json()
+        ids = [m["id"] for m in h.client.get("/models").json()]
+        active = [m["id"] for m in h.client.get("/models").json() if m["active"]]
+        if res["d"] == 200:
+            assert res["a"] == 404 and f"pile/{ver}" not in ids
+        else:
+            assert res["d"] == 409 and res["a"] == 200
+        assert active == [st["model"]["id"]]  # registry and loop agree
+
+
+class _Counting:
+    """A streamed request body of ``total`` bytes that counts what the server pulled."""
+
+    def __init__(self, total: int, chunk: int = 1 << 16, head: bytes = b"") -> None:
+        self.total, self.chunk, self.head, self.sent = total, chunk, head, 0
+
+    def __iter__(self):
+        if self.head:
+            self.sent += len(self.head)
+            yield self.head
+        while self.sent < self.total:
+            n = min(self.chunk, self.total - self.sent)
+            self.sent += n
+            yield b" " * n
+
+
+def test_refused_before_the_body_is_read(api):
+    """Issue 16.5: the token and the declared size are checked on the headers; a 50 MB body
+    without a token, or a 200 MB upload, is refused without being read (or spooled)."""
+    h = api
+    body = _Counting(50 << 20, head=b'{"mode": "')
+    r = h.client.post("/scene/mode", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 401 and body.sent < (1 << 20)
+    up = _Counting(200 << 20)
+    r = h.client.post("/models", content=up, headers={"content-type": "multipart/form-data; boundary=x"})
+    assert r.status_code == 401 and up.sent < (1 << 20)
+    # with the token, a declared size over the route's limit: 413 before reading
+    r = h.client.post("/scene/mode", content=b"x" * 200_000, headers={**h.auth(), "content-type": "application/json"})
+    assert r.status_code == 413 and "limit" in r.json()["detail"]
+    # ... and a chunked JSON body over the limit is cut off while it streams (the test
+    # transport drains the rest of the generator itself, so only the status is checked)
+    body = _Counting(10 << 20, head=b'{"mode": "')
+    r = h.client.post("/scene/mode", content=body, headers={**h.auth(), "content-type": "application/json"})
+    assert r.status_code == 413
+    assert h.client.get("/health/live").status_code == 200
+
+
+def test_validation_errors_do_not_echo_large_inputs(api):
+    h = api
+    r = h.client.post("/scene/mode", json={"mode": "z" * 50_000}, headers=h.auth())
+    assert r.status_code == 422 and len(r.content) < 2_000
+    (err,) = r.json()["detail"]
+    assert err["loc"] == ["body", "mode"] and "not echoed" in err["input"]
+    r = h.client.post("/scene/mode", json={"mode": "fast"}, headers=h.auth())
+    assert r.status_code == 422 and r.json()["detail"][0]["input"] == "fast"
+
+
+def test_api_docs_work_offline(api):
+    """Issue 16.9: /docs loaded Swagger UI from a CDN (blank without internet); its assets are
+    served by the service itself now."""
+    import re
+
+    h = api
+    page = h.client.get("/docs")
+    assert page.status_code == 200
+    urls = re.findall(r"""(?:src|href)=['"]([^'"]+)['"]""", page.text)
+    assert urls and not [u for u in urls if u.startswith(("http://", "https://", "//"))]
+    for u in urls:
+        r = h.client.get(u)
+        assert r.status_code == 200 and len(r.content) > 100, u
+    assert h.client.get("/redoc").status_code == 200
+    assert h.client.get("/openapi.json").json()["info"]["title"] == "granrom service"

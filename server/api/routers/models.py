@@ -49,5 +49,5 @@ def activate(name: str, version: str, svc=Depends(get_service)) -> dict:
 @router.delete("/{name}/{version}", dependencies=[Depends(require_token)],
                summary="delete a stored model (not the active one)", response_model=Deleted)
 def delete(name: str, version: str, svc=Depends(get_service)) -> dict:
-    svc.registry.delete(name, version)
+    svc.delete(name, version)
     return {"deleted": f"{name}/{version}"}
