@@ -275,14 +275,14 @@ def test_wildcard_flood_cannot_evict_controls(lockstep):
     by its exact key, so a flood there lands with the unknown keys and the control stays."""
     h = lockstep
     mid, _, _ = _envelope_mid(h)
-    h.zc.publish_control(9, {"outlet_velocity": mid})
+    h.zc.publish("in/control", wire.encode_control(9, {"outlet_velocity": mid}), block=True)
     for i in range(300):
-        h.zc.publish("in/*", b"x")
-        h.zc.publish("in/**", b"y")
+        h.zc.publish("in/*", b"x", block=True)
+        h.zc.publish("in/**", b"y", block=True)
     h.drain(0.3)
     h.step(1)
     st = h.client.get("/status").json()
     assert st["inputs"]["control_seq"] == 9 and st["inputs"]["rejected"]["control"] == 0
     assert st["inputs"]["rejected"]["height_map"] == 0
     assert st["inputs"]["rejected"]["other"] >= 1
-    assert h.zc.wait_for("out/velocity", lambda f: f.tick == 1).control_seq == 9
+    assert h.zc.wait_for("velocity", lambda f: f.tick == 1, history=True).control_seq == 9
