@@ -42,8 +42,11 @@ def envelope_of(model) -> dict[str, tuple[float, float]]:
     return {}
 
 
-def allowed_ranges(model, margin: float, overrides: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
-    """Allowed control range: overrides, else the envelope widened by ``margin`` x span per side."""
+def allowed_ranges(model, margin: float, overrides: dict[str, tuple[float, float]],
+                   limits: dict[str, tuple[float, float]] | None = None) -> dict[str, tuple[float, float]]:
+    """Allowed control range: overrides, else the envelope widened by ``margin`` x span per side;
+    then cut to the runtime's hard ``limits`` (every control of the scene has one, also those the
+    model does not take: ``emitter_rate``, ``emitter_x``, ...)."""
     out: dict[str, tuple[float, float]] = {}
     for n, (lo, hi) in envelope_of(model).items():
         span = hi - lo if hi > lo else max(abs(hi), 1.0)
@@ -51,6 +54,10 @@ def allowed_ranges(model, margin: float, overrides: dict[str, tuple[float, float
     for n in control_names_of(model):
         out.setdefault(n, (-math.inf, math.inf))
     out.update({k: (float(a), float(b)) for k, (a, b) in overrides.items()})
+    for k, (lo, hi) in (limits or {}).items():
+        a, b = out.get(k, (-math.inf, math.inf))
+        a, b = max(a, float(lo)), min(b, float(hi))
+        out[k] = (a, b) if a <= b else (float(lo), float(hi))
     return out
 
 

@@ -57,6 +57,27 @@ class _Shim:
         self.t = t
 
 
+LIMIT_FACTOR = 2.0
+"""Hard limits of the velocity controls: this many times the scene's training range."""
+
+
+def control_limits(spec) -> dict[str, tuple[float, float]]:
+    """Hard limits of the scene's controls (SI units): velocities within ``LIMIT_FACTOR`` times
+    their training range (both signs for the blade, which reverses), the emitter's rate within
+    its maximum and its position within the plateau."""
+    out: dict[str, tuple[float, float]] = {}
+    for k, (_, lo, hi, _) in spec.all_controls.items():
+        lo, hi = float(lo), float(hi)
+        if k == "outlet_velocity":
+            out[k] = (0.0, LIMIT_FACTOR * hi)
+        elif k in ("blade_velocity", "blade_vertical_velocity"):
+            m = LIMIT_FACTOR * max(abs(lo), abs(hi))
+            out[k] = (-m, m)
+        else:  # emitter_rate (kg/s, its maximum), emitter_x (m, the plateau)
+            out[k] = (lo, hi)
+    return out
+
+
 class ReducedScene:
     """The reduced (or adaptive) DEM of a pile or blade scene (see the module docstring).
 
@@ -108,6 +129,10 @@ class ReducedScene:
         """Every control :meth:`step` takes: the model's, then the scene's extra ones."""
         self.control_ranges = {k: (float(v[1]), float(v[2])) for k, v in spec.all_controls.items()}
         """name -> (min, max) of the scene's controls (the training range)."""
+        self.control_limits = control_limits(spec)
+        """name -> (min, max) hard limits of every control: whatever arrives is clamped into
+        them before it reaches the scene, so the work per step stays bounded (an emitter rate of
+        1e9 kg/s once dropped the service to 7 Hz)."""
         self.reset()
 
     @property

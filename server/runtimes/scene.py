@@ -92,6 +92,9 @@ class SceneRuntime:
         self.extra_control_names = self.scene.extra_control_names
         self.control_names = self.scene.control_names
         self._ranges = self.scene.control_ranges
+        self.control_limits = dict(self.scene.control_limits)
+        """Hard limits of every control (``ReducedScene.control_limits``); the service rejects or
+        clamps inputs outside them, and :meth:`_clamp` clamps whatever still gets here."""
         self.n_initial = int(initial.particles.n)
         self._reset_outputs()
 
@@ -178,14 +181,10 @@ class SceneRuntime:
 
     # -- controls ------------------------------------------------------------------------------
     def _clamp(self, name: str, value: float) -> float:
-        lo, hi = self._ranges.get(name, (-math.inf, math.inf))
-        if name == "emitter_rate":
-            return max(0.0, value)  # any rate >= 0 (the range is the training one)
-        if name == "outlet_velocity":
-            return max(0.0, value)
-        if name in ("emitter_x", "blade_vertical_velocity"):
-            return min(max(value, lo), hi)
-        return value
+        lo, hi = self.control_limits.get(name, (-math.inf, math.inf))
+        if not math.isfinite(value):
+            return 0.0
+        return min(max(value, lo), hi)
 
     def _full_controls(self, controls: dict[str, float]) -> dict[str, float]:
         return {n: self._clamp(n, float(controls.get(n, 0.0))) for n in self.control_names}

@@ -286,3 +286,49 @@ def test_wildcard_flood_cannot_evict_controls(lockstep):
     assert st["inputs"]["rejected"]["height_map"] == 0
     assert st["inputs"]["rejected"]["other"] >= 1
     assert h.zc.wait_for("velocity", lambda f: f.tick == 1, history=True).control_seq == 9
+
+
+def test_every_control_has_limits(tmp_path, model_files):
+    """Issue 16.8: emitter_rate 1e9 (and emitter_x 1e6) were accepted and dropped the loop to
+    7 Hz; every control of the scene has hard limits now: rejected by default, clamped with
+    out_of_range=clamp, and clamped again by the runtime."""
+    from granrom.server.testing import ServiceHarness
+
+    with ServiceHarness(tmp_path, lockstep=True, model=model_files["pile"], mode="reduced") as h:
+        _check_limits(h)
+
+
+def _check_limits(h):
+    rt = h.service.loop.runtime
+    lim = rt.control_limits
+    assert set(lim) == set(rt.control_names)
+    assert all(np.isfinite(a) and np.isfinite(b) for a, b in lim.values())
+    for k, v in (("emitter_rate", 1e9), ("emitter_x", 1e6), ("outlet_velocity", 50.0)):
+        seq = {"emitter_rate": 11, "emitter_x": 12, "outlet_velocity": 13}[k]
+        h.zc.publish("in/control", wire.encode_control(seq, {k: v}), block=True)
+        h.drain(0.1)
+        h.step(1)
+        err = h.zc.wait_for("error", lambda o, k=k: o.data["kind"] == "control" and k in o.data["reason"],
+                            history=True).data
+        assert "outside the allowed range" in err["reason"]
+    st = h.client.get("/status").json()
+    assert st["inputs"]["controls"]["emitter_rate"] == 0.0 and st["inputs"]["controls"]["emitter_x"] == 0.0
+    # whatever reaches the runtime is clamped into the limits
+    assert rt._clamp("emitter_rate", 1e9) == lim["emitter_rate"][1]
+    assert rt._clamp("emitter_x", -1e6) == lim["emitter_x"][0]
+    assert rt._clamp("outlet_velocity", float("nan")) == 0.0
+
+
+def test_out_of_range_controls_clamped_to_limits(tmp_path, model_files):
+    from granrom.server.testing import ServiceHarness
+
+    with ServiceHarness(tmp_path, lockstep=True, model=model_files["pile"], out_of_range="clamp",
+                        mode="reduced") as h:
+        h.zc.publish("in/control", wire.encode_control(5, {"emitter_rate": 1e9, "emitter_x": 1e6}), block=True)
+        h.drain(0.1)
+        h.step(2)
+        st = h.client.get("/status").json()
+        lim = h.service.loop.runtime.control_limits
+        assert st["inputs"]["controls"]["emitter_rate"] == lim["emitter_rate"][1]
+        assert st["inputs"]["controls"]["emitter_x"] == lim["emitter_x"][1]
+        assert st["inputs"]["clamped"] >= 1

@@ -15,6 +15,19 @@ import numpy as np
 
 from granrom.server.bench.reliability.process import RSS_BOUND_MB, Case, ServiceProcess
 
+def other_body(src: Path) -> bytes:
+    """The bytes of a valid model that differs from ``src`` (one provenance attribute)."""
+    import h5py
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        q = Path(d) / "other.h5"
+        shutil.copyfile(src, q)
+        with h5py.File(q, "r+") as f:
+            f["provenance"].attrs["variant"] = "other"
+        return q.read_bytes()
+
+
 def _mutated_models(src: Path, out: Path, other_scene_model: Path | None) -> dict[str, Path]:
     """Bad model files derived from a valid one: truncated, corrupted, wrong shape, NaN, ..."""
     import h5py
@@ -70,6 +83,23 @@ def _mutated_models(src: Path, out: Path, other_scene_model: Path | None) -> dic
         f.attrs["alpha"] = -1.0
         f["velocity"].attrs["alpha"] = -1.0
 
+    # issue 16.6 and 16.7: metadata without bounds, links and data outside the file
+    def huge_attribute(f):
+        f["provenance"].attrs["note"] = "x" * (20 << 20)
+
+    def many_attributes(f):
+        for i in range(20_000):
+            f["provenance"].attrs[f"k{i}"] = i
+
+    def external_link(f):
+        other = out / "elsewhere.h5"
+        with h5py.File(other, "w") as g:
+            g["secret"] = np.arange(4.0)
+        f["provenance/leak"] = h5py.ExternalLink(str(other), "/secret")
+
+    edit("huge_attribute_20MB", huge_attribute)
+    edit("attributes_20000", many_attributes)
+    edit("external_link", external_link)
     edit("wrong_shape", wrong_shape)
     edit("nan_coefficients", nan_coef)
     edit("wrong_grid_shape", wrong_grid_shape)
@@ -219,6 +249,44 @@ def rest_cases(svc: ServiceProcess, good_model: Path, other_scene_model: Path | 
         # delete the active one: 409
         r = c.delete("/models/race/v1", headers=svc.auth())
         add("delete_active", r.status_code == 409, status=r.status_code)
+        # issue 16.2: names that once shared one file, (a--b, c) and (a, b--c)
+        r1 = _upload(c, body, name="a--b", version="c", headers=svc.auth())
+        r2 = _upload(c, other_body(good_model), name="a", version="b--c", headers=svc.auth())
+        rd = c.delete("/models/a--b/c", headers=svc.auth())
+        left = c.get("/models/a/b--c")
+        ok_reg, reg = registry_consistent(svc.model_dir)
+        add("names_do_not_collide", r1.status_code == 201 and r2.status_code == 201 and rd.status_code == 200
+            and left.status_code == 200 and ok_reg, statuses=[r1.status_code, r2.status_code, rd.status_code,
+                                                                left.status_code], registry=reg)
+        # issue 16.3: activate racing delete of the same model: registry and loop always agree
+        def call(meth: str, path: str) -> int:
+            with svc.http() as cc:
+                return getattr(cc, meth)(path, headers=svc.auth()).status_code
+
+        agree, outcomes = True, []
+        for k in range(8):
+            ver = f"ad{k}"
+            if _upload(c, body, name="race", version=ver, headers=svc.auth()).status_code != 201:
+                agree = False
+                continue
+            with ThreadPoolExecutor(2) as ex:
+                fa = ex.submit(call, "post", f"/models/race/{ver}/activate")
+                fd = ex.submit(call, "delete", f"/models/race/{ver}")
+                a, d = fa.result(60), fd.result(60)
+            outcomes.append((a, d))
+            st = svc.status()
+            active = [m["id"] for m in c.get("/models").json() if m["active"]]
+            agree &= active == [(st.get("model") or {}).get("id")] and ((a, d) in ((200, 409), (404, 200)))
+        add("activate_races_delete", agree, outcomes=outcomes)
+        # issue 16.5: a 50 MB body without a token is refused on its headers
+        t0 = time.perf_counter()
+        r = c.post("/scene/mode", content=b" " * (50 << 20), headers={"content-type": "application/json"})
+        dt = time.perf_counter() - t0
+        add("big_body_without_token", r.status_code == 401 and dt < 2.0, status=r.status_code, seconds=round(dt, 3))
+        r = c.post("/scene/mode", content=b'{"mode": "' + b"z" * (10 << 20) + b'"}',
+                   headers={**svc.auth(), "content-type": "application/json"})
+        add("big_body_with_token_not_echoed", r.status_code == 413 and len(r.content) < 2000,
+            status=r.status_code, reply_bytes=len(r.content))
     if schemathesis:
         cases.append(schemathesis_case(svc, work, schemathesis_examples, schemathesis_seconds, log))
     return cases

@@ -117,6 +117,12 @@ def bad_inputs(grid, names: list[str], ranges: dict[str, tuple[float, float]]) -
         ("control.400_digit_int", "in/control", "control", ctl(f'{{"seq": 5, "controls": {{"{name}": {"9" * 400}}}}}')),
         ("control.400_digit_t_sent", "in/control", "control", ctl('{"seq": 5, "controls": {}, "t_sent": ' + "9" * 400 + "}")),
         ("control.5000_digit_int", "in/control", "control", ctl(f'{{"seq": 5, "controls": {{"{name}": {"9" * 5000}}}}}')),
+        # issue 16.8: controls without bounds (the loop dropped to 7 Hz at emitter_rate 1e9)
+        ("control.emitter_rate_1e9", "in/control", "control", ctl('{"seq": 5, "controls": {"emitter_rate": 1e9}}')),
+        ("control.emitter_x_1e6", "in/control", "control", ctl('{"seq": 5, "controls": {"emitter_x": 1e6}}')),
+        # issue 16.4: puts on wildcard keys match every input subscription; sorted as unknown keys
+        ("wildcard.in_star", "in/*", "other", ctl('{"seq": 5, "controls": {}}')),
+        ("wildcard.in_double_star", "in/**", "other", ctl('{"seq": 5, "controls": {}}')),
         ("unknown_key.in_foo", "in/foo", "other", lambda: b"hello"),
         ("unknown_key.in_control_sub", "in/control/extra", "other", ctl('{"seq": 1, "controls": {}}')),
     ]
