@@ -107,3 +107,15 @@ class GridSpec:
     @classmethod
     def from_json(cls, s: str) -> "GridSpec":
         return cls.from_dict(json.loads(s))
+
+
+def grid_of(obj) -> GridSpec:
+    """The :class:`GridSpec` of ``obj``: anything with a ``grid`` attribute (a model file's
+    :class:`~granrom.core.rom.modelfile.RomModel`, a predictor's model) holding a GridSpec or its
+    dict; raises ValueError without one."""
+    g = getattr(obj, "grid", None)
+    if isinstance(g, GridSpec):
+        return g
+    if isinstance(g, dict):
+        return GridSpec.from_dict(g)
+    raise ValueError(f"{type(obj).__name__} has no grid")

@@ -5,16 +5,10 @@ import math
 
 import numpy as np
 
-from granrom.core.grid import GridSpec
+from granrom.core.grid import grid_of
 
-
-def grid_of(model) -> GridSpec:
-    g = getattr(model, "grid", None)
-    if isinstance(g, GridSpec):
-        return g
-    if isinstance(g, dict):
-        return GridSpec.from_dict(g)
-    raise ValueError("model has no grid")
+__all__ = ["grid_of", "control_names_of", "force_names_of", "envelope_of", "allowed_ranges", "describe",
+           "scores_of"]
 
 
 def control_names_of(model) -> list[str]:

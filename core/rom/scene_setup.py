@@ -16,21 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from granrom.core.dem.state import Particles
-from granrom.core.grid import GridSpec
+from granrom.core.grid import GridSpec, grid_of
 
 log = logging.getLogger("granrom.core.rom")
 
 FALLBACK_SCALES = (1.0, 0.5, 0.3, 0.25, 0.2, 0.15, 0.1)
 """Scales tried to match a model's grid when the model carries no usable scene spec."""
-
-
-def _model_grid(model) -> GridSpec:
-    g = getattr(model, "grid", None)
-    if isinstance(g, GridSpec):
-        return g
-    if isinstance(g, dict):
-        return GridSpec.from_dict(g)
-    raise ValueError("model has no grid")
 
 
 def grid_close(a: GridSpec, b: GridSpec, tol: float = 1e-6) -> bool:
@@ -52,7 +43,7 @@ def resolve_scene_spec(model, *, scene: str | None = None, scale: float | None =
     """
     from granrom.core.scene.spec import load_scene_spec, spec_from_dict
 
-    grid = _model_grid(model)
+    grid = grid_of(model)
     prov = getattr(model, "provenance", None) or {}
     name = scene or getattr(model, "scene", None) or prov.get("scene") or "pile"
     spec = None

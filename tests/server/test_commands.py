@@ -79,6 +79,7 @@ def test_mode_switch_keeps_the_material_where_it_is(tmp_path, model_files):
         assert h.service.loop.runtime.sim.t == 0.0
 
 
+@pytest.mark.slow
 def test_serve_subprocess_smoke(tmp_path, model_files):
     port, zport = free_port(), free_port()
     env = dict(os.environ, GRANROM_MODEL_DIR=str(tmp_path / "reg"))

@@ -23,7 +23,8 @@ case and records ``Case(name, kind, held, detail)``. One module per kind: :mod:`
 * ``load``: REST at a fixed request rate (status, list, metrics) plus an upload + activation
   every 10 s while the loop runs; missed deadlines and latency percentiles.
 
-The functions here are also used by tests/hardening (with short durations).
+The functions here are also used by tests/server/bench/test_reliability_fast.py (with short
+durations).
 """
 from __future__ import annotations
 

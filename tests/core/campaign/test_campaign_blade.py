@@ -1,5 +1,6 @@
 """A quick blade campaign: pushes at LHS (velocity, depth) plus a run above the bed."""
 import numpy as np
+import pytest
 
 from granrom.core.campaign.runner import Campaign
 from granrom.core.campaign.plans import plan, profile
@@ -16,6 +17,7 @@ def test_plan_blade_has_above_bed_runs():
     assert depths.max() <= prof.depth_max and v.min() >= 0 and v.max() <= prof.v_max
 
 
+@pytest.mark.slow
 def test_quick_blade_campaign(tmp_path):
     prof = profile("blade", "quick", runs=2)
     specs = plan("blade", prof, seed=1)

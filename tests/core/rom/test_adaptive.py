@@ -211,6 +211,7 @@ def test_particle_at_rest_on_a_ledge_turns_reduced_when_the_wall_carries_it(wall
     assert (rs.n_reduced == 1) == wall_support
 
 
+@pytest.mark.slow
 def test_pile_fill_samples_both_runs_at_the_same_instants(tmp_path):
     # the resolved run steps in the adaptive run's chunks and both are sampled at the same
     # instants: while everything falls (all resolved) the two runs are the same simulation, so

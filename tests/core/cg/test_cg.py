@@ -50,6 +50,7 @@ particles = st.integers(0, 25).flatmap(lambda n: st.tuples(
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(p=particles, shift=arrays(np.float64, (3,), elements=st.floats(-3, 3)))
+@pytest.mark.slow
 def test_heaviside_conserves_mass_and_momentum_anywhere(p, shift):
     u, v, m, r = p
     origin = np.asarray(GRID.origin) + shift
@@ -82,6 +83,7 @@ def test_heaviside_particles_inside_keep_their_totals(p):
     np.testing.assert_allclose(f.total_momentum(GRID), m @ v, rtol=1e-12, atol=1e-10)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["heaviside", "gaussian"])
 def test_uniform_motion_gives_that_velocity_and_zero_temperature(method):
     rng = np.random.default_rng(1)

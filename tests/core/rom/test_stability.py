@@ -11,6 +11,8 @@ from granrom.core.scene.geometry import blade_bodies_and_walls, distance_to_wall
 from granrom.core.scene.outlet import Outlet
 from granrom.core.scene.spec import load_scene_spec
 
+pytestmark = pytest.mark.slow  # long reduced and adaptive runs
+
 DT = 0.17
 
 

@@ -126,6 +126,7 @@ def test_pipeline_and_bad_samples(synthetic_pile_samples):
     with pytest.raises(ValueError, match="form"):
         train_model(s, "pile", progress=False, form="tiny")
 
+@pytest.mark.slow
 def test_train_command_writes_model_and_report(synthetic_blade_samples, tmp_path, capsys):
     dataset = pytest.importorskip("granrom.core.samples")
     s = synthetic_blade_samples

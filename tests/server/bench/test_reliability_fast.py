@@ -12,7 +12,7 @@ from granrom.core import wire
 from granrom.server.bench import reliability as rel
 from granrom.server.testing import connect_client
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]  # a real granrom serve per case, floods and kills
 
 
 @pytest.fixture(scope="module")

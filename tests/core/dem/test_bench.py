@@ -3,6 +3,8 @@ import pytest
 
 from granrom.core.dem import bench
 
+pytestmark = pytest.mark.slow  # benchmark runs in subprocesses
+
 
 def test_bench_runs_repeats_and_keeps_the_fastest(tmp_path):
     res = bench.run([150], [1], steps=20, cache=str(tmp_path), repeat=2)

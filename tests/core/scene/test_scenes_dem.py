@@ -14,6 +14,8 @@ from granrom.core.scene.pile_state import pile_state
 from granrom.core.scene.scene import build_blade, build_pile, build_scene
 from granrom.core.scene.spec import load_scene_spec, spec_to_json
 
+pytestmark = pytest.mark.slow  # resolved DEM of the filled pile and the settled bed
+
 PILE = dict(scale=0.2, emitter_z=9.5)  # 1.2 m outlet, 0.9 m deep, 4 m plateau; ~500 particles
 PILE_FILL = dict(fill_mass=1500.0, rate=250.0, settle_time=1.0)
 BLADE = dict(scale=0.25, bed_thickness=0.3, bed_front_margin=0.6)  # 0.4 m blade, ~680 particles

@@ -1,0 +1,109 @@
+"""The functions behind docs/results (``granrom bench rom``) on small cases: each experiment runs
+end to end on a tiny scene and reports what the table, the JSON and the plots need. The numbers
+themselves are pinned in tests/regression/test_pinned_numbers.py."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from granrom.core import experiments as X
+from granrom.core.rom.modelfile import load_model
+from granrom.core.rom.train import train_synthetic_model
+from granrom.core.scene.spec import load_scene_spec
+
+SCALE = 0.25
+
+
+@pytest.fixture(scope="module")
+def pile_model(tmp_path_factory):
+    grid = load_scene_spec("pile", scale=SCALE).grid()
+    return train_synthetic_model(tmp_path_factory.mktemp("m") / "pile.h5", scene="pile", grid=grid, seed=0)
+
+
+@pytest.fixture(scope="module")
+def pile_state(tmp_path_factory):
+    """A packed (unsettled) pile of 300 particles as a state file: no resolved fill run."""
+    from granrom.core.scene.packing import pack_pile
+    from granrom.core.scene.scene import build_pile
+    from granrom.core.scene.statefile import save_state
+
+    spec = load_scene_spec("pile", scale=SCALE)
+    scene = build_pile(spec, particles=pack_pile(spec, n=300, seed=0))
+    return save_state(tmp_path_factory.mktemp("s") / "pile.h5", scene.sim, {"scene": "pile"})
+
+
+def _row_ok(r, name, mode):
+    row = r.row()
+    assert row["name"] == name and row["mode"] == mode
+    for k in ("t_res_over_t_real", "t_red_over_t_real", "speedup", "reduction", "accuracy", "error"):
+        assert np.isfinite(row[k]), k
+    assert row["t_res"] > 0 and row["t_red"] > 0 and 0.0 <= row["reduction"] <= 1.0
+    json.dumps(row, default=float)
+
+
+def test_pile_discharge_small(pile_model, pile_state):
+    r = X.pile_discharge(pile_model, scale=SCALE, j=0.5, duration=0.6, sample_dt=0.3, state=pile_state)
+    _row_ok(r, "pile-discharge", "reduced")
+    assert r.n_particles == 300 and r.reduction == 0.0
+    assert len(r.series["t"]) == len(r.series["E_v"]) == 2
+    assert {"n_common", "mad", "duration_relative_mad"} <= set(r.extra["exit"])
+    assert r.extra["predictions"] >= 3
+
+
+@pytest.mark.slow
+def test_pile_fill_small(pile_model):
+    r = X.pile_fill(pile_model, scale=SCALE, duration=0.4, sample_dt=0.2)
+    _row_ok(r, "pile-fill", "adaptive")
+    assert r.series["t"] == [0.2, 0.4] and len(r.series["N_A"]) == len(r.series["N"]) == r.extra["reduced_steps"]
+    assert set(r.extra["parking"]) == {"epochs", "parked_steps", "parked_row_steps"}
+    assert set(r.extra["release"]) == {"moved", "kept_reduced", "max_move"}
+
+
+@pytest.mark.slow
+def test_blade_small(tmp_path):
+    grid = load_scene_spec("blade", scale=0.5).grid()
+    model = train_synthetic_model(tmp_path / "blade.h5", scene="blade", grid=grid, seed=0)
+    r = X.blade(model, scale=0.5, duration=0.2)
+    _row_ok(r, "blade", "reduced")
+    assert len(r.series["force_resolved"]) == len(r.series["t"]) >= 1
+    assert len(r.series["force_reduced"]) >= 10 and r.n_particles > 1000
+
+
+def test_table_json_and_plots(pile_model, pile_state, tmp_path):
+    r = X.pile_discharge(pile_model, scale=SCALE, j=0.5, duration=0.6, sample_dt=0.3, state=pile_state)
+    text = X.table([r])
+    assert "pile-discharge" in text and "speed-up" in text
+    doc = json.loads(X.write_json(tmp_path / "rom.json", [r], {"synthetic": True}).read_text())
+    assert doc["synthetic"] is True and doc["experiments"][0]["name"] == "pile-discharge"
+    (png,) = X.plot([r], tmp_path / "plots")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_step_throughput_small(tmp_path):
+    model = train_synthetic_model(tmp_path / "pile-full-box.h5", scene="pile", seed=0)  # the scale-1 box
+    (row,) = X.step_throughput(model, counts=(2_000,), steps=2)
+    assert row["n"] == 2_000 and row["steps"] == 2 and row["ms_per_step"] > 0 and row["threads"] >= 1
+
+
+def test_quick_pile_model_is_trained_from_accumulated_samples(pile_state, tmp_path):
+    out = X.quick_pile_model(tmp_path / "quick.h5", scale=SCALE, js=(0.2, 0.4), duration=0.8, sample_dt=0.4,
+                             snapshots_per_sample=2, skip=0.3, state=pile_state, alphas=(1.0, 10.0))
+    m = load_model(out, expect_scene="pile")
+    assert m.grid == load_scene_spec("pile", scale=SCALE).grid()
+    assert "quick_pile_model" in m.provenance
+    assert m.provenance["n_samples"] == 4 and m.provenance["n_runs"] == 2  # 2 windows of 0.4 s per discharge
+
+
+def test_fill_schedule_and_hopper_floor():
+    from granrom.core.experiments.pile_fill import hopper_floor
+
+    spec = load_scene_spec("pile", scale=SCALE)
+    sched = X.fill_schedule(spec, 10.0)
+    assert sched(0.0)["emitter_rate"] > 0 and sched(0.0)["outlet_velocity"] == 0.0
+    assert sched(9.0)["emitter_rate"] == 0.0 and sched(9.0)["outlet_velocity"] == 1.0
+    lo, hi = spec.emitter_x_range
+    assert all(lo <= sched(t)["emitter_x"] <= hi for t in np.linspace(0, 10, 21))
+    h0 = hopper_floor(spec, spec.grid())
+    assert h0.shape == spec.grid().shape[:2] and h0.min() == 0.0 and h0.max() <= spec.hopper_height
