@@ -31,10 +31,10 @@ def _configure(p: argparse.ArgumentParser) -> None:
 
 
 def _grids():
-    from granrom.core.grid import GridSpec
+    """The paper's grids (the scene specs at scale 1) and the particle radius range on each, m."""
+    from granrom.core.scene.spec import load_scene_spec
 
-    pile = GridSpec((0.0, 0.0, 0.0), (24.0, 1.9, 15.0), (40, 3, 25))
-    blade = GridSpec((0.0, -1.25, 0.0), (1.0, 2.5, 1.0), (8, 5, 8), frame="body:blade")
+    pile, blade = load_scene_spec("pile").grid(), load_scene_spec("blade").grid()
     return {"pile 40x3x25": (pile, (0.05, 0.15)), "blade 8x5x8": (blade, (0.05, 0.05))}
 
 
