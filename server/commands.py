@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from granrom.core.cli import register_modules
 
-MODULES = ("granrom.server.serve", "granrom.server.bench.commands")
+MODULES = ("granrom.server.serve", "granrom.server.bench.commands", "granrom.server.router")
 
 
 def register(tree) -> None:

@@ -20,6 +20,8 @@ def _configure_serve(p: argparse.ArgumentParser) -> None:
                    help="zenoh peer listen endpoint (default tcp/127.0.0.1:7447; repeatable)")
     g.add_argument("--zenoh-connect", action="append", metavar="EP",
                    help="connect as a zenoh client to this router endpoint (repeatable)")
+    p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config to start from (authentication, "
+                   "access control, TLS; docs/security.md)")
     p.add_argument("--instance", help="key prefix instance: granrom/<instance>/...")
     p.add_argument("--rate", type=float, help="loop rate, Hz (default 60)")
     p.add_argument("--lockstep", action="store_true", default=None,
@@ -79,7 +81,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     over = dict(scene=args.scene, model=args.model, model_dir=args.model_dir, mode=args.mode, host=args.host,
                 port=args.port, token=args.token, instance=args.instance, rate_hz=args.rate,
-                lockstep=args.lockstep)
+                lockstep=args.lockstep, zenoh_config=args.zenoh_config)
     if args.zenoh_listen:
         over["zenoh_listen"] = args.zenoh_listen
     if args.zenoh_connect:

@@ -128,6 +128,9 @@ class Settings(BaseSettings):
     zenoh_connect: Endpoints = Field(default_factory=list, description="endpoints to connect to (client mode: the "
                                      "router's); JSON list or comma-separated")
     zenoh_multicast: bool = False
+    zenoh_config: Path | None = Field(None, description="zenoh JSON5 config file to start the session from "
+                                      "(authentication, access control, TLS: docs/security.md); mode and "
+                                      "endpoints above are applied on top")
 
     @field_validator("zenoh_listen", "zenoh_connect", mode="before")
     @classmethod
@@ -169,7 +172,8 @@ class Settings(BaseSettings):
         """The service's zenoh session settings (mode, endpoints, multicast, instance, prefix)."""
         return ConnectionConfig(mode=self.zenoh_mode, listen=list(self.zenoh_listen) if self.zenoh_mode == "peer" else [],
                                 connect=list(self.zenoh_connect), instance=self.instance, prefix=self.key_prefix,
-                                multicast=self.zenoh_multicast)
+                                multicast=self.zenoh_multicast,
+                                config_file=str(self.zenoh_config) if self.zenoh_config else None)
 
     def token_value(self) -> str | None:
         return self.token.get_secret_value() if self.token else None
