@@ -38,13 +38,18 @@ def columns_from_map(h: np.ndarray, origin, spacing, grid: GridSpec,
     vs = grid.voxel_size
     xc = go[0] + (np.arange(grid.shape[0]) + 0.5) * vs[0]
     yc = go[1] + (np.arange(grid.shape[1]) + 0.5) * vs[1]
-    i = np.floor((xc - float(origin[0])) / dx).astype(np.int64)
-    j = np.floor((yc - float(origin[1])) / dy).astype(np.int64)
-    if i.min() < 0 or i.max() >= h.shape[0] or j.min() < 0 or j.max() >= h.shape[1]:
+    with np.errstate(over="ignore", invalid="ignore"):
+        fi = np.floor((xc - float(origin[0])) / dx)
+        fj = np.floor((yc - float(origin[1])) / dy)
+    # cell indices as floats first: an origin of 1e38 or a spacing of 1e-45 gives indices no
+    # int64 holds (the cast would wrap); those maps do not cover the grid
+    if not (np.isfinite(fi).all() and np.isfinite(fj).all()) or fi.min() < 0 or fi.max() >= h.shape[0] \
+            or fj.min() < 0 or fj.max() >= h.shape[1]:
         x_cov = (float(origin[0]), float(origin[0]) + dx * h.shape[0])
         y_cov = (float(origin[1]), float(origin[1]) + dy * h.shape[1])
         raise ValueError(f"height map covers x {x_cov}, y {y_cov} m but the grid's columns span "
                          f"x [{xc[0]:.3g}, {xc[-1]:.3g}], y [{yc[0]:.3g}, {yc[-1]:.3g}] m")
+    i, j = fi.astype(np.int64), fj.astype(np.int64)
     return np.ascontiguousarray(h[np.ix_(i, j)], dtype=np.float32)
 
 
