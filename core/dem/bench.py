@@ -378,21 +378,62 @@ def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
                 if vs_lammps:
                     runs.setdefault(("lammps", 1), []).append(time_lammps(path, steps, case, skin))
             out.extend(_best(r) for r in runs.values())
-    ratio = None
-    if vs_lammps:
-        ratio = {}
-        for case in cases:
-            rs = []
-            for n in ns:
-                g = [c for c in out if c["engine"] == "granrom" and c["n"] == n and c["threads"] == 1
-                     and c["case"] == case]
-                lm = [c for c in out if c["engine"] == "lammps" and c["n"] == n and c["case"] == case]
-                if g and lm:
-                    rs.append(g[0]["particle_steps_per_s"] / lm[0]["particle_steps_per_s"])
-            ratio[case] = float(min(rs)) if rs else None
-    return {"cases": out, "ratio_vs_lammps_1thread": ratio, "wait_policy": wait_policy, "dt": DT,
-            "stable_dt": _stable(), "material": _material_dict(), "lammps_keywords": lammps_keywords(skin),
-            "beds": beds}
+    ratio = _ratios(out) if vs_lammps else None
+    return {"cases": out, "ratio_vs_lammps_1thread": ratio, "ratio_vs_lammps": _ratio_table(out) if vs_lammps else None,
+            "wait_policy": wait_policy, "dt": DT, "stable_dt": _stable(), "material": _material_dict(),
+            "lammps_keywords": lammps_keywords(skin), "beds": beds}
+
+
+def _ratio_table(cases: list[dict]) -> dict:
+    """{case: {n: {threads: granrom / LAMMPS(1 core)}}} of particle-steps/s (= per simulated
+    second: both engines run the same step)."""
+    tab: dict = {}
+    for g in cases:
+        if g["engine"] != "granrom":
+            continue
+        lm = [c for c in cases if c["engine"] == "lammps" and c["n"] == g["n"] and c["case"] == g["case"]]
+        if lm:
+            tab.setdefault(g["case"], {}).setdefault(str(g["n"]), {})[str(g["threads"])] = (
+                g["particle_steps_per_s"] / lm[0]["particle_steps_per_s"])
+    return tab
+
+
+def _ratios(cases: list[dict]) -> dict:
+    """{case: smallest granrom(1 thread) / LAMMPS ratio over n}."""
+    tab = _ratio_table(cases)
+    return {case: (min(v["1"] for v in tab[case].values() if "1" in v) if case in tab else None)
+            for case in sorted({c["case"] for c in cases})}
+
+
+def merge(parts: list[dict]) -> dict:
+    """One result from runs of :func:`run` (e.g. one per quiet window on a shared machine): per
+    (engine, case, n, threads) the fastest run of all parts (every run's rate in ``repeats``),
+    ratios recomputed, beds joined; the other fields must agree (dt, material, keywords) and are
+    taken from the first part."""
+    if not parts:
+        raise ValueError("nothing to merge")
+    for q in parts[1:]:
+        for k in ("dt", "material", "lammps_keywords"):
+            if q.get(k) != parts[0].get(k):
+                raise ValueError(f"parts differ in {k!r}")
+    res = dict(parts[0])
+    groups: dict[tuple, list[dict]] = {}
+    for q in parts:
+        for c in q["cases"]:
+            groups.setdefault((c["engine"], c["case"], c["n"], c["threads"]), []).append(c)
+    res["cases"] = []
+    for runs in groups.values():
+        best = dict(max(runs, key=lambda c: c["particle_steps_per_s"]))
+        rates = [r for c in runs for r in c.get("repeats", [c["particle_steps_per_s"]])]
+        if len(rates) > 1:
+            best["repeats"] = rates
+        res["cases"].append(best)
+    res["beds"] = {k: v for q in parts for k, v in q.get("beds", {}).items()}
+    res["wait_policy"] = sorted({q.get("wait_policy") for q in parts})[0] if len(
+        {q.get("wait_policy") for q in parts}) == 1 else [q.get("wait_policy") for q in parts]
+    res["ratio_vs_lammps_1thread"] = _ratios(res["cases"])
+    res["ratio_vs_lammps"] = _ratio_table(res["cases"])
+    return res
 
 
 def _stable() -> float:
