@@ -67,7 +67,10 @@ MATERIAL = Material(density=2500.0, youngs_modulus=1e8, poisson_ratio=0.3, resti
                     rolling_friction=0.2, restitution_model="lammps", rolling_model="sds", rolling_stiffness=KR,
                     rolling_damping=GR, limit_damping=True)
 R_MIN = 0.05
-CASES = ("settled", "collapse")
+CASES = ("settled", "collapse", "flowing")
+FLOW_LEAD = 3500
+"""Untimed collapse steps before the ``flowing`` case is timed (0.5 s at the bench step: the
+column is then spreading over the open floor; ``collapse`` times its first 0.3 s)."""
 SKIN = 0.02
 """Verlet skin of both engines, m (granrom's default 0.4 r_min; ``--skin`` changes both)."""
 
@@ -106,7 +109,7 @@ def box_walls(side: float, case: str = "settled") -> Walls:
     kw = dict(friction=MATERIAL.friction, rolling_friction=MATERIAL.rolling_friction)
     w.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0), **kw)
     w.add("x0", (0, 0, 0), (0, 1, 0), (0, 0, 1), **kw)
-    if case == "settled":
+    if case == "settled":  # collapse and flowing: no x1 wall
         w.add("x1", (side, 0, 0), (0, 0, 1), (0, 1, 0), **kw)
     w.add("y0", (0, 0, 0), (0, 0, 1), (1, 0, 0), **kw)
     w.add("y1", (0, side, 0), (1, 0, 0), (0, 0, 1), **kw)
@@ -166,7 +169,7 @@ def time_granrom(path: str, threads: int, steps: int, profile_steps: int | None 
     # rows in the engine's cell order from the start (it reorders every ``sort_every`` builds;
     # the state file keeps the order of the pour)
     p.permute(np.argsort(sim.nlist.cell_of, kind="stable"))
-    sim.step(REST_STEPS - 1)
+    sim.step(REST_STEPS - 1 + (FLOW_LEAD if case == "flowing" else 0))
     builds0 = sim.nlist.builds
     nb0 = sim.timers["neighbours"]
     load = os.getloadavg()[0]
@@ -281,7 +284,7 @@ def lammps_input(data: str, side: float, steps: int, case: str = "settled", skin
     return LAMMPS_INPUT.format(data=data, pair_coeff=kw["pair_coeff"], neighbor=kw["neighbor"],
                                neigh_modify=kw["neigh_modify"], wall=kw["wall_gran"],
                                xplane=f"0.0 {side}" if case == "settled" else "0.0 NULL", L=side, dt=DT,
-                               rest=rest, steps=steps)
+                               rest=rest + (FLOW_LEAD if case == "flowing" else 0), steps=steps)
 
 
 def time_lammps(path: str, steps: int, case: str = "settled", skin: float = SKIN) -> dict:
@@ -380,6 +383,7 @@ def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
             out.extend(_best(r) for r in runs.values())
     ratio = _ratios(out) if vs_lammps else None
     return {"cases": out, "ratio_vs_lammps_1thread": ratio, "ratio_vs_lammps": _ratio_table(out) if vs_lammps else None,
+            "ratio_vs_lammps_cpu_1thread": _cpu_ratio_table(out) if vs_lammps else None,
             "wait_policy": wait_policy, "dt": DT, "stable_dt": _stable(), "material": _material_dict(),
             "lammps_keywords": lammps_keywords(skin), "beds": beds}
 
@@ -395,6 +399,21 @@ def _ratio_table(cases: list[dict]) -> dict:
         if lm:
             tab.setdefault(g["case"], {}).setdefault(str(g["n"]), {})[str(g["threads"])] = (
                 g["particle_steps_per_s"] / lm[0]["particle_steps_per_s"])
+    return tab
+
+
+def _cpu_ratio_table(cases: list[dict]) -> dict:
+    """{case: {n: LAMMPS CPU time / granrom(1 thread) CPU time}} per particle-step: the ratio
+    that a shared machine disturbs least (a run that waits for a core loses wall time, not CPU
+    time)."""
+    tab: dict = {}
+    for g in cases:
+        if g["engine"] != "granrom" or g["threads"] != 1:
+            continue
+        lm = [c for c in cases if c["engine"] == "lammps" and c["n"] == g["n"] and c["case"] == g["case"]]
+        if lm and g.get("cpu_seconds"):
+            tab.setdefault(g["case"], {})[str(g["n"])] = (
+                (lm[0]["cpu_seconds"] / lm[0]["steps"]) / (g["cpu_seconds"] / g["steps"]))
     return tab
 
 
@@ -433,6 +452,7 @@ def merge(parts: list[dict]) -> dict:
         {q.get("wait_policy") for q in parts}) == 1 else [q.get("wait_policy") for q in parts]
     res["ratio_vs_lammps_1thread"] = _ratios(res["cases"])
     res["ratio_vs_lammps"] = _ratio_table(res["cases"])
+    res["ratio_vs_lammps_cpu_1thread"] = _cpu_ratio_table(res["cases"])
     return res
 
 

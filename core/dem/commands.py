@@ -47,7 +47,7 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wait-policy", choices=("active", "passive"), default="active",
                    help="OpenMP wait policy of the timed granrom processes (default active: the bench "
                         "times dedicated cores; granrom itself defaults to passive)")
-    p.add_argument("--case", default="settled,collapse", help="cases (comma-separated): settled, collapse")
+    p.add_argument("--case", default="settled,collapse", help="cases (comma-separated): settled, collapse (first 0.3 s), flowing (the collapse after 0.5 s)")
     p.add_argument("--skin", type=float, default=None, help="Verlet skin of both engines, m (default 0.02)")
     p.add_argument("--json", metavar="FILE", help="write the results here")
 

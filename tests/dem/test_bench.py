@@ -37,3 +37,27 @@ def test_lammps_input_matches_the_material():
     assert kw["timestep"] == bench.DT and kw["neighbor"].startswith("0.02")
     inp = bench.lammps_input("bed.data", 3.3, 100, case="collapse")
     assert "xplane 0.0 NULL" in inp and "timestep" in inp
+
+
+def test_flowing_case_runs_the_collapse_lead_untimed_in_both_engines():
+    inp = bench.lammps_input("bed.data", 3.3, 100, case="flowing")
+    assert "xplane 0.0 NULL" in inp and f"run {bench.REST_STEPS + bench.FLOW_LEAD}\nrun 100" in inp
+    assert f"run {bench.REST_STEPS}\nrun 100" in bench.lammps_input("bed.data", 3.3, 100, case="collapse")
+    assert bench.box_walls(3.3, "flowing").count == bench.box_walls(3.3, "collapse").count == 4
+
+
+def test_merge_keeps_the_fastest_run_per_case_and_recomputes_the_ratios():
+    def case(engine, rate, cpu, threads=1):
+        return {"engine": engine, "case": "settled", "n": 10, "threads": threads, "steps": 5,
+                "particle_steps_per_s": rate, "cpu_seconds": cpu}
+
+    common = {"dt": bench.DT, "material": {}, "lammps_keywords": {}, "wait_policy": "passive"}
+    a = dict(common, cases=[case("granrom", 3.0, 1.0), case("lammps", 1.0, 3.0)], beds={10: {}})
+    b = dict(common, cases=[case("granrom", 5.0, 1.2), case("granrom", 4.0, 1.0, threads=2)], beds={})
+    res = bench.merge([a, b])
+    g1 = [c for c in res["cases"] if c["engine"] == "granrom" and c["threads"] == 1]
+    assert len(g1) == 1 and g1[0]["particle_steps_per_s"] == 5.0 and g1[0]["repeats"] == [3.0, 5.0]
+    assert res["ratio_vs_lammps"]["settled"]["10"] == {"1": 5.0, "2": 4.0}
+    assert res["ratio_vs_lammps_cpu_1thread"]["settled"]["10"] == 3.0 / 1.2
+    with pytest.raises(ValueError, match="dt"):
+        bench.merge([a, dict(b, dt=1.0)])
