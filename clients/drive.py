@@ -98,7 +98,7 @@ def drive(client: GranromClient, profile: Profile, *, lockstep: bool, duration: 
         for k in range(n_ticks):
             tp = k * period
             ctl = prof.at(tp)
-            seq = client.send_control(ctl)
+            seq = client.send_control(ctl, block=True)  # lockstep: every control before its step
             if recorder is not None:
                 recorder.add_control(seq, time.perf_counter(), tp, ctl)
             sent += 1

@@ -344,10 +344,12 @@ class GranromClient:
                 self._cv.wait(min(left, 0.1))
 
     # -- sending -------------------------------------------------------------------------------
-    def send_control(self, controls: dict[str, float], seq: int | None = None) -> int:
+    def send_control(self, controls: dict[str, float], seq: int | None = None, *, block: bool = False) -> int:
         """Publish a control message (SI units, names as the service's model); returns its seq.
 
-        ``seq`` defaults to the previous one + 1 (starting at 1).
+        ``seq`` defaults to the previous one + 1 (starting at 1). ``block``: congestion control
+        BLOCK instead of DROP (lockstep, where every control must arrive before its step; in
+        real time a late control is better dropped than queued).
         """
         if not isinstance(controls, dict):
             raise ValueError("controls must be a dict of name -> value")
@@ -356,7 +358,7 @@ class GranromClient:
         payload = wire.encode_control(self.seq, controls, t_sent=time.time())
         self.latency.sent(self.seq, t)
         self.session  # raises if closed
-        self._pubs["in/control"].put(payload)
+        (self.publisher("in/control", block=True) if block else self._pubs["in/control"]).put(payload)
         return self.seq
 
     def send_height_map(self, heights: np.ndarray, origin, spacing) -> None:

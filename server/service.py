@@ -109,7 +109,7 @@ class Service:
         cfg = LoopConfig.from_settings(s)
         if self.model is not None:
             cfg.ranges = allowed_ranges(self.model, s.control_margin, dict(s.control_limits),
-                                        getattr(runtime, "control_limits", None))
+                                        getattr(runtime, "input_limits", None))
         self.loop = Loop(cfg, runtime, io=self.bridge, model_info=info)
         self.loop.start()
         self._supervisor_stop.clear()
@@ -227,7 +227,7 @@ class Service:
             except ValueError as exc:
                 raise Conflict(f"cannot activate {name}/{version}: {exc}") from None
             self.loop.set_ranges(allowed_ranges(model, s.control_margin, dict(s.control_limits),
-                                                getattr(self.loop.runtime, "control_limits", None))).result(timeout)
+                                                getattr(self.loop.runtime, "input_limits", None))).result(timeout)
             self.model, self.predictor = model, pred
             self.registry.set_active(name, version)
             self.startup_message = None
@@ -257,7 +257,7 @@ class Service:
             tick = self.loop.swap(take_over, self.loop.model_info).result(timeout)
             s = self.settings
             self.loop.set_ranges(allowed_ranges(self.model, s.control_margin, dict(s.control_limits),
-                                                getattr(rt, "control_limits", None))).result(timeout)
+                                                getattr(rt, "input_limits", None))).result(timeout)
             self.mode = mode
             return {"mode": mode, "active_from_tick": tick, "state": "continued" if carried else "initial"}
 

@@ -1,12 +1,14 @@
 """The service's zenoh session: subscribers, publishers, queryables, liveliness (zenoh 1.x).
 
-Implements :class:`granrom.server.loop.io.LoopIO`. Queries land in a
-``zenoh.handlers.RingChannel`` (bounded, latest wins, never blocks the network) that the loop
-thread drains with ``try_recv``. Inputs come through one subscriber on ``in/**`` whose callback
-only sorts each sample by its *exact* key into a bounded ring of that key (``_InputRings``: a
-``deque(maxlen)`` append, no zenoh call, no lock, no wait): a put on a wildcard key such as
-``in/*`` matches every input subscription, and with one RingChannel per key a 3 kHz flood on
-``in/*`` evicted the real controls; now it lands in the ring of unknown keys only. Outputs are declared publishers with
+Implements :class:`granrom.server.loop.io.LoopIO`. No work happens in zenoh callbacks: every
+input and query lands in a ``zenoh.handlers.RingChannel`` (bounded, latest wins, never blocks
+the network, filled without the GIL, so a control put before a lockstep step query is in its ring
+when the query is answered) that the loop thread drains with ``try_recv``. A put on a wildcard
+key such as ``in/*`` matches every input subscription: such samples are recognised by their key
+when drained and reported as unknown keys, and the control ring is large
+(``INPUT_RINGS``), so a wildcard flood of up to about a thousand samples per tick cannot evict
+the latest real control (a 3 kHz flood is 50 per tick; with a ring of 8 only 15-21 % of good
+controls were applied). Outputs are declared publishers with
 ``CongestionControl.DROP`` and ``Priority.REAL_TIME`` (status and errors: ``DATA_HIGH``).
 Everything is undeclared before ``session.close()``.
 """
@@ -23,7 +25,7 @@ log = logging.getLogger("granrom.server.zenoh")
 
 OUTPUT_KEYS = ("out/velocity", "out/density", "out/surface", "out/blade_force")
 EVENT_KEYS = ("out/status", "out/error")
-INPUT_RINGS = {"in/control": 8, "in/height_map": 2}
+INPUT_RINGS = {"in/control": 1024, "in/height_map": 4}
 """Ring sizes per input key: each key has its own ring, so a flood on one key (or on unknown
 keys) cannot push another key's latest value out."""
 OTHER_RING = 4
@@ -39,47 +41,6 @@ def bridge_config(conn: ConnectionConfig):
     with the received message size bounded to :data:`MAX_MESSAGE_BYTES` (zenoh's default is
     1 GiB): a flood of huge payloads on a ring of n samples then holds at most n times this."""
     return conn.zenoh_config(max_message_size=MAX_MESSAGE_BYTES)
-
-
-class _InputRings:
-    """Bounded rings of received input samples, one per exact input key plus one for the rest.
-
-    ``__call__`` is the zenoh subscriber callback: it reads the sample's key and appends to a
-    ``collections.deque(maxlen=n)`` (atomic in CPython, never blocks; a full ring drops its
-    oldest sample). :meth:`drain` (loop thread) pops everything received so far.
-    """
-
-    def __init__(self, base: str, sizes: dict[str, int], other: int) -> None:
-        from collections import deque
-
-        self._base = base
-        self.rings = {rel: deque(maxlen=n) for rel, n in sizes.items()}
-        self.other = deque(maxlen=other)
-        self.dropped = 0  # samples on unknown keys that found their ring full
-
-    def __call__(self, sample) -> None:
-        try:
-            k = str(sample.key_expr)
-            rel = k[len(self._base):] if k.startswith(self._base) else k
-            ring = self.rings.get(rel)
-            if ring is None:
-                if len(self.other) == self.other.maxlen:
-                    self.dropped += 1
-                self.other.append((rel, None))  # only the key is needed
-            else:
-                ring.append((rel, sample))
-        except Exception:  # pragma: no cover - a callback must never raise into zenoh
-            pass
-
-    def drain(self) -> list[tuple[str, object]]:
-        out = []
-        for ring in (*self.rings.values(), self.other):
-            while True:
-                try:
-                    out.append(ring.popleft())
-                except IndexError:
-                    break
-        return out
 
 
 @dataclass
@@ -126,8 +87,12 @@ class ZenohBridge:
         self.session = zenoh.open(config)
         self._undeclare: list = []
         try:
-            self._rings = _InputRings(keys.base + "/", INPUT_RINGS, OTHER_RING)
-            self._undeclare.append(self.session.declare_subscriber(keys.inputs_wildcard, self._rings))
+            self._inputs = [(rel, self.session.declare_subscriber(keys.key(rel), zenoh.handlers.RingChannel(n)))
+                            for rel, n in INPUT_RINGS.items()]
+            # everything else under in/ (reported as unknown keys)
+            self._inputs.append(("*", self.session.declare_subscriber(keys.inputs_wildcard,
+                                                                        zenoh.handlers.RingChannel(OTHER_RING))))
+            self._undeclare.extend(sub for _, sub in self._inputs)
             self._pubs = {}
             for rel in OUTPUT_KEYS:
                 self._pubs[rel] = self.session.declare_publisher(
@@ -155,13 +120,22 @@ class ZenohBridge:
     # -- LoopIO ----------------------------------------------------------------------------
     def poll_inputs(self) -> list[tuple[str, bytes]]:
         out = []
-        for rel, s in self._rings.drain():
-            if s is None:
-                out.append((rel, b""))  # an unknown key: its payload is not needed
-                continue
-            n = len(s.payload)  # no copy
-            limit = wire.INPUT_LIMITS.get(rel, wire.MAX_PAYLOAD_BYTES)
-            out.append((rel, Oversized(n, limit) if n > limit else s.payload.to_bytes()))
+        for which, sub in self._inputs:
+            while True:
+                s = sub.try_recv()
+                if s is None:
+                    break
+                k = str(s.key_expr)
+                rel = k[len(self._base):] if k.startswith(self._base) else k
+                if which == "*":
+                    if rel not in INPUT_RINGS:  # known keys come through their own ring
+                        out.append((rel, b""))  # an unknown key: its payload is not needed
+                    continue
+                if rel != which:
+                    continue  # a wildcard put (in/*, in/**) that matched this key: the "*" ring reports it
+                n = len(s.payload)  # no copy
+                limit = wire.INPUT_LIMITS.get(rel, wire.MAX_PAYLOAD_BYTES)
+                out.append((rel, Oversized(n, limit) if n > limit else s.payload.to_bytes()))
         return out
 
     def poll_queries(self) -> list[_Query]:

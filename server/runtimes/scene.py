@@ -42,6 +42,23 @@ def spec_for(model, settings=None):
                               spec_path=getattr(settings, "scene_spec", None))
 
 
+EXTRA_INPUT_FACTOR = 10.0
+"""The loop refuses a scene control (not a model input) beyond this many times its limits."""
+
+
+def input_limits(limits: dict[str, tuple[float, float]], model_controls) -> dict[str, tuple[float, float]]:
+    """The loop's accepted ranges: ``limits`` for the model's controls, ``EXTRA_INPUT_FACTOR``
+    times wider (about the same centre) for the others."""
+    out = {}
+    for k, (lo, hi) in limits.items():
+        if k in model_controls:
+            out[k] = (lo, hi)
+        else:
+            c, h = 0.5 * (lo + hi), 0.5 * (hi - lo) * EXTRA_INPUT_FACTOR
+            out[k] = (c - h, c + h)
+    return out
+
+
 class SceneRuntime:
     """Reduced / adaptive DEM of the model's scene (see the module docstring).
 
@@ -93,8 +110,13 @@ class SceneRuntime:
         self.control_names = self.scene.control_names
         self._ranges = self.scene.control_ranges
         self.control_limits = dict(self.scene.control_limits)
-        """Hard limits of every control (``ReducedScene.control_limits``); the service rejects or
-        clamps inputs outside them, and :meth:`_clamp` clamps whatever still gets here."""
+        """Hard limits of every control (``ReducedScene.control_limits``): :meth:`_clamp` clamps
+        whatever arrives into them, so the work per step stays bounded."""
+        self.input_limits = input_limits(self.control_limits, self.model_control_names)
+        """What the service's loop accepts (rejects or clamps beyond, by its policy): the hard
+        limits for the model's controls; for the scene's extra controls (emitter rate and
+        position, ...) ten times their span, so a profile written for another scale still
+        plays (clamped here) while absurd values (an emitter rate of 1e9 kg/s) are refused."""
         self.n_initial = int(initial.particles.n)
         self._reset_outputs()
 

@@ -328,7 +328,11 @@ def test_out_of_range_controls_clamped_to_limits(tmp_path, model_files):
         h.drain(0.1)
         h.step(2)
         st = h.client.get("/status").json()
-        lim = h.service.loop.runtime.control_limits
-        assert st["inputs"]["controls"]["emitter_rate"] == lim["emitter_rate"][1]
-        assert st["inputs"]["controls"]["emitter_x"] == lim["emitter_x"][1]
+        rt = h.service.loop.runtime
+        # the loop clamps into what it accepts, the runtime into the hard limits
+        assert st["inputs"]["controls"]["emitter_rate"] == rt.input_limits["emitter_rate"][1]
+        assert st["inputs"]["controls"]["emitter_x"] == rt.input_limits["emitter_x"][1]
         assert st["inputs"]["clamped"] >= 1
+        full = rt._full_controls(st["inputs"]["controls"])
+        assert full["emitter_rate"] == rt.control_limits["emitter_rate"][1]
+        assert full["emitter_x"] == rt.control_limits["emitter_x"][1]
