@@ -85,7 +85,7 @@ def _mutated_models(src: Path, out: Path, other_scene_model: Path | None) -> dic
 
     # issue 16.6 and 16.7: metadata without bounds, links and data outside the file
     def huge_attribute(f):
-        f["provenance"].attrs["note"] = "x" * (20 << 20)
+        f["provenance"].attrs["note"] = "x" * (2 << 20)  # beyond the 64 KiB attribute bound, under upload limits
 
     def many_attributes(f):
         for i in range(20_000):
@@ -97,7 +97,7 @@ def _mutated_models(src: Path, out: Path, other_scene_model: Path | None) -> dic
             g["secret"] = np.arange(4.0)
         f["provenance/leak"] = h5py.ExternalLink(str(other), "/secret")
 
-    edit("huge_attribute_20MB", huge_attribute)
+    edit("huge_attribute_2MB", huge_attribute)
     edit("attributes_20000", many_attributes)
     edit("external_link", external_link)
     edit("wrong_shape", wrong_shape)
