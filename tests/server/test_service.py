@@ -309,7 +309,7 @@ def _check_limits(h):
         h.drain(0.1)
         h.step(1)
         err = h.zc.wait_for("error", lambda o, k=k: o.data["kind"] == "control" and k in o.data["reason"],
-                            history=True).data
+                            timeout=60.0, history=True).data
         assert "outside the allowed range" in err["reason"]
     st = h.client.get("/status").json()
     assert st["inputs"]["controls"]["emitter_rate"] == 0.0 and st["inputs"]["controls"]["emitter_x"] == 0.0
