@@ -7,7 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from granrom.core.experiments.common import ExperimentResult, Timer, check_grid, coarse_grain_particles, load_predictor
+from granrom.core.experiments.common import (ExperimentResult, Timer, check_grid, coarse_grain_particles,
+                                             extrapolation_since, load_predictor)
 from granrom.core.rom import metrics as M
 
 
@@ -55,9 +56,30 @@ def push_force_errors(t, f_res, f_model, t_push: tuple[float, float], sample_dt:
             "fx_peak_forward_relative_error": float(fm[fwd].max() / fr[fwd].max() - 1.0)}
 
 
+def push_window(profile) -> tuple[float, float]:
+    """(start, end) of the push phase of a blade trajectory profile, s: from the end of the
+    initial lowering (the first knot with vz >= 0) to the next knot where the blade stops moving
+    forward (vx <= 0: the raise or the reverse); a profile's ``meta["t_push"]`` wins."""
+    tp = (profile.meta or {}).get("t_push")
+    if tp and tp[0] is not None and tp[1] is not None:
+        return float(tp[0]), float(tp[1])
+    t = profile.t
+    vx = profile.values.get("blade_velocity", np.zeros_like(t))
+    vz = profile.values.get("blade_vertical_velocity", np.zeros_like(t))
+    i0 = next((i for i in range(len(t)) if vz[i] >= 0), len(t) - 1)
+    i1 = next((i for i in range(i0, len(t)) if vx[i] <= 0), len(t) - 1)
+    return float(t[i0]), float(t[i1])
+
+
 def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = None, dt_red: float = 1 / 60,
-          cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0, progress: bool = False) -> ExperimentResult:
+          cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0, progress: bool = False,
+          trajectory=None, pred=None, name: str = "blade") -> ExperimentResult:
     """Paper Fig. 12-14 (see module doc).
+
+    ``trajectory``: the blade's prescribed motion, ``"standard"`` (default) or a control profile
+    of ``blade_velocity`` and ``blade_vertical_velocity`` (:class:`~granrom.core.profiles.Profile`,
+    e.g. a held-out one); both runs follow it (default duration: the profile's). ``pred``: a
+    loaded predictor to use instead of loading ``model_path`` again.
 
     The model's controls come from the blade's velocity (``blade_velocity`` = vx and, for a model
     that has it, ``blade_vertical_velocity`` = vz). Forces: ``force_resolved`` is the resolved
@@ -74,11 +96,15 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     from granrom.core.scene.spec import load_scene_spec
 
     spec = load_scene_spec("blade", scale=scale)
-    res_scene = build_scene(spec, seed=seed)
+    traj = "standard" if trajectory is None else trajectory
+    custom = not isinstance(traj, str)
+    res_scene = build_scene(spec, seed=seed, trajectory=traj)
     grid = res_scene.grid
-    pred = load_predictor(model_path)
+    pred = pred if pred is not None else load_predictor(model_path)
     check_grid(pred, grid)
     names = list(pred.control_names)
+    if duration is None and custom:
+        duration = float(traj.duration)
     if duration is None:
         duration = float(sum(ph[0] for ph in spec.trajectory_phases())) if hasattr(spec, "trajectory_phases") else 9.0
     v0 = float(getattr(pred.model, "v0", 0.0) or 1.0)
@@ -115,8 +141,9 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     # reduced (engine resolves particles outside the co-moving grid until at rest), on the same
     # settled bed with the same trajectory (the service's reduced scene, with the engine)
     red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed), grid=grid, engine=True,
-                       trajectory="standard", cfl=cfl, predict_period=1 / 6, v0=v0, seed=seed)
+                       trajectory=traj, cfl=cfl, predict_period=1 / 6, v0=v0, seed=seed)
     rs, sim2 = red.sim, red.scene.sim
+    ex0 = dict(getattr(pred, "extrapolation", {}) or {})
     timer = Timer()
     t1 = sim2.t
     f_red, t_red_series = [], []
@@ -126,14 +153,19 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
         f_red.append(None if fl.force is None else np.asarray(fl.force, float).tolist())
         t_red_series.append(sim2.t - t1)
     t_red = timer.total
+    extrap = extrapolation_since(pred, ex0)
     p2 = sim2.particles
     h_red = particle_surface_height(p2.x[: p2.n], p2.radius[: p2.n], bed_grid)
     e_h = M.surface_height_error(h_res, h_red, float(bed_grid.voxel_size[0] * bed_grid.voxel_size[1]),
                                  h0=-0.0)
     force_err: dict[str, Any] = {}
+    t_push = None
     if f_pred and f_pred[0] is not None and hasattr(spec, "trajectory_phases"):
-        ph = spec.trajectory_phases()
-        t_push = (float(ph[0][0]), float(ph[0][0] + ph[1][0]))
+        if custom:
+            t_push = push_window(traj)
+        else:
+            ph = spec.trajectory_phases()
+            t_push = (float(ph[0][0]), float(ph[0][0] + ph[1][0]))
         force_err["model_on_resolved"] = push_force_errors(ts, f_qs, f_pred, t_push, sample_dt)
         # the reduced run's force, averaged over the resolved samples' windows
         tr, fr = np.asarray(t_red_series), np.asarray([x if x is not None else [np.nan] * 3 for x in f_red])
@@ -143,11 +175,13 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
             red_avg.append(fr[m].mean(axis=0).tolist() if m.any() else [np.nan] * 3)
         force_err["reduced"] = push_force_errors(ts, f_qs, red_avg, t_push, sample_dt)
     return ExperimentResult(
-        name="blade", mode="reduced", t_real=duration, t_res=t_res, t_red=t_red, reduction=rs.reduction_factor(),
+        name=name, mode="reduced", t_real=duration, t_res=t_res, t_red=t_red, reduction=rs.reduction_factor(),
         error=float(e_h if np.isfinite(e_h) else 1.0), error_measure="final-surface relative E_h (eq. 13)",
         n_particles=int(p.n),
         settings={"scale": scale, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path),
-                  "controls": names, "dt": float(sim.dt)},
+                  "controls": names, "dt": float(sim.dt),
+                  "trajectory": traj.name if custom else traj, "t_push": list(t_push) if t_push else None},
         extra={"E_v_mean": float(np.mean(ev)) if ev else None, "force": force_err},
+        extrapolation=extrap,
         series={"t": ts, "E_v": ev, "force_resolved": f_res, "force_resolved_quasi_static": f_qs,
                 "force_model_on_resolved": f_pred, "force_reduced": f_red})

@@ -27,6 +27,13 @@ class ExperimentResult:
     settings: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
     series: dict[str, list] = field(default_factory=dict)
+    extrapolation: dict[str, Any] = field(default_factory=dict)
+    """The reduced run's predictions: counts (:func:`extrapolation_since`) and ``fraction``."""
+
+    @property
+    def extrapolated_fraction(self) -> float | None:
+        """Fraction of the reduced run's predictions that extrapolated (Prediction.extrapolating)."""
+        return self.extrapolation.get("fraction")
 
     @property
     def speedup(self) -> float:
@@ -42,7 +49,9 @@ class ExperimentResult:
                 "t_red_over_t_real": self.t_red / self.t_real, "speedup": self.speedup,
                 "reduction": self.reduction, "accuracy": self.accuracy, "error_measure": self.error_measure,
                 "error": self.error, "t_real": self.t_real, "t_res": self.t_res, "t_red": self.t_red,
-                "n_particles": self.n_particles, "settings": self.settings, "extra": self.extra}
+                "n_particles": self.n_particles, "extrapolated_fraction": self.extrapolated_fraction,
+                "extrapolation": self.extrapolation,
+                "settings": self.settings, "extra": self.extra}
 
 
 class Timer:
@@ -91,3 +100,14 @@ def synthetic_model_for(scene: str, grid, path: str | Path, seed: int = 0) -> Pa
     from granrom.core.rom.train import train_synthetic_model
 
     return train_synthetic_model(path, scene=scene, grid=grid, seed=seed)
+
+
+def extrapolation_since(pred, start: dict[str, int] | None = None) -> dict[str, Any]:
+    """The predictor's extrapolation counts (:attr:`Predictor.extrapolation`) since ``start``
+    (a copy taken earlier; None: since the warm-up), with ``fraction`` = extrapolating /
+    predictions (None without predictions)."""
+    now = dict(getattr(pred, "extrapolation", {}) or {})
+    d = {k: int(v - (start or {}).get(k, 0)) for k, v in now.items()}
+    n = d.get("predictions", 0)
+    d["fraction"] = (d.get("extrapolating", 0) / n) if n else None
+    return d

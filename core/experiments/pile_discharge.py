@@ -6,32 +6,126 @@ from pathlib import Path
 
 import numpy as np
 
-from granrom.core.experiments.common import ExperimentResult, Timer, check_grid, coarse_grain_particles, load_predictor
+from granrom.core.experiments.common import (ExperimentResult, Timer, check_grid, coarse_grain_particles,
+                                             extrapolation_since, load_predictor)
 from granrom.core.rom import metrics as M
 
 
 _RESOLVED_CACHE: dict = {}
 
 
-def _pile_discharge_resolved(res_scene, pred, grid, spec, controls, j, v0, duration, sample_dt):
-    """The resolved discharge: wall time, exit times (id -> s) and E_v, E_v weighted, E_T series."""
+def _model_controls(names, c: dict[str, float]) -> list[float]:
+    return [float(c.get(n, 0.0)) for n in names]
+
+
+def _pile_discharge_resolved(res_scene, pred, grid, spec, controls, j, v0, duration, sample_dt, profile=None,
+                             control_dt: float = 1 / 60, h0=None):
+    """The resolved discharge: wall time, exit times (id -> s) and E_v, E_v weighted, E_T series.
+
+    ``profile`` (a :class:`~granrom.core.profiles.Profile` of the scene's controls, time from the
+    start): the controls are set from it every ``control_dt`` s (at each chunk's start) instead of
+    the constant ``controls``; the model on the resolved occupancy gets the profile's values at
+    the sample time. With ``h0`` (the hopper floor), the surface heights at the samples are in
+    ``surfaces`` of the extra dict returned last."""
+    from granrom.core.experiments.pile_fill import _fill_surface
+
     timer = Timer()
-    res_scene.set_controls(controls)
-    t_start = res_scene.sim.t
+    res_scene.set_controls(controls if profile is None else profile.at(0.0))
+    sim = res_scene.sim
+    t_start = sim.t
     ts, ev, ev_w, et, nocc = [], [], [], [], []
+    surfaces, n_pred = [], []
+    ex0 = dict(getattr(pred, "extrapolation", {}) or {})
     rho0 = 0.6 * spec.material.density
-    while res_scene.sim.t - t_start < duration - 1e-9:
-        timer(res_scene.sim.run, sample_dt)
-        f = coarse_grain_particles(res_scene.sim.particles, grid)
-        out = pred.predict(f.occupancy, [j])
+    names = list(pred.control_names)
+    n_samples = max(1, int(round(duration / sample_dt)))
+
+    def more() -> bool:
+        if profile is None:
+            return sim.t - t_start < duration - 1e-9
+        return len(ts) < n_samples  # whole windows of round(sample_dt / dt) steps
+
+    while more():
+        if profile is None:
+            timer(sim.run, sample_dt)
+        else:
+            if not np.isfinite(sim.dt):
+                sim.run(0.0)  # prepares the automatic step
+            n_total = max(1, int(round(sample_dt / sim.dt)))
+            chunk = max(1, int(round(control_dt / sim.dt)))
+            done = 0
+            while done < n_total:
+                res_scene.set_controls(profile.at(sim.t - t_start))
+                k = min(chunk, n_total - done)
+                timer(sim.step, k)
+                done += k
+        f = coarse_grain_particles(sim.particles, grid)
+        c = profile.at(sim.t - t_start) if profile is not None else {"outlet_velocity": j}
+        out = pred.predict(f.occupancy, _model_controls(names, c))
         mask = f.mass_density > 0
-        ts.append(res_scene.sim.t - t_start)
+        ts.append(sim.t - t_start)
         ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=mask))
         ev_w.append(M.velocity_error(f.velocity, out.velocity, v0, rho=f.mass_density, rho0=rho0))
         et.append(M.temperature_error(f.temperature, v0, mask=mask))
         nocc.append(int(mask.sum()))
+        if h0 is not None:
+            surfaces.append(_fill_surface(sim.particles, grid, h0))
     res_exit = {i: t - t_start for i, t in res_scene.exit_times.items()}
-    return timer.total, res_exit, ts, ev, ev_w, et, nocc
+    extra = {"surfaces": surfaces, "extrapolation": extrapolation_since(pred, ex0)}
+    return timer.total, res_exit, ts, ev, ev_w, et, nocc, extra
+
+
+def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float = 0.17, cfl: float = 0.3,
+                     sample_dt: float = 0.5, seed: int = 0, v0: float | None = None, surfaces: bool = True,
+                     control_dt: float = 1 / 60) -> dict:
+    """Resolved and fully reduced from the same ``state`` under a control ``profile``
+    (:class:`~granrom.core.profiles.Profile` of the pile's controls, time from the start), for
+    ``duration`` s. The resolved run sets the controls every ``control_dt`` s; each reduced step
+    (``dt_red``, cut to end on the sample times) gets the profile's mean over the step. Returns
+    the raw numbers (wall times, exit times, E_v/E_T series of the model on the resolved
+    occupancy, the surfaces h of both runs at every ``sample_dt`` with the hopper floor h0, the
+    predictor's extrapolation counts of both runs)."""
+    from granrom.core.experiments.pile_fill import _fill_surface, hopper_floor
+    from granrom.core.rom.scene import ReducedScene
+    from granrom.core.rom.scene_setup import settled_state
+    from granrom.core.scene.scene import build_scene
+
+    res_scene = build_scene(spec, seed=seed, state=state)
+    grid = res_scene.grid
+    check_grid(pred, grid)
+    v0 = float(v0 if v0 is not None else (getattr(pred.model, "v0", 0.0) or 1.0))
+    n0 = res_scene.sim.particles.n
+    ids0 = set(res_scene.sim.particles.ids[:n0].tolist())
+    h0 = hopper_floor(spec, grid) if surfaces else None
+    h_init = _fill_surface(res_scene.sim.particles, grid, h0) if surfaces else None
+    t_res, res_exit, ts, ev, ev_w, et, nocc, rx = _pile_discharge_resolved(
+        res_scene, pred, grid, spec, None, None, v0, duration, sample_dt, profile=profile, control_dt=control_dt,
+        h0=h0)
+    red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
+                       cfl=cfl, predict_period=dt_red, v0=v0, seed=seed)
+    rs = red.sim
+    zero = {k: 0.0 for k in red.control_names}
+    ex0 = dict(getattr(pred, "extrapolation", {}) or {})
+    timer = Timer()
+    h_red = []
+    k = 0
+    while rs.t < duration - 1e-9:
+        t_next = ts[k] if k < len(ts) else duration
+        dt = min(dt_red, t_next - rs.t, duration - rs.t)
+        if dt <= 1e-9:
+            dt = min(dt_red, duration - rs.t)
+        c = {**zero, **profile.mean(rs.t, rs.t + dt)}
+        timer(red.step, dt, c)
+        while k < len(ts) and rs.t >= ts[k] - 1e-6:
+            if surfaces:
+                h_red.append(_fill_surface(red.particles, grid, h0))
+            k += 1
+    t_red = timer.total
+    return {"t_res": t_res, "t_red": t_red, "res_exit": res_exit, "red_exit": dict(red.exit_times), "ids0": ids0,
+            "n0": n0, "t": ts, "E_v": ev, "E_v_weighted": ev_w, "E_T": et, "occupied": nocc,
+            "h_res": rx["surfaces"], "h_red": h_red, "h0": h0, "h_init": h_init,
+            "cell_area": float(grid.voxel_size[0] * grid.voxel_size[1]), "predictions": rs.stats.predictions,
+            "extrapolation_resolved": rx["extrapolation"], "extrapolation": extrapolation_since(pred, ex0)}
 
 
 def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, duration: float = 30.0,
@@ -58,7 +152,7 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
     if key not in _RESOLVED_CACHE:
         _RESOLVED_CACHE[key] = _pile_discharge_resolved(res_scene, pred, grid, spec, controls, j, v0, duration,
                                                         sample_dt)
-    t_res, res_exit, ts, ev, ev_w, et, nocc = _RESOLVED_CACHE[key]
+    t_res, res_exit, ts, ev, ev_w, et, nocc, _ = _RESOLVED_CACHE[key]
     live = np.asarray(nocc) > 0  # samples with material in the grid (an empty pile has E = 0)
 
     def live_mean(series):
@@ -69,10 +163,12 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
     red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
                        cfl=cfl, predict_period=dt_red, v0=v0, seed=seed)
     rs = red.sim
+    ex0 = dict(getattr(pred, "extrapolation", {}) or {})
     timer = Timer()
     while rs.t < duration - 1e-9:
         timer(red.step, min(dt_red, duration - rs.t), controls)
     t_red = timer.total
+    extrap = extrapolation_since(pred, ex0)
     cmp_ = M.compare_exit_times(res_exit, dict(red.exit_times), bin_width=1.0, t_max=duration)
     # the paper's base (metrics.ExitTimeComparison.duration_relative_mad); per mean exit time in extra
     err = cmp_.duration_relative_mad if np.isfinite(cmp_.duration_relative_mad) else 1.0
@@ -84,6 +180,7 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
                "E_v_mean": live_mean(ev), "E_v_weighted_mean": live_mean(ev_w), "E_T_mean": live_mean(et),
                "error_means_over": "samples with material in the grid", "samples_with_material": int(live.sum()),
                "predictions": rs.stats.predictions},
+        extrapolation=extrap,
         series={"t": ts, "E_v": ev, "E_v_weighted": ev_w, "E_T": et, "rate_bins": cmp_.bins.tolist(),
                 "rate_resolved": cmp_.rate_resolved.tolist(), "rate_reduced": cmp_.rate_reduced.tolist(),
                 "exit_pairs": [[res_exit[i], red.exit_times[i]] for i in sorted(set(res_exit) & set(red.exit_times))]})

@@ -133,6 +133,9 @@ class Predictor:
         self._last: np.ndarray | None = None
         self._updates = 0
         self.stats = {"cold": 0, "incremental": 0, "flipped": 0}
+        self.extrapolation = {"predictions": 0, "extrapolating": 0, "outside_controls": 0, "unseen_voxels": 0}
+        """Counts of :meth:`predict` calls: all, extrapolating, with a control outside the
+        envelope, with an occupied voxel never occupied in training (reset by the caller)."""
 
     @property
     def has_force(self) -> bool:
@@ -211,6 +214,11 @@ class Predictor:
         outside = tuple(n for n, x, lo, hi in zip(self.control_names, c, self._cmin, self._cmax)
                         if x < lo or x > hi)
         unseen = int(np.count_nonzero(self._unseen[occupied])) if occupied.size else 0
+        ex = self.extrapolation
+        ex["predictions"] += 1
+        ex["extrapolating"] += int(bool(outside) or unseen > 0)
+        ex["outside_controls"] += int(bool(outside))
+        ex["unseen_voxels"] += int(unseen > 0)
         return Prediction(velocity=vel, force=force, extrapolating=bool(outside) or unseen > 0,
                           outside_controls=outside, unseen_voxels=unseen)
 
@@ -227,6 +235,8 @@ class Predictor:
         occ[0] = False
         self.predict(occ, mid)
         self.reset()
+        for k in self.extrapolation:
+            self.extrapolation[k] = 0
 
     def flops_per_predict(self, n_voxels_summed: int) -> int:
         """Floating-point operations of one velocity prediction that sums ``n_voxels_summed``

@@ -91,8 +91,9 @@ class ReducedScene:
         grid: the model's grid (default ``predictor.grid``); its box must be the spec's.
         engine: resolve with the scene's DEM engine (always in adaptive mode; in reduced mode
             the particles leaving the grid are resolved until at rest). Default: adaptive only.
-        trajectory: blade: ``"standard"`` (the paper's prescribed trajectory, needs the engine)
-            or None (the blade moves by the controls).
+        trajectory: blade: ``"standard"`` (the paper's prescribed trajectory, needs the engine),
+            a control profile of the blade's velocities (:class:`~granrom.core.profiles.Profile`,
+            or phases; prescribed the same way) or None (the blade moves by the controls).
         policy: the adaptive split's thresholds (default ``AdaptivePolicy()``).
         cfl, predict_period, v0, record_counts: of the
             :class:`~granrom.core.rom.reduced.ReducedSimulation`.
@@ -100,7 +101,7 @@ class ReducedScene:
     """
 
     def __init__(self, spec, predictor, mode: str = "reduced", *, initial: InitialState | None = None,
-                 grid: GridSpec | None = None, engine: bool | None = None, trajectory: str | None = None,
+                 grid: GridSpec | None = None, engine: bool | None = None, trajectory: Any = None,
                  policy: AdaptivePolicy | None = None, cfl: float = DEFAULT_CFL,
                  predict_period: float | None = None, v0: float = 1.0, record_counts: bool = False,
                  seed: int = 0) -> None:
@@ -109,8 +110,8 @@ class ReducedScene:
         self.engine = bool(mode == "adaptive" if engine is None else engine)
         if mode == "adaptive" and not self.engine:
             raise ValueError("mode='adaptive' needs the engine")
-        if trajectory not in (None, "standard"):
-            raise ValueError(f"trajectory must be 'standard' or None, got {trajectory!r}")
+        if isinstance(trajectory, str) and trajectory != "standard":
+            raise ValueError(f"trajectory must be 'standard', a blade control profile or None, got {trajectory!r}")
         if trajectory is not None and (spec.scene != "blade" or not self.engine):
             raise ValueError("a prescribed trajectory needs the blade scene with the engine")
         self.spec = spec

@@ -206,9 +206,11 @@ def build_pile(spec: PileSpec, seed: int = 0, particles=None, t0: float = 0.0) -
 def build_blade(spec: BladeSpec, seed: int = 0, particles=None, bed_surface: float | None = None,
                 trajectory: str | None = "standard", t0: float = 0.0) -> BladeScene:
     """The bed and the blade. ``particles``: the bed (default: the cached settled bed);
-    ``trajectory``: ``"standard"`` (paper Fig. 13a) or None (velocities set by controls)."""
+    ``trajectory``: ``"standard"`` (paper Fig. 13a), a control profile of ``blade_velocity`` and
+    ``blade_vertical_velocity`` (:class:`~granrom.core.profiles.Profile`, from ``t0``), phases
+    ``[(duration, vx, vz), ...]`` or None (velocities set by controls)."""
     from granrom.core.scene.geometry import blade_bodies_and_walls
-    from granrom.core.scene.trajectory import PiecewiseVelocity, VelocityDriver
+    from granrom.core.scene.trajectory import VelocityDriver, trajectory_velocity
 
     if particles is None:
         from granrom.core.scene.blade_bed import blade_bed
@@ -218,13 +220,10 @@ def build_blade(spec: BladeSpec, seed: int = 0, particles=None, bed_surface: flo
         bed_surface = bed_surface_height(particles)
     edge = np.array([spec.start_x, 0.0, bed_surface + spec.start_height])
     bodies, walls = blade_bodies_and_walls(spec, edge)
-    profile = None
-    if trajectory == "standard":
-        profile = PiecewiseVelocity(spec.trajectory_phases(), t0=float(t0))
+    profile = trajectory_velocity(trajectory, spec, t0=float(t0))
+    if profile is not None:
         vx, vz = profile.velocity(float(t0))
         bodies.velocity[0] = (vx, 0.0, vz)  # before the engine starts: no spurious first-step acceleration
-    elif trajectory is not None:
-        raise ValueError(f"trajectory must be 'standard' or None, got {trajectory!r}")
     sim = make_sim(spec, particles, walls, bodies, impact_velocity=max(2.0, 1.5 * spec.blade_velocity_max))
     if t0:
         sim.t = float(t0)

@@ -64,3 +64,46 @@ class VelocityDriver:
         vx, vz = self.profile.velocity(float(sim.t))
         sim.bodies.velocity[self.body] = (vx, 0.0, vz)
         self.last = (vx, vz)
+
+
+class ProfileVelocity:
+    """Velocity (vx, vz) as a function of time from a control profile
+    (:class:`granrom.core.profiles.Profile` with ``blade_velocity`` and/or
+    ``blade_vertical_velocity``; a missing column is 0), starting at ``t0``: zero before ``t0``
+    and after the profile's last knot (as :class:`PiecewiseVelocity`)."""
+
+    def __init__(self, profile, t0: float = 0.0) -> None:
+        bad = [k for k in profile.names if k not in ("blade_velocity", "blade_vertical_velocity")]
+        if bad:
+            raise ValueError(f"a blade trajectory profile has blade_velocity and blade_vertical_velocity, "
+                             f"not {bad}")
+        self.profile = profile
+        self.t0 = float(t0)
+
+    @property
+    def duration(self) -> float:
+        return self.profile.duration
+
+    def velocity(self, t: float) -> tuple[float, float]:
+        s = float(t) - self.t0
+        if s < 0 or s >= self.profile.duration:
+            return 0.0, 0.0
+        c = self.profile.at(s)
+        return float(c.get("blade_velocity", 0.0)), float(c.get("blade_vertical_velocity", 0.0))
+
+
+def trajectory_velocity(trajectory, spec, t0: float = 0.0):
+    """The velocity profile of a blade trajectory: ``"standard"`` (the spec's phases), a control
+    profile (:class:`ProfileVelocity`), phases ``[(duration, vx, vz), ...]`` or an object with
+    ``velocity(t)`` (returned as is); None for None."""
+    if trajectory is None:
+        return None
+    if isinstance(trajectory, str):
+        if trajectory != "standard":
+            raise ValueError(f"trajectory must be 'standard', a profile or None, got {trajectory!r}")
+        return PiecewiseVelocity(spec.trajectory_phases(), t0=float(t0))
+    if hasattr(trajectory, "velocity"):
+        return trajectory
+    if hasattr(trajectory, "at") and hasattr(trajectory, "names"):
+        return ProfileVelocity(trajectory, t0=float(t0))
+    return PiecewiseVelocity(list(trajectory), t0=float(t0))
