@@ -9,18 +9,37 @@ import argparse
 
 def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", required=True, help="write the results here")
-    p.add_argument("--experiments", nargs="+", default=["pile-discharge", "pile-fill", "blade"],
-                   choices=["pile-discharge", "pile-fill", "blade"], help="which experiments to run")
-    p.add_argument("--pile-model", help="model file for the pile at --pile-scale (grid must match)")
-    p.add_argument("--blade-model", help="model file for the blade at --blade-scale (grid must match)")
+    p.add_argument("--experiments", nargs="+", default=None, metavar="NAME",
+                   help="which experiments to run, space- or comma-separated: pile-discharge, pile-fill, blade, "
+                        "heldout-pile, heldout-blade (default: pile-discharge pile-fill blade, or none with --profile)")
+    p.add_argument("--profile", action="append", default=[], metavar="FILE",
+                   help="a control profile (CSV or JSON, docs/profiles.md; or a built-in name): run resolved and "
+                        "reduced from the same state under it (pile controls: from the filled pile; blade: the "
+                        "blade's prescribed velocities); repeat for several")
+    p.add_argument("--interp", choices=("linear", "previous", "step"), default=None,
+                   help="interpolation of --profile files (default: what the file states, else linear)")
+    p.add_argument("--profiles", type=int, default=5, metavar="K",
+                   help="heldout-*: number of generated held-out profiles (default 5)")
+    p.add_argument("--heldout-time", type=float, default=20.0, help="heldout-pile: seconds per profile (default 20)")
+    p.add_argument("--state-seed", type=int, default=0,
+                   help="heldout-* and --profile: seed of the initial pile state / blade bed (default 0, the "
+                        "built-in experiments' state); --seed seeds the profile generator")
+    p.add_argument("--pile-state", default=None, help="heldout-pile and pile --profile: initial state file "
+                   "(default: the cached filled pile of --state-seed)")
+    p.add_argument("--pile-model", help="model file for the pile (default: the shipped models/pile*.h5); its scale "
+                   "is the pile scale")
+    p.add_argument("--blade-model", help="model file for the blade (default: the shipped models/blade*.h5); its "
+                   "scale is the blade scale")
     p.add_argument("--synthetic", action="store_true",
                    help="no trained model: use synthetic models on the scene grids (checks the machinery; "
                         "the accuracy is meaningless)")
     p.add_argument("--quick-model", action="store_true",
                    help="no pile model: train one from a few resolved discharges of the experiment's initial "
                         "state (optimistic: validation state = training state)")
-    p.add_argument("--pile-scale", type=float, default=0.25, help="pile scene scale (default 0.25)")
-    p.add_argument("--blade-scale", type=float, default=0.5, help="blade scene scale (default 0.5)")
+    p.add_argument("--pile-scale", type=float, default=None,
+                   help="pile scene scale (default: the model's; 0.25 for --synthetic/--quick-model); must match the model")
+    p.add_argument("--blade-scale", type=float, default=None,
+                   help="blade scene scale (default: the model's; 0.5 for --synthetic); must match the model")
     p.add_argument("--discharge-time", type=float, default=30.0, help="pile discharge duration, s")
     p.add_argument("--fill-time", type=float, default=40.0, help="pile fill-and-discharge duration, s")
     p.add_argument("--blade-time", type=float, default=None, help="blade duration, s (default: the trajectory)")
@@ -32,7 +51,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sweep-models", nargs="*", default=[], help="extra pile models (e.g. other ranks) for --sweep")
     p.add_argument("--throughput", action="store_true", help="also time the 60 Hz reduced step at 1e5 and 1e6 particles")
     p.add_argument("--plots", default=None, help="directory for PNG plots (default: next to --json)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="built-in experiments: the scene seed; heldout-*: the held-out profile generator's seed")
     p.add_argument("--threads", type=int, default=None, help="numba threads (default: all)")
 
 
@@ -42,13 +62,23 @@ def _handler(args: argparse.Namespace) -> int:
 
     from granrom.core.jitflags import set_num_threads
     from granrom.core import experiments as X
+    from granrom.core.experiments import heldout as H
     from granrom.core.scene.spec import load_scene_spec
 
     set_num_threads(args.threads)
     out = Path(args.json)
     tmp = Path(tempfile.mkdtemp(prefix="granrom-bench-rom-"))
+    exps = _experiment_names(args.experiments, bool(args.profile))
+    user_profiles = _user_profiles(args.profile, args.interp)
+    needs_pile = any("pile" in e for e in exps) or args.throughput or any(sc == "pile" for sc, _ in user_profiles)
+    needs_blade = any("blade" in e for e in exps) or any(sc == "blade" for sc, _ in user_profiles)
     pile_model, blade_model = args.pile_model, args.blade_model
-    needs_pile = any(e.startswith("pile") for e in args.experiments) or args.throughput
+    if needs_pile and pile_model is None and not args.synthetic and not args.quick_model:
+        pile_model = _shipped("pile")
+    if needs_blade and blade_model is None and not args.synthetic:
+        blade_model = _shipped("blade")
+    args.pile_scale = _scale_for("pile", pile_model, args.pile_scale, 0.25)
+    args.blade_scale = _scale_for("blade", blade_model, args.blade_scale, 0.5)
     if needs_pile and pile_model is None and args.quick_model:
         pile_model = X.quick_pile_model(tmp / "pile-quick.h5", scale=args.pile_scale, seed=args.seed)
     if needs_pile and pile_model is None:
@@ -56,13 +86,17 @@ def _handler(args: argparse.Namespace) -> int:
             raise ValueError("give --pile-model (trained for the pile at --pile-scale), --quick-model or --synthetic")
         pile_model = X.synthetic_model_for("pile", load_scene_spec("pile", scale=args.pile_scale).grid(),
                                            tmp / "pile-synthetic.h5", seed=args.seed)
-    if "blade" in args.experiments and blade_model is None:
+    if needs_blade and blade_model is None:
         if not args.synthetic:
             raise ValueError("give --blade-model (trained for the blade at --blade-scale) or --synthetic")
         blade_model = X.synthetic_model_for("blade", load_scene_spec("blade", scale=args.blade_scale).grid(),
                                             tmp / "blade-synthetic.h5", seed=args.seed)
+    if needs_pile:
+        print(f"pile model {pile_model} (scale {args.pile_scale:g})", flush=True)
+    if needs_blade:
+        print(f"blade model {blade_model} (scale {args.blade_scale:g})", flush=True)
     results = []
-    for name in args.experiments:
+    for name in exps:
         if name == "pile-discharge":
             results.append(X.pile_discharge(pile_model, scale=args.pile_scale, j=args.outlet_velocity,
                                             duration=args.discharge_time, dt_red=args.dt_red, seed=args.seed))
@@ -71,7 +105,29 @@ def _handler(args: argparse.Namespace) -> int:
                                        dt_red=args.dt_red, seed=args.seed))
         elif name == "blade":
             results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed))
+        elif name == "heldout-pile":
+            results.append(H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+                                          duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
+                                          state=args.pile_state, progress=True))
+        elif name == "heldout-blade":
+            results.append(H.heldout_blade(blade_model, k=args.profiles, profile_seed=args.seed,
+                                           scale=args.blade_scale, seed=args.state_seed, progress=True))
         print(X.table(results[-1:]), flush=True)
+        _print_extra(results[-1])
+    for scene in ("pile", "blade"):
+        profs = [p for sc, p in user_profiles if sc == scene]
+        if not profs:
+            continue
+        if scene == "pile":
+            r = H.heldout_pile(pile_model, profiles=profs, scale=args.pile_scale, duration=args.heldout_time,
+                               dt_red=args.dt_red, seed=args.state_seed, state=args.pile_state, name="profile-pile",
+                               progress=True)
+        else:
+            r = H.heldout_blade(blade_model, profiles=profs, scale=args.blade_scale, seed=args.state_seed,
+                                name="profile-blade", progress=True)
+        results.append(r)
+        print(X.table(results[-1:]), flush=True)
+        _print_extra(r)
     sweep = []
     if args.sweep and needs_pile:
         for dt in (0.05, 0.17, 0.5, 1.0):
@@ -100,11 +156,89 @@ def _handler(args: argparse.Namespace) -> int:
     extra = {"synthetic": bool(args.synthetic), "sweep": sweep, "throughput": thr,
              "series": {r.name: r.series for r in results}}
     X.write_json(out, results, extra)
-    plots = X.plot(results, args.plots or out.parent / (out.stem + "-plots"))
+    plot_dir = args.plots or out.parent / (out.stem + "-plots")
+    plots = X.plot([r for r in results if not isinstance(r, H.ProfilesResult)], plot_dir)
+    for r in results:
+        if isinstance(r, H.ProfilesResult):
+            plots += H.plot_profiles_result(r, plot_dir)
     print(f"\nwrote {out} and {len(plots)} plots")
     if args.synthetic:
         print("NOTE: synthetic models -- the accuracy numbers only check the machinery.")
     return 0
+
+
+KNOWN = ("pile-discharge", "pile-fill", "blade", "heldout-pile", "heldout-blade")
+DEFAULT = ("pile-discharge", "pile-fill", "blade")
+
+
+def _experiment_names(given, with_profiles: bool) -> list[str]:
+    """``--experiments`` split on spaces and commas, checked; the default without it."""
+    from granrom.core.experiments.common import EXPERIMENTS
+
+    if not given:
+        return [] if with_profiles else list(DEFAULT)
+    names = [n.strip() for item in given for n in item.split(",") if n.strip()]
+    known = list(dict.fromkeys(list(KNOWN) + list(EXPERIMENTS)))
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise ValueError(f"unknown experiment(s) {bad}; known: {known}")
+    return list(dict.fromkeys(names))
+
+
+def _user_profiles(items, interp) -> list[tuple[str, object]]:
+    """(scene, profile) of each ``--profile``: blade if it has blade controls, else pile."""
+    from granrom.core.profiles import check_scene_controls, load_profile
+
+    out = []
+    for it in items:
+        p = load_profile(it, interp=interp)
+        scene = "blade" if any(n.startswith("blade_") for n in p.names) else "pile"
+        check_scene_controls(p, scene)
+        out.append((scene, p))
+    return out
+
+
+def _shipped(scene: str):
+    """The newest shipped ``models/<scene>*.h5`` next to the package, or None."""
+    import re
+    from pathlib import Path
+
+    import granrom.core as core
+
+    root = Path(core.__file__).resolve().parent.parent / "models"
+
+    def key(path):
+        return tuple((0, int(t), "") if t.isdigit() else (1, 0, t) for t in re.findall(r"\d+|\D+", path.name))
+
+    files = sorted(root.glob(f"{scene}*.h5"), key=key)
+    return str(files[-1]) if files else None
+
+
+def _scale_for(scene: str, model, given: float | None, fallback: float) -> float:
+    """The scene scale: the model file's (a different ``--SCENE-scale`` is an error), else the
+    given one, else ``fallback``."""
+    from granrom.core.experiments.heldout import model_scale
+
+    ms = model_scale(model) if model is not None else None
+    if ms is None:
+        return float(given if given is not None else fallback)
+    if given is not None and abs(float(given) - ms) > 1e-9:
+        raise ValueError(f"--{scene}-scale {given:g} does not match the {scene} model {model}, trained at scale "
+                         f"{ms:g}: drop --{scene}-scale or give a model trained at {given:g}")
+    return ms
+
+
+def _print_extra(r) -> None:
+    ex = r.extrapolation or {}
+    if ex.get("predictions"):
+        print(f"  {r.name}: {ex.get('extrapolating', 0)} of {ex['predictions']} predictions extrapolated "
+              f"({100 * (ex.get('fraction') or 0):.0f}%; controls outside the envelope: {ex.get('outside_controls', 0)}, "
+              f"unseen voxels: {ex.get('unseen_voxels', 0)})", flush=True)
+    summ = getattr(r, "summary", None)
+    if summ:
+        keys = ("exit_mad_over_mean_exit", "exit_mad_over_discharge_duration", "E_v", "E_v_weighted",
+                "force_rel_error", "force_rel_error_reduced")
+        print("  " + ", ".join(f"{k} {summ[k]:.3g}" for k in keys if summ.get(k) is not None), flush=True)
 
 
 def register(tree) -> None:

@@ -8,7 +8,7 @@ from typing import Callable
 
 import numpy as np
 
-from granrom.core.experiments.common import ExperimentResult, Timer, check_grid, load_predictor
+from granrom.core.experiments.common import ExperimentResult, Timer, check_grid, extrapolation_since, load_predictor
 from granrom.core.rom import metrics as M
 
 
@@ -72,6 +72,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     red = ReducedScene(spec, pred, "adaptive", initial=empty_state(), grid=grid, policy=pol, predict_period=dt_red,
                        v0=v0, record_counts=True, seed=seed)
     rs, sim2 = red.sim, red.scene.sim
+    ex0 = dict(getattr(pred, "extrapolation", {}) or {})
     timer = Timer()
     eh, ts = [], []
     k = 0
@@ -86,6 +87,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
             ts.append((k + 1) * sample_dt)
             k += 1
     t_red, cpu_red = timer.total, timer.cpu
+    extrap = extrapolation_since(pred, ex0)
     # E_h is relative to the material volume: it diverges as the hopper empties (paper: "increases
     # towards the end when there is less remaining material"); the accuracy uses the samples with
     # at least 20 % of the largest resolved volume
@@ -110,6 +112,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
                "reduction_particle_weighted": (float(np.sum(rs.stats.n_resolved_samples))
                                                / max(float(np.sum(rs.stats.n_total_samples)), 1.0)),
                "parking": rs.split.parking_stats(), "release": rs.split.release_stats()},
+        extrapolation=extrap,
         series={"t": ts, "E_h": eh, "N_A": list(map(int, rs.stats.n_resolved_samples)),
                 "N": list(map(int, rs.stats.n_total_samples))})
 
