@@ -12,9 +12,11 @@ def _configure_drive(p: argparse.ArgumentParser) -> None:
     from granrom.clients import config
 
     p.add_argument("scene", choices=("pile", "blade"), help="scene the service runs (picks the default profile)")
-    p.add_argument("--profile", help="built-in profile (pile-fill-discharge, blade-standard) or a CSV of t + "
-                   "control columns (default: the scene's built-in one)")
-    p.add_argument("--interp", choices=("linear", "previous"), default="linear", help="CSV interpolation")
+    p.add_argument("--profile", help="built-in profile (granrom profiles list: pile-fill-discharge, blade-standard, "
+                   "heldout-...) or a CSV/JSON file of t + control columns, the format of simulate/bench rom "
+                   "--profile (docs/profiles.md; default: the scene's built-in one)")
+    p.add_argument("--interp", choices=("linear", "previous", "step"), default=None,
+                   help="interpolation of a profile file (default: what the file states, else linear)")
     p.add_argument("--lockstep", action="store_true", help="step the service tick by tick (it must run --lockstep)")
     p.add_argument("--duration", type=float, help="profile seconds to play (default: the whole profile)")
     p.add_argument("--rate", type=float, help="control rate, Hz (default: the service's loop rate)")
@@ -26,14 +28,14 @@ def _configure_drive(p: argparse.ArgumentParser) -> None:
 def _drive(args: argparse.Namespace) -> int:
     from granrom.clients import config
     from granrom.clients.drive import drive, format_summary
-    from granrom.clients.profiles import default_profile, profile_by_name
+    from granrom.clients.profiles import default_profile, load_profile
     from granrom.clients.recorder import Recorder
     from granrom.clients.session import ClientError, GranromClient
 
     try:
         conn = config.from_args(args)
-        prof = profile_by_name(args.profile or default_profile(args.scene), interp=args.interp)
-    except ValueError as exc:
+        prof = load_profile(args.profile or default_profile(args.scene), scene=args.scene, interp=args.interp)
+    except (ValueError, FileNotFoundError) as exc:
         print(f"granrom client drive: {exc}", file=sys.stderr)
         return 2
     rec = None

@@ -15,6 +15,7 @@ MODULES = (
     "granrom.core.rom.commands",
     "granrom.core.experiments.commands",
     "granrom.core.io.commands",
+    "granrom.core.profiles.commands",
 )
 
 

@@ -73,18 +73,32 @@ class ProfilesResult(ExperimentResult):
 
 
 def model_scale(model_path) -> float | None:
-    """The scene scale a model file was trained at (its provenance ``scale`` or scene spec)."""
+    """The scene scale a model file was trained at: its scene spec's (provenance ``scene_spec``)
+    or provenance ``scale``, if the built-in scene at that scale has the model's grid; else None
+    (e.g. a synthetic model, whose provenance records no scene scale)."""
     import json
 
     from granrom.core.rom.modelfile import load_model
+    from granrom.core.scene.spec import load_scene_spec
 
-    prov = load_model(model_path).provenance
-    if prov.get("scale") is not None:
-        return float(prov["scale"])
+    m = load_model(model_path)
+    prov = m.provenance
+    cands = []
     try:
-        return float(json.loads(str(prov.get("scene_spec", "{}"))).get("scale"))
-    except (TypeError, ValueError):
-        return None
+        cands.append(float(json.loads(str(prov.get("scene_spec", "{}"))).get("scale")))
+    except (TypeError, ValueError, AttributeError):
+        pass
+    try:
+        cands.append(float(prov["scale"]))
+    except (KeyError, TypeError, ValueError):
+        pass
+    for sc in cands:
+        try:
+            if load_scene_spec(m.scene, scale=sc).grid() == m.grid:
+                return sc
+        except (ValueError, FileNotFoundError):
+            continue
+    return None
 
 
 def _extrap_total(rows, key="extrapolation") -> dict[str, Any]:

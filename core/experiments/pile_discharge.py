@@ -109,11 +109,12 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
     timer = Timer()
     h_red = []
     k = 0
-    while rs.t < duration - 1e-9:
-        t_next = ts[k] if k < len(ts) else duration
-        dt = min(dt_red, t_next - rs.t, duration - rs.t)
+    end = float(ts[-1]) if ts else duration  # the resolved run's whole windows
+    while rs.t < end - 1e-9:
+        t_next = ts[k] if k < len(ts) else end
+        dt = min(dt_red, t_next - rs.t)
         if dt <= 1e-9:
-            dt = min(dt_red, duration - rs.t)
+            dt = min(dt_red, end - rs.t)
         c = {**zero, **profile.mean(rs.t, rs.t + dt)}
         timer(red.step, dt, c)
         while k < len(ts) and rs.t >= ts[k] - 1e-6:

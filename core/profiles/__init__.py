@@ -253,13 +253,21 @@ def read_csv(path: str | Path, interp: str | None = None) -> Profile:
     """A profile from a CSV file with a ``t``/``time`` column (s) and one column per control."""
     p = Path(path)
     stated = None
+    meta: dict = {}
     rows = []
     with p.open(newline="") as fh:
         for r in csv.reader(fh):
             if not r or not "".join(r).strip():
                 continue
             if r[0].lstrip().startswith("#"):
-                stated = _file_interp(",".join(r)) or stated
+                line = ",".join(r)
+                stated = _file_interp(line) or stated
+                m = re.match(r"^#\s*meta\s*:\s*(\{.*\})\s*$", line.strip())
+                if m:
+                    try:
+                        meta = json.loads(m.group(1))
+                    except json.JSONDecodeError:
+                        pass
                 continue
             rows.append(r)
     if len(rows) < 2:
@@ -286,7 +294,7 @@ def read_csv(path: str | Path, interp: str | None = None) -> Profile:
     a = np.asarray(data)
     cols = {h: a[:, i] for i, h in enumerate(head) if i != tcol}
     it = normalise_interp(interp, str(p)) or normalise_interp(stated, f"{p}: '# interp:' comment") or "linear"
-    return Profile(str(p), a[:, tcol], cols, interp=it)
+    return Profile(str(p), a[:, tcol], cols, interp=it, meta=meta if isinstance(meta, dict) else {})
 
 
 def read_json(path: str | Path, interp: str | None = None) -> Profile:

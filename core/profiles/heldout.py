@@ -173,7 +173,9 @@ def blade_profile(seed: int, index: int, scale: float = 0.25, beyond: float = 0.
         half = 0.5 * push_len
         t1, t2 = half / v_push, half / v2
         dz = rng.uniform(-0.05, 0.05)
-        dz = float(np.clip(dz, -(sp.bed_thickness - depth) + 0.05, depth - 0.05))  # stay in the bed, not on the floor
+        d_top = (1.0 + beyond) * d_max if out_of_range else d_max
+        # stay in the bed (not on the floor), within the depth range, at least 0.05 m deep
+        dz = float(np.clip(dz, max(-(sp.bed_thickness - depth) + 0.05, depth - d_top), depth - 0.05))
         # the depth change happens over the second half's first 40 %
         t2a = 0.4 * t2
         phases += [(t1, v_push, 0.0), (t2a, v2, dz / t2a), (t2 - t2a, v2, 0.0)]

@@ -17,13 +17,20 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("scene", help="pile, blade, or a .json/.toml spec file")
     p.add_argument("--spec", help="spec file (overrides SCENE's built-in numbers)")
     p.add_argument("--scale", type=float, default=None, help="scene scale (see docs/scenes.md)")
-    p.add_argument("--duration", type=float, default=10.0, help="simulated seconds")
+    p.add_argument("--duration", type=float, default=None,
+                   help="simulated seconds (default 10, or the --profile's duration)")
     p.add_argument("--out", help="HDF5 snapshot file")
     p.add_argument("--snapshot-every", type=float, default=0.1, help="snapshot period, s")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--control", action="append", default=[], metavar="NAME=VALUE",
                    help="set a control (pile: outlet_velocity, emitter_rate, emitter_x; blade: blade_velocity, "
                         "blade_vertical_velocity); for the blade, a control replaces the standard trajectory")
+    p.add_argument("--profile", default=None, metavar="FILE",
+                   help="controls over time: a CSV or JSON profile (docs/profiles.md) or a built-in name "
+                        "(granrom profiles list); pile: set every 1/60 s; blade: the blade's prescribed velocities "
+                        "(replaces the standard trajectory)")
+    p.add_argument("--interp", choices=("linear", "previous", "step"), default=None,
+                   help="interpolation of the --profile file (default: what the file states, else linear)")
     p.add_argument("--initial", default=None,
                    help="pile: 'filled' (default, cached fill), 'empty' or a state file; blade: a state file")
     p.add_argument("--depth", type=float, default=None, help="blade: start at this cutting depth (m), at start_x")
@@ -52,12 +59,21 @@ def run_simulate(args: argparse.Namespace) -> dict:
     from granrom.core.scene.scene import build_blade, build_scene
     from granrom.core.scene.spec import PileSpec, load_scene_spec, spec_to_json
 
-    if args.duration <= 0:
-        raise ValueError(f"--duration must be > 0, got {args.duration}")
     controls = _parse_controls(args.control)
     spec = load_scene_spec(args.spec or args.scene, scale=args.scale)
     if args.spec and args.scene in ("pile", "blade") and spec.scene != args.scene:
         raise ValueError(f"--spec is a {spec.scene!r} spec but SCENE is {args.scene!r}")
+    profile = None
+    if getattr(args, "profile", None):
+        from granrom.core.profiles import load_profile
+
+        profile = load_profile(args.profile, scene=spec, interp=getattr(args, "interp", None), scale=spec.scale)
+        if spec.scene == "blade" and (controls or args.depth is not None):
+            raise ValueError("blade: --profile prescribes the blade's velocities; drop --control/--depth")
+    if args.duration is None:
+        args.duration = profile.duration if profile is not None and profile.duration > 0 else 10.0
+    if args.duration <= 0:
+        raise ValueError(f"--duration must be > 0, got {args.duration}")
     progress = not args.no_progress
     if isinstance(spec, PileSpec):
         init = args.initial or "filled"
@@ -66,9 +82,13 @@ def run_simulate(args: argparse.Namespace) -> dict:
         else:
             path = pile_state(spec, seed=args.seed, progress=progress) if init == "filled" else Path(init)
             scene = build_scene(spec, seed=args.seed, state=path)
+        if profile is not None:
+            controls.update(profile.at(0.0))
         controls.setdefault("outlet_velocity", spec.outlet_velocity_max)
     else:
         traj = None if (controls or args.depth is not None) else "standard"
+        if profile is not None:
+            traj = profile
         if args.initial:
             scene = build_scene(spec, seed=args.seed, state=args.initial, trajectory=traj)
         else:
@@ -89,7 +109,7 @@ def run_simulate(args: argparse.Namespace) -> dict:
     m0 = scene.particle_mass_in_domain() if spec.scene == "pile" else None
     t_start, steps0 = sim.t, sim.step_count
     total = max(1, int(round(args.duration / sim.dt)))
-    chunk = max(1, int(round(min(0.05, args.duration) / sim.dt)))
+    chunk = max(1, int(round(min(0.05 if profile is None or spec.scene != "pile" else 1 / 60, args.duration) / sim.dt)))
     particle_steps = 0
     forces = []
     mass_log = []
@@ -102,6 +122,8 @@ def run_simulate(args: argparse.Namespace) -> dict:
     done = 0
     while done < total:
         k = min(chunk, total - done)
+        if profile is not None and spec.scene == "pile":
+            scene.set_controls(profile.at(sim.t - t_start))
         n_before = sim.particles.n
         sim.step(k)
         done += k
@@ -120,7 +142,8 @@ def run_simulate(args: argparse.Namespace) -> dict:
     summary = {"scene": spec.scene, "scale": spec.scale, "seed": args.seed, "duration_s": args.duration,
                "dt_s": sim.dt, "steps": steps, "particles_start": n0, "particles_end": sim.particles.n,
                "wall_time_s": wall, "particle_steps_per_s": particle_steps / wall if wall > 0 else None,
-               "controls": dict(scene.controls), "out": args.out}
+               "controls": dict(scene.controls), "out": args.out,
+               "profile": profile.name if profile is not None else None}
     print(f"\n{spec.scene} (scale {spec.scale:g}): {n0} -> {sim.particles.n} particles, {steps} steps of "
           f"{sim.dt:.3g} s, wall {wall:.1f} s, {summary['particle_steps_per_s'] or 0:.3g} particle-steps/s")
     if spec.scene == "pile":

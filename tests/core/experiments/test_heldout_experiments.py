@@ -1,0 +1,126 @@
+"""The held-out experiments (``bench rom --experiments heldout-pile heldout-blade``) and a
+user's ``--profile`` on tiny cases with synthetic models: the rows carry the fields issue 15
+asks for; every experiment reports its extrapolation; the scale follows the model."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from granrom.core import experiments as X
+from granrom.core.experiments import heldout as H
+from granrom.core.profiles import Profile, phases_profile
+from granrom.core.rom.train import train_synthetic_model
+from granrom.core.scene.spec import load_scene_spec
+
+SCALE = 0.25
+
+
+@pytest.fixture(scope="module")
+def pile_model(tmp_path_factory):
+    grid = load_scene_spec("pile", scale=SCALE).grid()
+    return train_synthetic_model(tmp_path_factory.mktemp("m") / "pile.h5", scene="pile", grid=grid, seed=0)
+
+
+@pytest.fixture(scope="module")
+def pile_state(tmp_path_factory):
+    """A packed (unsettled) pile of 300 particles: no resolved fill run."""
+    from granrom.core.scene.packing import pack_pile
+    from granrom.core.scene.scene import build_pile
+    from granrom.core.scene.statefile import save_state
+
+    spec = load_scene_spec("pile", scale=SCALE)
+    scene = build_pile(spec, particles=pack_pile(spec, n=300, seed=0))
+    return save_state(tmp_path_factory.mktemp("s") / "pile.h5", scene.sim, {"scene": "pile"})
+
+
+PILE_KEYS = {"speedup", "accuracy", "error_measure", "profiles", "extrapolated_fraction", "per_profile",
+             "exit_mad_over_mean_exit", "exit_mad_over_discharge_duration", "E_v", "E_v_weighted"}
+
+
+def test_heldout_pile_small(pile_model, pile_state, tmp_path):
+    r = H.heldout_pile(pile_model, k=3, duration=0.4, sample_dt=0.2, state=pile_state)
+    row = json.loads(json.dumps(r.row(), default=float))
+    assert PILE_KEYS <= set(row) and row["profiles"] == 3 and row["name"] == "heldout-pile"
+    assert [p["kind"] for p in row["per_profile"]] == ["smooth", "step", "fill-discharge"]
+    assert row["per_profile"][2]["emitter"] is True
+    assert row["speedup"] == pytest.approx(float(np.median([p["speedup"] for p in row["per_profile"]])))
+    ex = row["extrapolation"]
+    assert ex["predictions"] == sum(p["extrapolation"]["predictions"] for p in row["per_profile"]) > 0
+    assert 0.0 <= row["extrapolated_fraction"] <= 1.0
+    for p in row["per_profile"]:
+        assert p["E_h_samples"] >= 1 and np.isfinite(p["E_h_mean"])
+    s = r.series["profiles"][0]
+    assert len(s["t"]) == len(s["E_h"]) == 2
+    (png,) = H.plot_profiles_result(r, tmp_path / "plots")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_constant_profile_is_the_built_in_discharge(pile_model, pile_state):
+    """pile_profile_run under a constant profile exits the particles at the times
+    pile-discharge's resolved run does (the same machinery)."""
+    from granrom.core.experiments.pile_discharge import pile_profile_run
+
+    spec = load_scene_spec("pile", scale=SCALE)
+    pred = X.common.load_predictor(pile_model)
+    prof = Profile("c", [0.0], {"outlet_velocity": [0.5]})
+    run = pile_profile_run(pred, spec, pile_state, prof, 0.4, sample_dt=0.2, surfaces=False)
+    ref = X.pile_discharge(pile_model, scale=SCALE, j=0.5, duration=0.4, sample_dt=0.2, state=pile_state)
+    assert len(run["t"]) == len(ref.series["t"]) == 2
+    np.testing.assert_allclose(run["E_v"], ref.series["E_v"], rtol=1e-9)
+    assert ref.extrapolated_fraction is not None and ref.row()["extrapolated_fraction"] == ref.extrapolated_fraction
+
+
+@pytest.mark.slow
+def test_heldout_blade_small(tmp_path):
+    grid = load_scene_spec("blade", scale=SCALE).grid()
+    model = train_synthetic_model(tmp_path / "blade.h5", scene="blade", grid=grid, seed=0)
+    profs = [phases_profile([(0.2, 1.0, -0.5), (0.2, 1.0, 0.0), (0.1, 0.0, 0.5)], "p1")]
+    r = H.heldout_blade(model, profiles=profs)
+    row = r.row()
+    assert {"speedup", "accuracy", "force_rel_error", "E_v", "per_profile", "extrapolated_fraction"} <= set(row)
+    p = row["per_profile"][0]
+    assert p["t_push"] == [pytest.approx(0.2), pytest.approx(0.4)] and p["duration_s"] == pytest.approx(0.5)
+    assert p["extrapolation"]["predictions"] >= 2
+    (png,) = H.plot_profiles_result(r, tmp_path / "plots")
+    assert png.exists()
+
+
+def test_bench_rom_cli_heldout_pile_and_profile_file(pile_model, pile_state, tmp_path):
+    from granrom.core.cli import main
+
+    prof = tmp_path / "mine.csv"
+    prof.write_text("# interp: step\nt,outlet_velocity\n0,0.2\n0.1,0.4\n0.3,0.4\n")
+    out = tmp_path / "r.json"
+    rc = main(["bench", "rom", "--json", str(out), "--experiments", "heldout-pile,", "--pile-model", str(pile_model),
+               "--profiles", "1", "--heldout-time", "0.3", "--pile-state", str(pile_state), "--profile", str(prof),
+               "--threads", "1"])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    names = [e["name"] for e in doc["experiments"]]
+    assert names == ["heldout-pile", "profile-pile"]
+    for e in doc["experiments"]:
+        assert "extrapolated_fraction" in e
+    assert doc["experiments"][0]["profiles"] == 1 and doc["experiments"][1]["per_profile"][0]["duration_s"] == 0.3
+    assert doc["experiments"][1]["per_profile"][0]["profile"] == str(prof)
+    assert (tmp_path / "r-plots" / "heldout-pile.png").exists()
+
+
+def test_bench_rom_refuses_bad_input(tmp_path, capsys):
+    from granrom.core.cli import main
+    from granrom.core.experiments.commands import _shipped
+
+    blade = _shipped("blade")
+    if blade is None:
+        pytest.skip("no shipped blade model")
+    assert H.model_scale(blade) == pytest.approx(0.25)
+    assert main(["bench", "rom", "--json", str(tmp_path / "x.json"), "--experiments", "blade",
+                 "--blade-scale", "0.5"]) == 2
+    assert "does not match the blade model" in capsys.readouterr().err
+    assert main(["bench", "rom", "--json", str(tmp_path / "x.json"), "--experiments", "nope"]) == 2
+    assert "unknown experiment" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,outlet_velocity,shovel\n0,1,2\n")
+    assert main(["bench", "rom", "--json", str(tmp_path / "x.json"), "--profile", str(bad)]) == 2
+    assert "unknown control(s) ['shovel']" in capsys.readouterr().err
