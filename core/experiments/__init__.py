@@ -26,6 +26,12 @@ the same control values.
 particles that leave the co-moving grid until they are at rest. Error: E_h of the final surface;
 also E_v over time and the blade force (predicted vs measured reaction).
 
+``heldout-pile`` and ``heldout-blade`` (:mod:`granrom.core.experiments.heldout`): the same
+pairs of runs under control profiles no campaign trained on (the seeded generator
+:mod:`granrom.core.profiles.heldout`) or a user's profile files, with the medians over the
+profiles. Every experiment reports the fraction of its reduced run's predictions that
+extrapolated (``extrapolated_fraction``; counts in ``extrapolation``).
+
 Everything is parameterised by the scene ``scale`` and the durations so a small version runs on
 two cores; the model file must match the scene's grid (``--model``).
 """
@@ -36,6 +42,8 @@ from granrom.core.experiments.pile_discharge import pile_discharge
 from granrom.core.experiments.pile_fill import fill_schedule, pile_fill
 from granrom.core.experiments.quick_model import quick_pile_model
 from granrom.core.experiments.throughput import step_throughput
+from granrom.core.experiments.heldout import heldout_blade, heldout_pile
 
-__all__ = ["EXPERIMENTS", "ExperimentResult", "blade", "fill_schedule", "pile_discharge", "pile_fill", "plot",
+__all__ = ["EXPERIMENTS", "ExperimentResult", "blade", "fill_schedule", "heldout_blade", "heldout_pile",
+           "pile_discharge", "pile_fill", "plot",
            "push_force_errors", "quick_pile_model", "step_throughput", "synthetic_model_for", "table", "write_json"]
