@@ -312,7 +312,7 @@ def plot_profiles_result(r: ProfilesResult, out_dir: str | Path) -> list[Path]:
             if j is not None:
                 axes[2].plot(tc, j, drawstyle="steps-post" if s.get("interp") == "previous" else "default",
                              color=ln.get_color())
-        axes[0].set_ylim(0, min(1.5, axes[0].get_ylim()[1]))
+        axes[0].set_ylim(bottom=0)
         axes[0].set_xlabel("t (s)")
         axes[0].set_ylabel("E_h (eq. 13, relative)")
         axes[0].set_title(f"{r.name}: accuracy {100 * r.accuracy:.1f}%")
