@@ -132,7 +132,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
         ts.append(sim.t - t0)
         ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=f.mass_density > 0))
         f_pred.append(None if out.force is None else np.asarray(out.force, float).tolist())
-    t_res = timer.total
+    t_res, cpu_res = timer.total, timer.cpu
     # the final surfaces on a world grid over the bed
     L, W = spec.bed_length, spec.bed_width_eff
     bed_grid = GridSpec((0.0, -0.5 * W, -0.5), (L, W, 3.0), (max(1, int(L / 0.1)), max(1, int(W / 0.1)), 1))
@@ -152,7 +152,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
         fl = timer(red.step, dt_red, c)
         f_red.append(None if fl.force is None else np.asarray(fl.force, float).tolist())
         t_red_series.append(sim2.t - t1)
-    t_red = timer.total
+    t_red, cpu_red = timer.total, timer.cpu
     extrap = extrapolation_since(pred, ex0)
     p2 = sim2.particles
     h_red = particle_surface_height(p2.x[: p2.n], p2.radius[: p2.n], bed_grid)
@@ -181,7 +181,8 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
         settings={"scale": scale, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path),
                   "controls": names, "dt": float(sim.dt),
                   "trajectory": traj.name if custom else traj, "t_push": list(t_push) if t_push else None},
-        extra={"E_v_mean": float(np.mean(ev)) if ev else None, "force": force_err},
+        extra={"E_v_mean": float(np.mean(ev)) if ev else None, "force": force_err,
+               "cpu_res_s": cpu_res, "cpu_red_s": cpu_red},
         extrapolation=extrap,
         series={"t": ts, "E_v": ev, "force_resolved": f_res, "force_resolved_quasi_static": f_qs,
                 "force_model_on_resolved": f_pred, "force_reduced": f_red})

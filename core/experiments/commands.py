@@ -236,7 +236,7 @@ def _print_extra(r) -> None:
               f"unseen voxels: {ex.get('unseen_voxels', 0)})", flush=True)
     summ = getattr(r, "summary", None)
     if summ:
-        keys = ("exit_mad_over_mean_exit", "exit_mad_over_discharge_duration", "E_v", "E_v_weighted",
+        keys = ("speedup_cpu", "exit_mad_over_mean_exit", "exit_mad_over_discharge_duration", "E_v", "E_v_weighted",
                 "force_rel_error", "force_rel_error_reduced")
         print("  " + ", ".join(f"{k} {summ[k]:.3g}" for k in keys if summ.get(k) is not None), flush=True)
 

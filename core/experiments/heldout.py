@@ -10,7 +10,9 @@ initial material volume remains in the resolved run; the exit times of the initi
 (MAD against the mean resolved exit time and against the discharge duration); E_v of the model
 on the resolved occupancy (eq. 12, unweighted and mass-weighted, means over the samples with
 material); the wall times and the fraction of the reduced run's predictions that extrapolated.
-Over the profiles: ``accuracy`` = 1 - median time-mean E_h, ``speedup`` = median speed-up,
+Over the profiles: ``accuracy`` = 1 - median time-mean E_h, ``speedup`` = median speed-up
+(wall time of the stepping; ``speedup_cpu`` the same in process CPU time, the fairer number on
+a loaded machine),
 ``exit_mad_over_mean_exit`` = median, and the medians of the rest.
 
 ``heldout-blade`` (reduced with the engine for the particles outside the grid, as ``blade``):
@@ -137,6 +139,8 @@ def pile_profile_metrics(run: dict, remaining: float = REMAINING_FRACTION) -> di
 
     return {"t_res": run["t_res"], "t_red": run["t_red"],
             "speedup": run["t_res"] / run["t_red"] if run["t_red"] > 0 else None,
+            "cpu_res": run["cpu_res"], "cpu_red": run["cpu_red"],
+            "speedup_cpu": run["cpu_res"] / run["cpu_red"] if run["cpu_red"] > 0 else None,
             "E_h_mean": float(np.mean(used)) if used else None, "E_h_samples": len(used),
             "E_h_final": _num(eh[-1]) if eh else None,
             "volume_initial_m3": v_init, "volume_final_resolved_m3": v_res[-1] if v_res else None,
@@ -205,6 +209,7 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
     eh = _median(r["E_h_mean"] for r in rows)
     ex = _extrap_total(rows)
     summary = {"speedup": _median(r["speedup"] for r in rows),
+               "speedup_cpu": _median(r["speedup_cpu"] for r in rows),
                "exit_mad_over_mean_exit": _median(r["exit_mad_over_mean_exit"] for r in rows),
                "exit_mad_over_discharge_duration": _median(r["exit_mad_over_discharge_duration"] for r in rows),
                "E_v": _median(r["E_v"] for r in rows), "E_v_weighted": _median(r["E_v_weighted"] for r in rows),
@@ -250,6 +255,8 @@ def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_see
         row = {"profile": p.name, "kind": p.meta.get("kind", "file"), "beyond": p.meta.get("beyond"),
                "duration_s": r.t_real, "push_speed": p.meta.get("push_speed"), "push_depth": p.meta.get("push_depth"),
                "vx_min": vx_lo, "vx_max": vx_hi, "t_res": r.t_res, "t_red": r.t_red, "speedup": r.speedup,
+               "cpu_res": r.extra.get("cpu_res_s"), "cpu_red": r.extra.get("cpu_red_s"),
+               "speedup_cpu": (r.extra["cpu_res_s"] / r.extra["cpu_red_s"]) if r.extra.get("cpu_red_s") else None,
                "E_h_final": r.error, "accuracy": r.accuracy, "E_v": r.extra.get("E_v_mean"),
                "t_push": r.settings.get("t_push"), "push_samples": fm.get("push_samples"),
                "fx_mean_resolved": fm.get("fx_mean_resolved"), "fx_mean_model": fm.get("fx_mean_model"),
@@ -267,6 +274,7 @@ def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_see
     eh = _median(r["E_h_final"] for r in rows)
     ex = _extrap_total(rows)
     summary = {"speedup": _median(r["speedup"] for r in rows),
+               "speedup_cpu": _median(r["speedup_cpu"] for r in rows),
                "force_rel_error": _median(r["force_rel_error"] for r in rows),
                "force_rel_error_abs_max": max((abs(r["force_rel_error"]) for r in rows
                                                if r["force_rel_error"] is not None), default=None),

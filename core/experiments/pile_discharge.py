@@ -71,7 +71,7 @@ def _pile_discharge_resolved(res_scene, pred, grid, spec, controls, j, v0, durat
         if h0 is not None:
             surfaces.append(_fill_surface(sim.particles, grid, h0))
     res_exit = {i: t - t_start for i, t in res_scene.exit_times.items()}
-    extra = {"surfaces": surfaces, "extrapolation": extrapolation_since(pred, ex0)}
+    extra = {"surfaces": surfaces, "extrapolation": extrapolation_since(pred, ex0), "cpu": timer.cpu}
     return timer.total, res_exit, ts, ev, ev_w, et, nocc, extra
 
 
@@ -122,7 +122,7 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
                 h_red.append(_fill_surface(red.particles, grid, h0))
             k += 1
     t_red = timer.total
-    return {"t_res": t_res, "t_red": t_red, "res_exit": res_exit, "red_exit": dict(red.exit_times), "ids0": ids0,
+    return {"t_res": t_res, "t_red": t_red, "cpu_res": rx["cpu"], "cpu_red": timer.cpu, "res_exit": res_exit, "red_exit": dict(red.exit_times), "ids0": ids0,
             "n0": n0, "t": ts, "E_v": ev, "E_v_weighted": ev_w, "E_T": et, "occupied": nocc,
             "h_res": rx["surfaces"], "h_red": h_red, "h0": h0, "h_init": h_init,
             "cell_area": float(grid.voxel_size[0] * grid.voxel_size[1]), "predictions": rs.stats.predictions,
