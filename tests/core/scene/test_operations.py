@@ -141,3 +141,20 @@ def test_piecewise_velocity():
     assert pv.velocity(0.5) == (1.0, -0.25) and pv.velocity(2.0) == (1.0, 0.0) and pv.velocity(5.0) == (0.0, 0.0)
     assert pv.displacement(4.0) == pytest.approx((3.0, 0.25))
     assert pv.duration == 4.0
+
+
+def test_profile_velocity_follows_a_blade_profile():
+    from granrom.core.profiles import Profile, phases_profile
+    from granrom.core.scene.spec import load_scene_spec
+    from granrom.core.scene.trajectory import ProfileVelocity, trajectory_velocity
+
+    spec = load_scene_spec("blade", scale=0.25)
+    std = trajectory_velocity("standard", spec)
+    prof = trajectory_velocity(phases_profile(spec.trajectory_phases(), "p"), spec)
+    assert isinstance(prof, ProfileVelocity)
+    for t in (0.0, 0.5, 1.0, 1.5, 2.3, 3.3, 3.8, -1.0):
+        assert prof.velocity(t) == pytest.approx(std.velocity(t))
+    lin = ProfileVelocity(Profile("l", [0.0, 1.0], {"blade_velocity": [0.0, 1.0]}), t0=2.0)
+    assert lin.velocity(2.5) == pytest.approx((0.5, 0.0)) and lin.velocity(1.0) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="blade_velocity"):
+        ProfileVelocity(Profile("x", [0.0], {"outlet_velocity": [1.0]}))
