@@ -7,6 +7,8 @@ import argparse
 def _configure_serve(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="settings file (JSON or TOML; keys as the GRANROM_* settings)")
     p.add_argument("--scene", choices=("pile", "blade"), help="scene (default pile)")
+    p.add_argument("--scale", type=float, help="scene scale (default: the quickest shipped model's, 0.25); "
+                   "picks the shipped model trained at this scale and refuses a model trained at another")
     p.add_argument("--model", help="model file to register and activate (default: the registry's active "
                    "model, else the shipped models/<scene>*.h5)")
     p.add_argument("--model-dir", help="model registry directory")
@@ -37,16 +39,47 @@ def _version_key(path) -> tuple:
     return tuple((0, int(t), "") if t.isdigit() else (1, 0, t) for t in re.findall(r"\d+|\D+", path.name))
 
 
-def shipped_model(scene: str, root=None):
-    """The newest shipped ``models/<scene>*.h5`` (highest version number in its name) next to
-    the package tree (or in ``root``), or None."""
+#: the scale ``granrom serve`` picks when none is given: the smallest shipped scenes start quickest
+DEFAULT_SCALE = 0.25
+
+
+def shipped_models(scene: str, root=None) -> list[tuple[object, float | None]]:
+    """The shipped ``models/<scene>*.h5`` with the scale each was trained for, oldest version
+    first (numbers in the names compared by value)."""
     from pathlib import Path
 
     import granrom.server as srv
+    from granrom.core.rom.modelfile import ModelFileError, read_model_scale
 
     root = Path(srv.__file__).resolve().parent.parent / "models" if root is None else Path(root)
-    files = sorted(root.glob(f"{scene}*.h5"), key=_version_key)
-    return files[-1] if files else None
+    out = []
+    for f in sorted(root.glob(f"{scene}*.h5"), key=_version_key):
+        try:
+            out.append((f, read_model_scale(f)))
+        except ModelFileError:  # unreadable here: loading it reports the error
+            out.append((f, None))
+    return out
+
+
+def shipped_model(scene: str, root=None, scale: float | None = None):
+    """The newest shipped ``models/<scene>*.h5`` (highest version number in its name) trained at
+    ``scale`` (default :data:`DEFAULT_SCALE`, else any scale), next to the package tree (or in
+    ``root``), or None when none is shipped. Raises ValueError when ``scale`` is given and no
+    shipped model of the scene was trained at it."""
+    import math
+
+    files = shipped_models(scene, root)
+    if not files:
+        return None
+    want = DEFAULT_SCALE if scale is None else float(scale)
+    match = [f for f, s in files if s is not None and math.isclose(s, want, rel_tol=1e-9)]
+    if match:
+        return match[-1]
+    if scale is None:
+        return files[-1][0]
+    have = sorted({s for _f, s in files if s is not None})
+    raise ValueError(f"no shipped {scene} model is trained at scale {want:g} (shipped: "
+                     f"{', '.join(f'{s:g}' for s in have) or 'none with a recorded scale'}); pass --model FILE")
 
 
 def shipped_state(model_path):
@@ -81,7 +114,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     over = dict(scene=args.scene, model=args.model, model_dir=args.model_dir, mode=args.mode, host=args.host,
                 port=args.port, token=args.token, instance=args.instance, rate_hz=args.rate,
-                lockstep=args.lockstep, zenoh_config=args.zenoh_config)
+                lockstep=args.lockstep, zenoh_config=args.zenoh_config, scene_scale=args.scale)
     if args.zenoh_listen:
         over["zenoh_listen"] = args.zenoh_listen
     if args.zenoh_connect:
@@ -90,7 +123,7 @@ def _serve(args: argparse.Namespace) -> int:
     if args.mode is None and "GRANROM_MODE" not in os.environ and not _config_sets(args.config, "mode"):
         s = s.model_copy(update={"mode": "reduced"})  # the command's default: the scene's reduced DEM
     if s.model is None and Registry(s.model_dir, s.scene).active is None:
-        m = shipped_model(s.scene)
+        m = shipped_model(s.scene, scale=s.scene_scale)
         if m is not None:
             s = s.model_copy(update={"model": m})
             print(f"granrom serve: using the shipped model {m}")

@@ -75,8 +75,10 @@ class Settings(BaseSettings):
                                   "fit the pile's hopper (load tests at 1e5 particles)")
     initial_state: Path | None = Field(None, description="start the reduced/adaptive runtime from this "
                                        "state file (granrom.core.scene.statefile format) instead of packing")
-    scene_scale: float | None = Field(None, gt=0, description="scene scale when the model carries no "
-                                      "scene spec (None: the scale whose grid matches the model's, else 1)")
+    scene_scale: float | None = Field(None, gt=0, description="scene scale: the shipped model trained at this "
+                                      "scale is picked, and a model trained at another scale is refused; for "
+                                      "a model with no scene spec, the scale of its scene (None: the scale "
+                                      "whose grid matches the model's, else 1)")
     scene_spec: Path | None = Field(None, description="scene spec file (JSON/TOML) overriding the model's")
     blade_depth: float | None = Field(None, description="blade: initial cutting depth below the bed "
                                       "surface, m (None: the spec's push_depth)")

@@ -56,7 +56,8 @@ def push_force_errors(t, f_res, f_model, t_push: tuple[float, float], sample_dt:
 
 
 def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = None, dt_red: float = 1 / 60,
-          cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0, progress: bool = False) -> ExperimentResult:
+          cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0, progress: bool = False,
+          overrides: dict[str, Any] | None = None, name: str = "blade") -> ExperimentResult:
     """Paper Fig. 12-14 (see module doc).
 
     The model's controls come from the blade's velocity (``blade_velocity`` = vx and, for a model
@@ -65,7 +66,8 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     ``m dv / T`` of the trajectory's velocity steps); ``force_resolved_quasi_static`` the same
     without the inertial term (weight and contact forces: what the model is trained on). The
     push-phase errors of fx (:func:`push_force_errors`) are in ``extra["force"]``: of the model
-    on the resolved occupancy, and of the reduced run's force averaged over the same windows."""
+    on the resolved occupancy, and of the reduced run's force averaged over the same windows.
+    ``overrides``: scene spec fields (e.g. ``{"bed_front_margin": 2.5}``)."""
     from granrom.core.cg.fields import particle_surface_height
     from granrom.core.grid import GridSpec
     from granrom.core.rom.scene import ReducedScene
@@ -73,7 +75,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     from granrom.core.scene.scene import build_scene
     from granrom.core.scene.spec import load_scene_spec
 
-    spec = load_scene_spec("blade", scale=scale)
+    spec = load_scene_spec("blade", scale=scale, **(overrides or {}))
     res_scene = build_scene(spec, seed=seed)
     grid = res_scene.grid
     pred = load_predictor(model_path)
@@ -143,11 +145,11 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
             red_avg.append(fr[m].mean(axis=0).tolist() if m.any() else [np.nan] * 3)
         force_err["reduced"] = push_force_errors(ts, f_qs, red_avg, t_push, sample_dt)
     return ExperimentResult(
-        name="blade", mode="reduced", t_real=duration, t_res=t_res, t_red=t_red, reduction=rs.reduction_factor(),
+        name=name, mode="reduced", t_real=duration, t_res=t_res, t_red=t_red, reduction=rs.reduction_factor(),
         error=float(e_h if np.isfinite(e_h) else 1.0), error_measure="final-surface relative E_h (eq. 13)",
         n_particles=int(p.n),
         settings={"scale": scale, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path),
-                  "controls": names, "dt": float(sim.dt)},
+                  "controls": names, "dt": float(sim.dt), "overrides": dict(overrides or {})},
         extra={"E_v_mean": float(np.mean(ev)) if ev else None, "force": force_err},
         series={"t": ts, "E_v": ev, "force_resolved": f_res, "force_resolved_quasi_static": f_qs,
                 "force_model_on_resolved": f_pred, "force_reduced": f_red})

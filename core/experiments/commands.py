@@ -10,7 +10,9 @@ import argparse
 def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", required=True, help="write the results here")
     p.add_argument("--experiments", nargs="+", default=["pile-discharge", "pile-fill", "blade"],
-                   choices=["pile-discharge", "pile-fill", "blade"], help="which experiments to run")
+                   choices=["pile-discharge", "pile-fill", "blade", "pile-fill-paper", "blade-paper"],
+                   help="which experiments to run (the *-paper ones at the paper's sizes: scale-0.5 hopper, "
+                        "full-width blade)")
     p.add_argument("--pile-model", help="model file for the pile at --pile-scale (grid must match)")
     p.add_argument("--blade-model", help="model file for the blade at --blade-scale (grid must match)")
     p.add_argument("--synthetic", action="store_true",
@@ -32,6 +34,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sweep-models", nargs="*", default=[], help="extra pile models (e.g. other ranks) for --sweep")
     p.add_argument("--throughput", action="store_true", help="also time the 60 Hz reduced step at 1e5 and 1e6 particles")
     p.add_argument("--plots", default=None, help="directory for PNG plots (default: next to --json)")
+    p.add_argument("--beds", default="0,1,2",
+                   help="blade-paper: comma-separated bed seeds (default 0,1,2; no campaign uses them)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="numba threads (default: all)")
 
@@ -56,6 +60,8 @@ def _handler(args: argparse.Namespace) -> int:
             raise ValueError("give --pile-model (trained for the pile at --pile-scale), --quick-model or --synthetic")
         pile_model = X.synthetic_model_for("pile", load_scene_spec("pile", scale=args.pile_scale).grid(),
                                            tmp / "pile-synthetic.h5", seed=args.seed)
+    if "blade-paper" in args.experiments and blade_model is None and not args.synthetic:
+        raise ValueError("give --blade-model (the full-width blade's model, e.g. models/blade-scale1-1.h5)")
     if "blade" in args.experiments and blade_model is None:
         if not args.synthetic:
             raise ValueError("give --blade-model (trained for the blade at --blade-scale) or --synthetic")
@@ -71,6 +77,14 @@ def _handler(args: argparse.Namespace) -> int:
                                        dt_red=args.dt_red, seed=args.seed))
         elif name == "blade":
             results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed))
+        elif name == "pile-fill-paper":
+            results.append(X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
+                                             dt_red=args.dt_red, seed=args.seed))
+        elif name == "blade-paper":
+            beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
+            results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time))
+        else:
+            raise ValueError(f"unknown experiment {name!r}; known: {', '.join(X.EXPERIMENTS)}")
         print(X.table(results[-1:]), flush=True)
     sweep = []
     if args.sweep and needs_pile:

@@ -8,12 +8,17 @@ from typing import Any, Callable
 
 import numpy as np
 
-EXPERIMENTS = ("pile-discharge", "pile-fill", "blade")
+EXPERIMENTS = ("pile-discharge", "pile-fill", "blade", "pile-fill-paper", "blade-paper")
 
 
 @dataclass
 class ExperimentResult:
-    """One row of the Table-1-style output (see module doc); ``series`` holds time series."""
+    """One row of the Table-1-style output (see module doc); ``series`` holds time series.
+
+    ``n_particles`` is the resolved run's size (the discharge's initial pile, the fill's final
+    pile, the blade's bed); ``mean_particles`` and ``peak_particles`` the resolved particle count
+    averaged over the run's samples and its largest (default: ``n_particles``, for runs whose
+    count does not change)."""
 
     name: str
     mode: str
@@ -24,6 +29,8 @@ class ExperimentResult:
     error: float
     error_measure: str
     n_particles: int = 0
+    mean_particles: float | None = None
+    peak_particles: int | None = None
     settings: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
     series: dict[str, list] = field(default_factory=dict)
@@ -42,7 +49,10 @@ class ExperimentResult:
                 "t_red_over_t_real": self.t_red / self.t_real, "speedup": self.speedup,
                 "reduction": self.reduction, "accuracy": self.accuracy, "error_measure": self.error_measure,
                 "error": self.error, "t_real": self.t_real, "t_res": self.t_res, "t_red": self.t_red,
-                "n_particles": self.n_particles, "settings": self.settings, "extra": self.extra}
+                "n_particles": self.n_particles,
+                "mean_particles": float(self.n_particles if self.mean_particles is None else self.mean_particles),
+                "peak_particles": int(self.n_particles if self.peak_particles is None else self.peak_particles),
+                "settings": self.settings, "extra": self.extra}
 
 
 class Timer:

@@ -76,9 +76,12 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
     cmp_ = M.compare_exit_times(res_exit, dict(red.exit_times), bin_width=1.0, t_max=duration)
     # the paper's base (metrics.ExitTimeComparison.duration_relative_mad); per mean exit time in extra
     err = cmp_.duration_relative_mad if np.isfinite(cmp_.duration_relative_mad) else 1.0
+    exits = np.sort(np.fromiter(res_exit.values(), float, len(res_exit)))
+    n_t = n0 - np.searchsorted(exits, np.asarray(ts, float), side="right") if len(ts) else np.array([n0])
     return ExperimentResult(
         name="pile-discharge", mode="reduced", t_real=duration, t_res=t_res, t_red=t_red, reduction=0.0,
         error=float(err), error_measure="exit-time MAD / discharge duration", n_particles=n0,
+        mean_particles=float(np.mean(np.r_[n0, n_t])), peak_particles=int(n0),
         settings={"scale": scale, "j": j, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path)},
         extra={"exit": {k: v for k, v in cmp_.summary().items() if k not in ("bins", "rate_resolved", "rate_reduced")},
                "E_v_mean": live_mean(ev), "E_v_weighted_mean": live_mean(ev_w), "E_T_mean": live_mean(et),

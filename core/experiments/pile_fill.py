@@ -12,10 +12,11 @@ from granrom.core.experiments.common import ExperimentResult, Timer, check_grid,
 from granrom.core.rom import metrics as M
 
 
-def fill_schedule(spec, duration: float) -> Callable[[float], dict[str, float]]:
-    """Controls over time for the fill-and-discharge experiment (a shortened Fig. 8b): inflow
-    for the first 45 %, outflow at 0.3 m/s from 30 %, then 0.5 m/s, then 1 m/s for the last 20 %."""
-    rate = 0.6 * spec.emitter_rate_max_eff
+def fill_schedule(spec, duration: float, rate_fraction: float = 0.6) -> Callable[[float], dict[str, float]]:
+    """Controls over time for the fill-and-discharge experiment (a shortened Fig. 8b): inflow at
+    ``rate_fraction`` of the emitter's largest rate for the first 45 %, outflow at 0.3 m/s from
+    30 %, then 0.5 m/s, then 1 m/s for the last 20 %."""
+    rate = float(rate_fraction) * spec.emitter_rate_max_eff
     lo, hi = spec.emitter_x_range
 
     def controls(t: float) -> dict[str, float]:
@@ -30,7 +31,7 @@ def fill_schedule(spec, duration: float) -> Callable[[float], dict[str, float]]:
 
 def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.0, dt_red: float = 0.17,
               eps: float = 0.01, surface_depth: float = 0.25, sample_dt: float = 1.0, seed: int = 0,
-              progress: bool = False) -> ExperimentResult:
+              progress: bool = False, rate_fraction: float = 0.6, name: str = "pile-fill") -> ExperimentResult:
     """Paper Fig. 8/9 (see module doc). ``surface_depth`` d_s, m: the paper's 0.5 m is for its
     scale-1 hopper (8.4 m deep); the scale-0.25 hopper is 2.1 m deep with the same particles, and
     0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md)."""
@@ -45,7 +46,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     grid = res_scene.grid
     pred = load_predictor(model_path)
     check_grid(pred, grid)
-    sched = fill_schedule(spec, duration)
+    sched = fill_schedule(spec, duration, rate_fraction)
     h0 = hopper_floor(spec, grid)
     cell = float(grid.voxel_size[0] * grid.voxel_size[1])
     v0 = float(getattr(pred.model, "v0", 0.0) or 1.0)
@@ -57,7 +58,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
 
     timer = Timer()
     sim = res_scene.sim
-    h_res = []
+    h_res, n_samples = [], []
     t0 = sim.t
     while sim.t - t0 < duration - 1e-9:
         tt = sim.t - t0
@@ -65,6 +66,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         timer(sim.step, max(1, int(math.ceil(dt_red / sim.dt - 1e-9))))
         while sim.t - t0 >= (len(h_res) + 1) * sample_dt - 1e-9:
             h_res.append(_fill_surface(sim.particles, grid, h0))
+            n_samples.append(int(sim.particles.n))
     t_res, cpu_res = timer.total, timer.cpu
     n_res = sim.particles.n
     # adaptive, from the empty hopper (the service's adaptive scene)
@@ -94,12 +96,13 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     finite = [e for e, k in zip(eh, keep) if k and np.isfinite(e)]
     err = float(np.mean(finite)) if finite else 1.0
     return ExperimentResult(
-        name="pile-fill", mode="adaptive", t_real=duration, t_res=t_res, t_red=t_red,
+        name=name, mode="adaptive", t_real=duration, t_res=t_res, t_red=t_red,
         reduction=rs.reduction_factor(), error=err,
         error_measure="mean relative E_h (eq. 13) while >= 20% of the peak volume",
-        n_particles=n_res,
+        n_particles=n_res, mean_particles=float(np.mean(n_samples)) if n_samples else float(n_res),
+        peak_particles=int(max(n_samples)) if n_samples else int(n_res),
         settings={"scale": scale, "dt_red": dt_red, "eps": eps, "surface_depth": surface_depth, "seed": seed,
-                  "model": str(model_path)},
+                  "model": str(model_path), "rate_fraction": rate_fraction, "duration": duration},
         extra={"E_h_median": float(np.median(finite)) if finite else None,
                "E_h_fraction_below_10pct": float(np.mean(np.asarray(finite) < 0.1)) if finite else None,
                "samples_used": int(np.count_nonzero(keep)),
@@ -110,7 +113,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
                "reduction_particle_weighted": (float(np.sum(rs.stats.n_resolved_samples))
                                                / max(float(np.sum(rs.stats.n_total_samples)), 1.0)),
                "parking": rs.split.parking_stats(), "release": rs.split.release_stats()},
-        series={"t": ts, "E_h": eh, "N_A": list(map(int, rs.stats.n_resolved_samples)),
+        series={"t": ts, "E_h": eh, "N_resolved": n_samples, "N_A": list(map(int, rs.stats.n_resolved_samples)),
                 "N": list(map(int, rs.stats.n_total_samples))})
 
 

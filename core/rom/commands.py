@@ -191,7 +191,47 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_set(items: list[str]) -> dict:
+    out = {}
+    for it in items:
+        k, sep, v = it.partition("=")
+        if not sep or not k:
+            raise ValueError(f"--set takes FIELD=VALUE, got {it!r}")
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def _configure_widen(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, help="a one-column blade model file (e.g. models/blade-5.h5)")
+    p.add_argument("--scale", type=float, required=True, help="the wider blade scene's scale (1: the 1.6 m blade)")
+    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="blade scene spec fields of the target scene (e.g. bed_front_margin=2.5)")
+    p.add_argument("--out", required=True, help="model file to write")
+
+
+def _widen(args: argparse.Namespace) -> int:
+    from granrom.core.rom.modelfile import load_model, save_model
+    from granrom.core.rom.train.widen import widen_blade_model
+    from granrom.core.scene.spec import load_scene_spec
+
+    src = load_model(args.model, expect_scene="blade")
+    spec = load_scene_spec("blade", scale=args.scale, **_parse_set(args.set))
+    wide = widen_blade_model(src, spec)
+    wide.provenance["command"] = "granrom " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    out = save_model(args.out, wide)
+    w = json.loads(wide.provenance["widened_velocity_weights"])
+    f = json.loads(wide.provenance["widened_force_weights"])
+    print(f"{args.model} ({src.grid.shape}) -> {out} ({wide.grid.shape}, scale {spec.scale:g}); "
+          f"velocity weights per column {[round(x, 3) for x in w]}, force weights {[round(x, 3) for x in f]}")
+    return 0
+
+
 def register(tree: CommandTree) -> None:
+    tree.add("widen", help="widen a one-column blade model to a wider blade (applied per column across it)",
+             configure=_configure_widen, handler=_widen)
     tree.add("train", help="train the ridge velocity (and force) model from samples; write a model file and report",
              configure=_configure_train, handler=_train)
     tree.add("bench", "predictor", help="time one prediction of the pile- and blade-sized models (full, low-rank)",

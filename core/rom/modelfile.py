@@ -366,6 +366,26 @@ def read_model_attrs(path: str | os.PathLike) -> dict[str, Any]:
         raise ModelFileError(f"{path}: not a readable HDF5 model file ({exc})") from exc
 
 
+def read_model_scale(path: str | os.PathLike) -> float | None:
+    """The scene scale a model file was trained for (its provenance ``scale``, else the scale in
+    its provenance ``scene_spec``), or None when the file records neither (cheap: no arrays)."""
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            prov = f["provenance"].attrs if "provenance" in f else {}
+            v = prov.get("scale")
+            if v is not None and np.isfinite(float(v)):
+                return float(v)
+            raw = prov.get("scene_spec")
+            if raw is not None:
+                data = json.loads(_s(raw))
+                if isinstance(data, dict) and data.get("scale") is not None:
+                    return float(data["scale"])
+    except (OSError, ValueError, TypeError) as exc:
+        raise ModelFileError(f"{path}: not a readable HDF5 model file ({exc})") from exc
+    return None
+
+
 def load_model(path: str | os.PathLike, expect_scene: str | None = None,
                expect_grid: GridSpec | None = None) -> RomModel:
     """Read and validate a model file.

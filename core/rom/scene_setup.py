@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -35,7 +36,8 @@ def resolve_scene_spec(model, *, scene: str | None = None, scale: float | None =
     """The scene spec to build for ``model``: (spec, source description).
 
     In order: ``spec_path`` (a spec file, with ``scale`` if set); the model's
-    ``provenance/scene_spec`` JSON (the spec and scale it was trained on); the scene ``scene``
+    ``provenance/scene_spec`` JSON (the spec and scale it was trained on; a ``scene`` or ``scale``
+    given that differs from it raises ValueError); the scene ``scene``
     (default the model's) at ``scale``; or, without a scale, the first of
     :data:`FALLBACK_SCALES` whose grid equals the model's; else scale 1. Raises ValueError if the
     model's grid box (origin, extent, frame) is not the spec's; the voxel counts may differ (the
@@ -60,6 +62,12 @@ def resolve_scene_spec(model, *, scene: str | None = None, scale: float | None =
                     source = f"model provenance (scale {spec.scale:g})"
             except (ValueError, TypeError) as exc:
                 log.warning("model's scene_spec does not load (%s); falling back to the settings' scene", exc)
+        if spec is not None and scene is not None and spec.scene != scene:
+            raise ValueError(f"the model was trained for the {spec.scene} scene, not {scene!r}")
+        if spec is not None and scale is not None and not math.isclose(spec.scale, float(scale), rel_tol=1e-9):
+            raise ValueError(f"the model was trained for the {spec.scene} scene at scale {spec.scale:g}, not "
+                             f"{float(scale):g}: give a model trained at scale {float(scale):g} (granrom serve "
+                             f"--scene {spec.scene} --scale {float(scale):g} picks the shipped one) or drop the scale")
     if spec is None:
         if scale is not None:
             spec, source = load_scene_spec(name, scale=scale), f"settings scene {name!r} at scale {scale:g}"

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -136,3 +137,31 @@ def test_shipped_model_is_the_highest_version_not_the_last_name(tmp_path):
         (tmp_path / name).write_bytes(b"")
     assert shipped_model("blade", root=tmp_path) == tmp_path / "blade-10.h5"
     assert shipped_model("pile", root=tmp_path) == tmp_path / "pile-1.h5"
+
+
+def test_shipped_model_follows_the_scale_and_refuses_a_missing_one(tmp_path):
+    import shutil
+
+    from granrom.server.serve import shipped_model
+
+    repo_models = Path(__file__).resolve().parents[2] / "models"
+    shutil.copy(repo_models / "blade-5.h5", tmp_path / "blade-5.h5")  # scale 0.25
+    shutil.copy(repo_models / "blade-scale1-1.h5", tmp_path / "blade-scale1-1.h5")  # scale 1, higher "version"
+    assert shipped_model("blade", root=tmp_path) == tmp_path / "blade-5.h5"  # the default scale, quickest
+    assert shipped_model("blade", root=tmp_path, scale=1.0) == tmp_path / "blade-scale1-1.h5"
+    with pytest.raises(ValueError, match="scale 0.5"):
+        shipped_model("blade", root=tmp_path, scale=0.5)
+
+
+def test_a_model_trained_at_another_scale_or_scene_is_refused():
+    from granrom.core.rom.modelfile import load_model
+    from granrom.core.rom.scene_setup import resolve_scene_spec
+
+    repo_models = Path(__file__).resolve().parents[2] / "models"
+    m = load_model(repo_models / "blade-5.h5")
+    spec, _ = resolve_scene_spec(m, scene="blade", scale=0.25)
+    assert spec.scale == 0.25
+    with pytest.raises(ValueError, match="scale 0.25, not 1"):
+        resolve_scene_spec(m, scene="blade", scale=1.0)
+    with pytest.raises(ValueError, match="blade scene, not 'pile'"):
+        resolve_scene_spec(m, scene="pile")

@@ -107,3 +107,36 @@ def test_fill_schedule_and_hopper_floor():
     assert all(lo <= sched(t)["emitter_x"] <= hi for t in np.linspace(0, 10, 21))
     h0 = hopper_floor(spec, spec.grid())
     assert h0.shape == spec.grid().shape[:2] and h0.min() == 0.0 and h0.max() <= spec.hopper_height
+
+
+def test_blade_paper_aggregates_the_beds(monkeypatch):
+    """blade-paper sums the wall times over its beds and averages the surface and force errors."""
+    import importlib
+
+    B = importlib.import_module("granrom.core.experiments.blade")  # the module, not the function
+
+    calls = []
+
+    def fake_blade(model_path, scale, duration, seed, overrides, name):
+        calls.append((scale, seed, dict(overrides), name))
+        fx_res = 1000.0 * (1 + seed)
+        return X.ExperimentResult(
+            name=name, mode="reduced", t_real=9.0, t_res=90.0 * (1 + seed), t_red=1.0, reduction=0.0,
+            error=0.1 * (1 + seed), error_measure="final-surface relative E_h (eq. 13)", n_particles=12000 + seed,
+            settings={"dt": 6.7e-5}, extra={"E_v_mean": 0.2, "force": {
+                "reduced": {"fx_mean_resolved": fx_res, "fx_mean_model": 0.9 * fx_res, "fx_mean_relative_error": -0.1},
+                "model_on_resolved": {"fx_mean_relative_error": 0.05 * (seed - 1)}}})
+
+    monkeypatch.setattr(B, "blade", fake_blade)
+    r = X.blade_paper("m.h5", beds=(0, 1, 2))
+    assert [c[1] for c in calls] == [0, 1, 2]
+    assert all(c[0] == 1.0 and c[2] == {"bed_front_margin": 2.5} and c[3] == "blade-paper" for c in calls)
+    assert r.t_res == pytest.approx(90 + 180 + 270) and r.t_red == pytest.approx(3.0) and r.t_real == 27.0
+    assert r.speedup == pytest.approx(180.0)
+    assert r.error == pytest.approx(0.2) and r.extra["force_rel_error"] == pytest.approx(-0.1)
+    assert r.extra["force_rel_error_model_on_resolved"] == pytest.approx(0.0)
+    row = r.row()
+    assert row["mean_particles"] == pytest.approx(12001) and row["peak_particles"] == 12002
+    assert len(r.extra["per_bed"]) == 3
+    with pytest.raises(ValueError):
+        X.blade_paper("m.h5", beds=())
