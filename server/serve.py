@@ -136,6 +136,15 @@ def _serve(args: argparse.Namespace) -> int:
             print(f"granrom serve: no model given, none active in {s.model_dir} and none shipped: the service "
                   "starts with ready=false; upload one (granrom models upload / POST /models) and activate it, "
                   "or pass --model FILE")
+    if s.model is not None and s.scene_scale is not None:
+        import math
+
+        from granrom.core.rom.modelfile import read_model_scale
+
+        trained = read_model_scale(s.model)
+        if trained is not None and not math.isclose(trained, float(s.scene_scale), rel_tol=1e-9):
+            raise ValueError(f"the model {s.model} was trained at scale {trained:g}, not {s.scene_scale:g}; drop "
+                             f"--scale or pass a model trained at scale {s.scene_scale:g}")
     logging.basicConfig(level=args.log_level.upper())
     app = create_app(s)
     print(f"granrom serve: scene {s.scene}, REST http://{s.host}:{s.port} (docs at /docs), zenoh {s.zenoh_mode} "

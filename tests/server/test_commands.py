@@ -165,3 +165,12 @@ def test_a_model_trained_at_another_scale_or_scene_is_refused():
         resolve_scene_spec(m, scene="blade", scale=1.0)
     with pytest.raises(ValueError, match="blade scene, not 'pile'"):
         resolve_scene_spec(m, scene="pile")
+
+
+def test_serve_refuses_a_model_of_another_scale_before_starting(tmp_path):
+    model = Path(__file__).resolve().parents[2] / "models" / "pile-1.h5"  # trained at scale 0.25
+    proc = subprocess.run([sys.executable, "-m", "granrom.core.cli", "serve", "--scene", "pile", "--scale", "1",
+                           "--model", str(model), "--model-dir", str(tmp_path / "reg")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert "trained at scale 0.25, not 1" in proc.stderr + proc.stdout
