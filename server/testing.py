@@ -94,6 +94,8 @@ class ServiceHarness:
         self.want_zc = zenoh_client
         self.client = None
         self.zc = None
+        self._http = None
+        self.url: str | None = None
 
     def __enter__(self) -> "ServiceHarness":
         from fastapi.testclient import TestClient
@@ -116,10 +118,39 @@ class ServiceHarness:
         return self
 
     def __exit__(self, *exc) -> None:
+        if self._http is not None:
+            server, thread = self._http
+            server.should_exit = True
+            thread.join(10)
+            self._http = None
         if self.zc is not None:
             self.zc.close()
             self.zc = None
         self._tc.__exit__(None, None, None)
+
+    def serve_http(self, timeout: float = 10.0) -> str:
+        """Also serve the app over real HTTP on a free loopback port (uvicorn in a thread, the
+        lifespan already run by the TestClient), for clients that are not Python: a browser
+        opening ``/view``. Returns the base URL (also ``.url``); stopped on exit."""
+        import threading
+
+        import uvicorn
+
+        if self.url is not None:
+            return self.url
+        port = free_port()
+        server = uvicorn.Server(uvicorn.Config(self.app, host="127.0.0.1", port=port, lifespan="off",
+                                               log_level="warning"))
+        thread = threading.Thread(target=server.run, name="harness-http", daemon=True)
+        thread.start()
+        self._http = (server, thread)
+        deadline = time.monotonic() + timeout
+        while not server.started:
+            if time.monotonic() > deadline or not thread.is_alive():
+                raise TimeoutError("the harness's HTTP server did not start")
+            time.sleep(0.02)
+        self.url = f"http://127.0.0.1:{port}"
+        return self.url
 
     # conveniences ---------------------------------------------------------------------------
     @property
