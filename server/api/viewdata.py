@@ -39,6 +39,7 @@ PARTICLES_MAX = 5000
 
 _static: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
 _unseen: "weakref.WeakKeyDictionary[object, np.ndarray]" = weakref.WeakKeyDictionary()
+_units_cache: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
 
 
 def _r(a, nd: int = 3) -> list:
@@ -133,10 +134,15 @@ def geometry(rt, svc) -> dict | None:
 
 
 # -- particles --------------------------------------------------------------------------------
+PARTICLE_UNIT = 1e-4
+"""The particle sample's x, z and radius are integers in this unit (m): 0.1 mm, and JSON
+integers encode about four times faster than floats (1e4 particles at 10 Hz)."""
+
+
 def particle_sample(rt, cap: int) -> dict | None:
-    """Up to ``cap`` particles (every k-th row, so the sample is stable between frames): x, z,
-    radius (m) and a state per particle (0 reduced, 1 resolved, 2 in the outlet). None without
-    particles (predict mode)."""
+    """Up to ``cap`` particles (every k-th row, so the sample is stable between frames): x, z and
+    radius as integers in ``unit`` m (:data:`PARTICLE_UNIT`), and a state per particle (0 reduced,
+    1 resolved, 2 in the outlet). None without particles (predict mode)."""
     p = getattr(rt, "particles", None)
     if p is None or cap <= 0:
         return None
@@ -148,8 +154,9 @@ def particle_sample(rt, cap: int) -> dict | None:
     x = np.asarray(p.x)[idx]
     fl = np.asarray(p.flags)[idx]
     state = np.where(fl & OUTLET, 2, np.where(fl & REDUCED, 0, 1))
-    return {"n": n, "shown": int(idx.size), "x": _r(x[:, 0]), "z": _r(x[:, 2]), "r": _r(np.asarray(p.radius)[idx], 4),
-            "state": state.astype(int).tolist()}
+    q = lambda a: np.rint(np.asarray(a, dtype=np.float64) / PARTICLE_UNIT).astype(np.int64).tolist()  # noqa: E731
+    return {"n": n, "shown": int(idx.size), "unit": PARTICLE_UNIT, "x": q(x[:, 0]), "z": q(x[:, 2]),
+            "r": q(np.asarray(p.radius)[idx]), "state": state.astype(int).tolist()}
 
 
 # -- controls and the envelope ----------------------------------------------------------------
@@ -169,11 +176,19 @@ def applied_controls(loop, rt) -> dict[str, float]:
 
 
 def _units(rt, svc) -> dict[str, str]:
-    spec = _spec_of(rt, svc) if getattr(rt, "spec", None) is None else rt.spec
     try:
-        return {k: str(v[0]) for k, v in spec.all_controls.items()}
-    except Exception:
-        return {}
+        return _units_cache[rt]
+    except (KeyError, TypeError):
+        pass
+    try:
+        units = {k: str(v[0]) for k, v in _spec_of(rt, svc).all_controls.items()}
+    except Exception:  # no scene spec: no units
+        units = {}
+    try:
+        _units_cache[rt] = units
+    except TypeError:
+        pass
+    return units
 
 
 def controls_table(rt, svc, values: dict[str, float]) -> list[dict]:

@@ -229,6 +229,9 @@ def test_page_and_frame_are_served(pile):
     names = {w["name"] for w in geo["walls"]}
     assert names == {"hopper_left", "hopper_right"} and geo["outlet"]["x0"] < 0 < geo["outlet"]["x1"]
     assert f["particles"]["n"] == pile.loop.runtime.particles.n and len(f["particles"]["x"]) == f["particles"]["shown"]
+    p, P = pile.loop.runtime.particles, f["particles"]
+    assert np.allclose(np.asarray(P["x"]) * P["unit"], p.x[:p.n, 0], atol=1e-4)   # lockstep: frozen, all shown
+    assert np.allclose(np.asarray(P["r"]) * P["unit"], p.radius[:p.n], atol=1e-4)
     small = pile.client.get("/view/frame", params={"particles": 100}).json()["particles"]
     assert small["shown"] <= 100 and len(small["z"]) == small["shown"]
     assert [c["name"] for c in f["controls"]] == ["outlet_velocity", "emitter_rate", "emitter_x"]
@@ -316,7 +319,8 @@ def test_pile_page_draws_what_the_loop_computed(pile, tmp_path):
         # a particle of the sample, drawn at its position
         P = drawn["particles"]
         k = int(np.argmax(np.where(np.asarray(P["state"]) == 0, P["r"], 0.0)))   # the largest reduced one
-        ppx = (round(left + page_px(br, f"xToPx({P['x'][k]})")), round(top + page_px(br, f"zToPx({P['z'][k]})")))
+        px_, pz_ = P["x"][k] * P["unit"], P["z"][k] * P["unit"]
+        ppx = (round(left + page_px(br, f"xToPx({px_})")), round(top + page_px(br, f"zToPx({pz_})")))
         # the left hopper wall: the midpoint of the sidewall
         (xa, za), (xb, zb) = drawn["geometry"]["walls"][0]["pts"][2:4]
         wpx = (round(left + page_px(br, f"xToPx({(xa + xb) / 2})")), round(top + page_px(br, f"zToPx({(za + zb) / 2})")))

@@ -17,8 +17,8 @@ loop thread is never waited on). ``?particles=`` caps the particle sample (defau
      "force": [fx, fy, fz] N or null, "force_names": [...],
      "controls": [{name, value, unit, model, min, max}],   # applied values; min/max: training envelope
      "geometry": {"scene", "walls": [{name, pts: [[x, z], ...]}], "outlet", "emitter", "blade", "bed"} or null,
-     "particles": {"n", "shown", "x": [...], "z": [...], "r": [...], "state": [0 reduced|1 resolved|2 outlet]}
-                  or null}
+     "particles": {"n", "shown", "unit": 1e-4, "x": [...], "z": [...], "r": [...],   # integers, x unit = m
+                   "state": [0 reduced|1 resolved|2 outlet]} or null}
 
 Frames repeat the last state when the loop does not tick (lockstep, paused); ``tick`` says so.
 Read-only: no token is needed (the page shows what the service publishes on zenoh anyway).
