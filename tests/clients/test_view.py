@@ -16,6 +16,7 @@ go to docs/img/ when ``GRANROM_VIEW_SHOTS`` names a folder (how docs/img/view-*.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import os
 import shutil
@@ -107,6 +108,7 @@ class Chromium:
         self.proc = subprocess.Popen([exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", url],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         self._id = 0
+        self._stack = contextlib.ExitStack()
         try:
             port = None
             deadline = time.monotonic() + 30
@@ -123,7 +125,7 @@ class Chromium:
                 page = next((t for t in targets if t.get("type") == "page" and "/view" in t.get("url", "")), None)
                 time.sleep(0.1)
             assert page is not None, "no /view page target in chromium"
-            self.ws = connect(page["webSocketDebuggerUrl"], open_timeout=10, max_size=None)
+            self.ws = self._stack.enter_context(connect(page["webSocketDebuggerUrl"], open_timeout=10, max_size=None))
         except BaseException:
             self.close()
             raise
@@ -161,9 +163,7 @@ class Chromium:
         return base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
 
     def close(self) -> None:
-        ws = getattr(self, "ws", None)
-        if ws is not None:
-            ws.close()
+        self._stack.close()
         self.proc.terminate()
         try:
             self.proc.wait(10)
@@ -295,9 +295,9 @@ def test_pile_page_draws_what_the_loop_computed(pile, tmp_path):
     br = Chromium(exe, pile.url + "/view", tmp_path / "profile")
     try:
         br.wait_for("window.__view && window.__view.frames > 0")
-        f = _play(pile, br, [({"outlet_velocity": 0.1}, 20),
+        f = _play(pile, br, [({"outlet_velocity": 0.1}, 15),
                              ({"outlet_velocity": 0.3, "emitter_rate": 80.0, "emitter_x": 1.2}, 30),
-                             ({"outlet_velocity": 0.2, "emitter_rate": 80.0, "emitter_x": 1.2}, 30)], 20)
+                             ({"outlet_velocity": 0.2, "emitter_rate": 80.0, "emitter_x": 1.2}, 30)], 20, chunk=6)
         tick = f["tick"]
         out = pile.loop.last_outputs
         surface = np.asarray(out.surface, dtype=np.float64).mean(axis=1)    # what the loop computed
@@ -337,6 +337,7 @@ def test_pile_page_draws_what_the_loop_computed(pile, tmp_path):
         br.close()
         _advance(pile, {"outlet_velocity": 0.2}, 41, 1)
     save_shot(png, "view-pile.png")
+    save_shot(png_warn, "view-pile-outside.png")
     img = decode_png(png)
     rows = _surface_rows(img, px, int(top + plot["top"]), int(top + plot["top"] + plot["height"]))
     assert rows, f"no surface line drawn in column {px}"
@@ -362,7 +363,7 @@ def test_blade_page_draws_blade_and_force(blade, tmp_path):
         # the page accumulates the controls and the force over these ticks
         f = _play(blade, br, [({"blade_velocity": 0.5, "blade_vertical_velocity": 0.0}, 30),
                               ({"blade_velocity": 0.8, "blade_vertical_velocity": -0.05}, 30),
-                              ({"blade_velocity": 0.6, "blade_vertical_velocity": 0.0}, 30)], 1)
+                              ({"blade_velocity": 0.6, "blade_vertical_velocity": 0.0}, 30)], 1, chunk=6)
         drawn = json.loads(br.wait_for(DRAWN.format(tick=f["tick"])))
         assert br.evaluate("document.getElementById('warn').hidden") is True
         png = br.screenshot()
@@ -399,3 +400,29 @@ def test_fallback_png_decoder_matches_pillow():
         buf = io.BytesIO()
         Image.fromarray(img).convert(mode).save(buf, format="PNG", optimize=True)
         assert np.array_equal(_decode_png(buf.getvalue()), img)
+
+
+def test_realtime_predict_page_follows_the_loop(tmp_path):
+    """Real-time loop, sensor-driven predict runtime (the shipped blade model, envelope
+    blade_velocity [-1.50, 1.49] m/s): the page keeps drawing new ticks, and its warning follows
+    the control in and out of the envelope."""
+    exe = chromium_exe()
+    with ServiceHarness(tmp_path / "svc", lockstep=False, scene="blade", mode="predict", watchdog_s=5.0,
+                        model=MODELS / "blade-5.h5") as h:
+        h.serve_http()
+        h.zc.send_control({"blade_velocity": 0.5}, seq=1)
+        br = Chromium(exe, h.url + "/view", tmp_path / "profile")
+        try:
+            first = br.wait_for("window.__view && window.__view.lastFrame && window.__view.lastFrame.envelope "
+                                "&& !window.__view.lastFrame.envelope.outside ? window.__view.drawnTick : null")
+            assert br.evaluate("document.getElementById('warn').hidden") is True
+            br.wait_for(f"window.__view.drawnTick > {first} + 5")   # ticks keep coming
+            assert br.evaluate("window.__view.lastFrame.geometry.blade.length") == 3
+            h.zc.send_control({"blade_velocity": 2.0}, seq=2)
+            warn = br.wait_for("(() => { const w = document.getElementById('warn'); "
+                               "return w.hidden ? null : w.textContent; })()")
+            assert "blade_velocity = 2 m/s is outside the training range [-1.5, 1.49] m/s" in warn, warn
+            h.zc.send_control({"blade_velocity": 0.6}, seq=3)
+            br.wait_for("document.getElementById('warn').hidden")
+        finally:
+            br.close()
