@@ -19,8 +19,8 @@ TOKEN = "test-token-h7"
 class Served:
     """A ``granrom serve`` subprocess (REST on a free port, zenoh peer listening on another).
 
-    ``launcher`` replaces the ``granrom serve`` command (used by the live-view test to mount the
-    view router when the app does not include it yet). ``mode`` is the runtime: the clients are
+    ``launcher`` replaces the ``granrom serve`` command (e.g. a ``python -c`` that patches the
+    app first). ``mode`` is the runtime: the clients are
     tested against the sensor-driven ``predict`` runtime (the surface they send comes back
     exactly, the model's controls are the only ones); the scene runtimes (``reduced``,
     ``adaptive``, the command's default) are tested in tests/server.
