@@ -295,9 +295,9 @@ def test_pile_page_draws_what_the_loop_computed(pile, tmp_path):
     br = Chromium(exe, pile.url + "/view", tmp_path / "profile")
     try:
         br.wait_for("window.__view && window.__view.frames > 0")
-        f = _play(pile, br, [({"outlet_velocity": 0.1}, 15),
-                             ({"outlet_velocity": 0.3, "emitter_rate": 80.0, "emitter_x": 1.2}, 30),
-                             ({"outlet_velocity": 0.2, "emitter_rate": 80.0, "emitter_x": 1.2}, 30)], 20, chunk=6)
+        f = _play(pile, br, [({"outlet_velocity": 0.1}, 16),
+                             ({"outlet_velocity": 0.3, "emitter_rate": 80.0, "emitter_x": 1.2}, 32),
+                             ({"outlet_velocity": 0.2, "emitter_rate": 80.0, "emitter_x": 1.2}, 32)], 20, chunk=8)
         tick = f["tick"]
         out = pile.loop.last_outputs
         surface = np.asarray(out.surface, dtype=np.float64).mean(axis=1)    # what the loop computed
@@ -361,9 +361,9 @@ def test_blade_page_draws_blade_and_force(blade, tmp_path):
     try:
         br.wait_for("window.__view && window.__view.frames > 0")
         # the page accumulates the controls and the force over these ticks
-        f = _play(blade, br, [({"blade_velocity": 0.5, "blade_vertical_velocity": 0.0}, 30),
-                              ({"blade_velocity": 0.8, "blade_vertical_velocity": -0.05}, 30),
-                              ({"blade_velocity": 0.6, "blade_vertical_velocity": 0.0}, 30)], 1, chunk=6)
+        f = _play(blade, br, [({"blade_velocity": 0.5, "blade_vertical_velocity": 0.0}, 24),
+                              ({"blade_velocity": 0.8, "blade_vertical_velocity": -0.05}, 24),
+                              ({"blade_velocity": 0.6, "blade_vertical_velocity": 0.0}, 24)], 1, chunk=8)
         drawn = json.loads(br.wait_for(DRAWN.format(tick=f["tick"])))
         assert br.evaluate("document.getElementById('warn').hidden") is True
         png = br.screenshot()
