@@ -196,9 +196,15 @@ def _do_upload(m, a):
     return res
 
 
-def register(tree) -> None:
-    from granrom.clients.rest import split_id
+def split_id(model_id: str) -> tuple[str, str]:
+    """``name/version`` -> (name, version) (:func:`granrom.clients.rest.split_id`, imported late:
+    httpx is not needed to build the parser)."""
+    from granrom.clients.rest import split_id as split
 
+    return split(model_id)
+
+
+def register(tree) -> None:
     tree.group("client", help="HIL/operator clients of a running service (zenoh)")
     tree.group("models", help="the service's model registry over REST")
     tree.add("client", "drive", help="play a control profile against the service, record, summarise",

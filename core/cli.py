@@ -7,7 +7,13 @@ them by name only, so it never imports server or clients.
 
 A command is registered under a path such as ``("simulate",)`` or ``("bench", "dem")``; groups
 (``bench``, ``client``, ``models``, ``validate``) are created on first use, so several layers can
-add to the same group. Handlers import their heavy modules lazily, so ``granrom --help`` is fast.
+add to the same group.
+
+Registration is lazy, so ``granrom --help`` imports neither numpy, numba nor httpx: a layer's
+``register`` only declares its commands (:meth:`CommandTree.lazy`: path, help and the module that
+implements it). The module itself -- whose ``register(tree)`` adds the arguments and the handler
+with :meth:`CommandTree.add` -- is imported only when its command is run or its own ``--help`` is
+asked for (:meth:`CommandTree.load_for`). Handlers import their heavy modules inside the handler.
 """
 from __future__ import annotations
 
@@ -32,6 +38,14 @@ class CommandTree:
         self.parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
         self._subparsers: dict[tuple[str, ...], argparse._SubParsersAction] = {}
         self._groups: dict[tuple[str, ...], argparse.ArgumentParser] = {(): self.parser}
+        self._stubs: dict[tuple[str, ...], argparse.ArgumentParser] = {}
+        self.declared: dict[tuple[str, ...], tuple[str, str]] = {}
+        """Lazily declared commands: path -> (module, help)."""
+        self.registered: dict[tuple[str, ...], str] = {}
+        """Commands added by their modules (:meth:`add`): path -> help."""
+        self.group_helps: dict[tuple[str, ...], list[str]] = {}
+        """Every help text given to :meth:`group`, by path (declarations and modules agree)."""
+        self._loaded: set[str] = set()
 
     def _group(self, path: tuple[str, ...], help: str | None = None) -> argparse.ArgumentParser:
         if path in self._groups:
@@ -50,17 +64,97 @@ class CommandTree:
 
     def group(self, *path: str, help: str) -> None:
         """Declare a command group (optional; groups are created on first use)."""
+        self.group_helps.setdefault(tuple(path), []).append(help)
         self._group(tuple(path), help=help)
+
+    def lazy(self, *path: str, module: str, help: str) -> None:
+        """Declare the command ``granrom <path...>``, implemented by ``module`` (whose
+        ``register(tree)`` adds it with :meth:`add`); the module is imported only by
+        :meth:`load_for` / :meth:`load_all`. ``help`` is shown in the command listing."""
+        key = tuple(path)
+        parent = self._group(key[:-1])
+        p = self._subs(key[:-1], parent).add_parser(key[-1], help=help, description=help)
+        p.set_defaults(_handler=_unavailable(module, key))
+        self._stubs[key] = p
+        self.declared[key] = (module, help)
+
+    def declare(self, groups=(), commands=()) -> None:
+        """Declare ``groups`` ((path, help), ...) and lazy ``commands`` ((path, module, help), ...)
+        -- a layer's whole ``register`` (see :mod:`granrom.core.commands`)."""
+        for path, help in groups:
+            self.group(*path, help=help)
+        for path, module, help in commands:
+            self.lazy(*path, module=module, help=help)
 
     def add(self, *path: str, help: str, configure: Callable[[argparse.ArgumentParser], None] | None = None,
             handler: Handler) -> argparse.ArgumentParser:
-        """Register the command ``granrom <path...>``; ``handler(args)`` returns an exit code."""
-        parent = self._group(tuple(path[:-1]))
-        p = self._subs(tuple(path[:-1]), parent).add_parser(path[-1], help=help, description=help)
+        """Register the command ``granrom <path...>``; ``handler(args)`` returns an exit code.
+        A command declared with :meth:`lazy` is completed in place."""
+        key = tuple(path)
+        self.registered[key] = help
+        p = self._stubs.pop(key, None)
+        if p is None:
+            parent = self._group(key[:-1])
+            p = self._subs(key[:-1], parent).add_parser(key[-1], help=help, description=help)
+        else:
+            p.description = help
         if configure is not None:
             configure(p)
         p.set_defaults(_handler=handler)
         return p
+
+    def load(self, module: str) -> None:
+        """Import ``module`` and call its ``register(tree)`` (once)."""
+        import importlib
+
+        if module not in self._loaded:
+            self._loaded.add(module)
+            importlib.import_module(module).register(self)
+
+    def selected(self, argv: list[str]) -> tuple[str, ...]:
+        """The command path that ``argv`` selects: its longest leading run of words naming a
+        group or a command (``("bench", "dem")`` for ``bench dem --json x``)."""
+        path: tuple[str, ...] = ()
+        for word in argv:
+            nxt = path + (word,)
+            if nxt not in self._groups and nxt not in self.declared and nxt not in self.registered:
+                break
+            path = nxt
+        return path
+
+    def load_for(self, argv: list[str]) -> None:
+        """Import the module of the command that ``argv`` runs, if it was declared lazily; every
+        module when ``argv`` names a command that was not declared (one a module adds on its own)."""
+        path = self.selected(argv)
+        rest = argv[len(path):]
+        if path not in self.declared and path not in self.registered and rest and not rest[0].startswith("-"):
+            self.load_all()
+        elif path in self.declared:
+            module = self.declared[path][0]
+            try:
+                self.load(module)
+            except ModuleNotFoundError as exc:
+                if exc.name != module:
+                    raise  # a missing dependency of an installed module: say which
+                # the module is not installed: the command's handler says so
+
+    def load_all(self) -> None:
+        """Import every declared command's module (the full parser, e.g. for documentation); a
+        module that is not installed is skipped."""
+        for module, _ in list(self.declared.values()):
+            try:
+                self.load(module)
+            except ModuleNotFoundError as exc:
+                if exc.name != module:
+                    raise
+
+
+def _unavailable(module: str, path: tuple[str, ...]) -> Handler:
+    def handler(args: argparse.Namespace) -> int:
+        print(f"granrom: error: {' '.join(path)!r} is not provided by {module}", file=sys.stderr)
+        return 2
+
+    return handler
 
 
 def register_modules(tree: CommandTree, module_names: tuple[str, ...]) -> None:
@@ -78,16 +172,28 @@ def register_modules(tree: CommandTree, module_names: tuple[str, ...]) -> None:
         mod.register(tree)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full parser with every installed layer's commands."""
+def build_tree() -> CommandTree:
+    """A tree with every installed layer's commands declared (their modules not yet imported)."""
     tree = CommandTree()
     for ep in sorted(entry_points(group="granrom.commands"), key=lambda e: e.name):
         ep.load()(tree)
+    return tree
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser for ``argv``: every command listed, the selected one complete; with
+    ``argv=None`` every command complete (all command modules imported)."""
+    tree = build_tree()
+    if argv is None:
+        tree.load_all()
+    else:
+        tree.load_for(argv)
     return tree.parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     handler = getattr(args, "_handler", None)
     if handler is None:

@@ -126,5 +126,5 @@ def register(tree) -> None:
              configure=_configure_bench, handler=_bench)
     tree.add("bench", "stalls", help="can this machine hold 60 Hz? fixed work per tick, each slow tick "
              "classified (preempted, faulting, steal, blocked, cpu_slow)", configure=_configure_stalls, handler=_stalls)
-    tree.add("bench", "reliability", help="bad input, faults and load against a real granrom serve (issue 8)",
+    tree.add("bench", "reliability", help="bad input, faults and load against a real granrom serve",
              configure=_configure_reliability, handler=_reliability)
