@@ -1,7 +1,11 @@
-"""``granrom serve`` (registered by granrom.server.commands), and where the shipped models are."""
+"""``granrom serve`` (registered by granrom.server.commands); the shipped models are found by
+:mod:`granrom.server.shipped`."""
 from __future__ import annotations
 
 import argparse
+
+from granrom.server.shipped import (DEFAULT_SCALE, shipped_model, shipped_models,  # noqa: F401 (imported from here)
+                                    shipped_state)
 
 
 def _configure_serve(p: argparse.ArgumentParser) -> None:
@@ -10,7 +14,7 @@ def _configure_serve(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale", type=float, help="scene scale (default: the quickest shipped model's, 0.25); "
                    "picks the shipped model trained at this scale and refuses a model trained at another")
     p.add_argument("--model", help="model file to register and activate (default: the registry's active "
-                   "model, else the shipped models/<scene>*.h5)")
+                   "model, else the newest shipped <scene>*.h5; GRANROM_MODELS_DIR replaces the shipped folder)")
     p.add_argument("--model-dir", help="model registry directory")
     p.add_argument("--mode", choices=("predict", "reduced", "adaptive"),
                    help="runtime mode (default reduced: the model's scene, fully reduced)")
@@ -31,65 +35,6 @@ def _configure_serve(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-level", default="info")
 
 
-def _version_key(path) -> tuple:
-    """Sort key of a model file name that orders embedded numbers by value: ``blade-10.h5``
-    after ``blade-5.h5`` (a plain string sort puts it first)."""
-    import re
-
-    return tuple((0, int(t), "") if t.isdigit() else (1, 0, t) for t in re.findall(r"\d+|\D+", path.name))
-
-
-#: the scale ``granrom serve`` picks when none is given: the smallest shipped scenes start quickest
-DEFAULT_SCALE = 0.25
-
-
-def shipped_models(scene: str, root=None) -> list[tuple[object, float | None]]:
-    """The shipped ``models/<scene>*.h5`` with the scale each was trained for, oldest version
-    first (numbers in the names compared by value)."""
-    from pathlib import Path
-
-    import granrom.server as srv
-    from granrom.core.rom.modelfile import ModelFileError, read_model_scale
-
-    root = Path(srv.__file__).resolve().parent.parent / "models" if root is None else Path(root)
-    out = []
-    for f in sorted(root.glob(f"{scene}*.h5"), key=_version_key):
-        try:
-            out.append((f, read_model_scale(f)))
-        except ModelFileError:  # unreadable here: loading it reports the error
-            out.append((f, None))
-    return out
-
-
-def shipped_model(scene: str, root=None, scale: float | None = None):
-    """The newest shipped ``models/<scene>*.h5`` (highest version number in its name) trained at
-    ``scale`` (default :data:`DEFAULT_SCALE`, else any scale), next to the package tree (or in
-    ``root``), or None when none is shipped. Raises ValueError when ``scale`` is given and no
-    shipped model of the scene was trained at it."""
-    import math
-
-    files = shipped_models(scene, root)
-    if not files:
-        return None
-    want = DEFAULT_SCALE if scale is None else float(scale)
-    match = [f for f, s in files if s is not None and math.isclose(s, want, rel_tol=1e-9)]
-    if match:
-        return match[-1]
-    if scale is None:
-        return files[-1][0]
-    have = sorted({s for _f, s in files if s is not None})
-    raise ValueError(f"no shipped {scene} model is trained at scale {want:g} (shipped: "
-                     f"{', '.join(f'{s:g}' for s in have) or 'none with a recorded scale'}); pass --model FILE")
-
-
-def shipped_state(model_path):
-    """The settled initial state shipped with a model: ``models/states/<model stem>.h5``, or None."""
-    from pathlib import Path
-
-    p = Path(model_path).parent / "states" / Path(model_path).name
-    return p if p.exists() else None
-
-
 def _config_sets(path, key: str) -> bool:
     if not path:
         return False
@@ -102,14 +47,11 @@ def _config_sets(path, key: str) -> bool:
     return isinstance(data, dict) and key in data
 
 
-def _serve(args: argparse.Namespace) -> int:
-    import logging
+def service_settings(args: argparse.Namespace):
+    """The :class:`~granrom.server.settings.Settings` that ``granrom serve`` runs with for ``args``
+    (config file, environment, command line, and the command's default mode ``reduced``)."""
     import os
 
-    import uvicorn
-
-    from granrom.server.api.app import create_app
-    from granrom.server.registry import Registry
     from granrom.server.settings import Settings
 
     over = dict(scene=args.scene, model=args.model, model_dir=args.model_dir, mode=args.mode, host=args.host,
@@ -122,20 +64,43 @@ def _serve(args: argparse.Namespace) -> int:
     s = Settings.load(args.config, **over)
     if args.mode is None and "GRANROM_MODE" not in os.environ and not _config_sets(args.config, "mode"):
         s = s.model_copy(update={"mode": "reduced"})  # the command's default: the scene's reduced DEM
-    if s.model is None and Registry(s.model_dir, s.scene).active is None:
-        m = shipped_model(s.scene, scale=s.scene_scale)
-        if m is not None:
-            s = s.model_copy(update={"model": m})
-            print(f"granrom serve: using the shipped model {m}")
-            state = shipped_state(m)
-            if state is not None and s.initial_state is None:
-                # a settled resolved-DEM state of the model's training scene (models/README.md)
-                s = s.model_copy(update={"initial_state": state})
-                print(f"granrom serve: initial state {state}")
-        else:
-            print(f"granrom serve: no model given, none active in {s.model_dir} and none shipped: the service "
-                  "starts with ready=false; upload one (granrom models upload / POST /models) and activate it, "
-                  "or pass --model FILE")
+    return s
+
+
+def with_shipped_model(s):
+    """``s`` with the shipped model of its scene and scale (and its settled initial state) when no
+    model is given and none is active in the registry: (settings, messages for the user)."""
+    from granrom.server.registry import Registry
+
+    if s.model is not None or Registry(s.model_dir, s.scene).active is not None:
+        return s, []
+    m = shipped_model(s.scene, scale=s.scene_scale)
+    if m is None:
+        from granrom.server.shipped import models_dir
+
+        return s, [f"no model given, none active in {s.model_dir} and none shipped in {models_dir()}: the "
+                   "service starts with ready=false; upload one (granrom models upload / POST /models) and "
+                   "activate it, or pass --model FILE"]
+    s = s.model_copy(update={"model": m})
+    notes = [f"using the shipped model {m}"]
+    state = shipped_state(m)
+    if state is not None and s.initial_state is None:
+        # a settled resolved-DEM state of the model's training scene (models/README.md)
+        s = s.model_copy(update={"initial_state": state})
+        notes.append(f"initial state {state}")
+    return s, notes
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import logging
+
+    import uvicorn
+
+    from granrom.server.api.app import create_app
+
+    s, notes = with_shipped_model(service_settings(args))
+    for n in notes:
+        print(f"granrom serve: {n}")
     logging.basicConfig(level=args.log_level.upper())
     app = create_app(s)
     print(f"granrom serve: scene {s.scene}, REST http://{s.host}:{s.port} (docs at /docs), zenoh {s.zenoh_mode} "

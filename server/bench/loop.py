@@ -23,7 +23,7 @@ import numpy as np
 
 
 def _model_path(args, tmp: str):
-    from granrom.server.serve import shipped_model
+    from granrom.server.shipped import shipped_model
     from granrom.server.testing import make_test_model
 
     if args.model:
