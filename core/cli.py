@@ -24,6 +24,12 @@ from typing import Callable
 
 Handler = Callable[[argparse.Namespace], int | None]
 
+EXTRAS: dict[str, str] = {
+    "sklearn": "train", "matplotlib": "plot", "distributed": "campaign", "dask": "campaign",
+    "meshio": "export", "pyevtk": "export", "h5netcdf": "export", "schemathesis": "bench", "lammps": "lammps",
+}
+"""Optional packages -> the extra of granrom that installs them (pyproject.toml)."""
+
 
 class CommandTree:
     """Builds a nested argparse parser from (path, help, configure, handler) registrations."""
@@ -204,6 +210,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as exc:
+        extra = EXTRAS.get((exc.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(f"granrom: error: this command needs {exc.name}, an optional dependency: "
+              f"pip install 'granrom[{extra}]' (or granrom[all])", file=sys.stderr)
+        return 2
     except (ValueError, FileNotFoundError, FileExistsError, PermissionError) as exc:
         # Bad input from the user: say what is wrong, without a traceback.
         print(f"granrom: error: {exc}", file=sys.stderr)

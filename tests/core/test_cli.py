@@ -71,3 +71,16 @@ def test_help_texts_carry_no_development_notes():
     notes = re.compile(r"\bissue\s*#?\d|\bsession\s*#?\d|\bTODO\b|\bFIXME\b|\bXXX\b", re.I)
     bad = [(p, t) for p, t in _helps(tree.parser) if notes.search(t)]
     assert not bad, bad
+
+
+def test_a_missing_optional_dependency_names_its_extra(monkeypatch, capsys):
+    from granrom.core import cli
+
+    def handler(args):
+        raise ModuleNotFoundError("No module named 'sklearn'", name="sklearn")
+
+    tree = cli.CommandTree()
+    tree.add("needs-sklearn", help="x", handler=handler)
+    monkeypatch.setattr(cli, "build_parser", lambda argv=None: tree.parser)
+    assert cli.main(["needs-sklearn"]) == 2
+    assert "granrom[train]" in capsys.readouterr().err
