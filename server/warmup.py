@@ -62,10 +62,11 @@ def warm_runtime(mode: str, model, predictor, settings, ticks: int) -> None:
 
 def warm(settings, modes: tuple[str, ...], ticks: int, log=print) -> list[dict]:
     """Compile the kernels of the service under ``settings`` for each of ``modes``: one row per
-    mode, ``{"scene", "model", "mode", "seconds"}``."""
+    mode, ``{"scene", "model", "mode", "seconds"}`` and ``"error"`` for a mode the model cannot
+    run (the service would refuse it as well)."""
     from granrom.server.registry import Registry
     from granrom.server.serve import with_shipped_model
-    from granrom.server.service import load_predictor
+    from granrom.server.service import ServiceError, load_predictor
 
     s, notes = with_shipped_model(settings)
     for n in notes:
@@ -82,11 +83,18 @@ def warm(settings, modes: tuple[str, ...], ticks: int, log=print) -> list[dict]:
     t_load = time.perf_counter() - t0
     for mode in modes:
         t0 = time.perf_counter()
-        warm_runtime(mode, model, predictor, s.model_copy(update={"mode": mode}), ticks)
+        row = {"scene": s.scene, "model": str(path), "mode": mode}
+        try:
+            warm_runtime(mode, model, predictor, s.model_copy(update={"mode": mode}), ticks)
+        except (ServiceError, ValueError) as exc:  # a mode this model cannot run: the service refuses it too
+            row["error"] = str(exc)
+            log(f"granrom warmup: {s.scene} {mode}: not warmed, {exc}")
         sec = time.perf_counter() - t0 + t_load
         t_load = 0.0
-        rows.append({"scene": s.scene, "model": str(path), "mode": mode, "seconds": round(sec, 2)})
-        log(f"granrom warmup: {s.scene} {mode}: {sec:.1f} s ({path})")
+        row["seconds"] = round(sec, 2)
+        rows.append(row)
+        if "error" not in row:
+            log(f"granrom warmup: {s.scene} {mode}: {sec:.1f} s ({path})")
     return rows
 
 
@@ -96,6 +104,7 @@ def _handler(args: argparse.Namespace) -> int:
 
     scenes = SCENES if args.scene == "all" else (args.scene,)
     t0 = time.perf_counter()
+    rows: list[dict] = []
     for scene in scenes:
         a = argparse.Namespace(**vars(args))
         a.scene = scene
@@ -103,9 +112,9 @@ def _handler(args: argparse.Namespace) -> int:
         s = service_settings(a)
         if args.scene == "all" and s.model is None and shipped_model(s.scene, scale=s.scene_scale) is None:
             continue
-        warm(s, MODES if args.mode == "all" else (s.mode,), args.ticks)
+        rows += warm(s, MODES if args.mode == "all" else (s.mode,), args.ticks)
     print(f"granrom warmup: done in {time.perf_counter() - t0:.1f} s; numba cache: {cache_location()}")
-    return 0
+    return 0 if any("error" not in r for r in rows) else 1
 
 
 def register(tree) -> None:
