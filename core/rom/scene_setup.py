@@ -60,6 +60,12 @@ def resolve_scene_spec(model, *, scene: str | None = None, scale: float | None =
                 if isinstance(data, dict) and data.get("scene") in ("pile", "blade") and not data.get("synthetic"):
                     spec = spec_from_dict(data)
                     source = f"model provenance (scale {spec.scale:g})"
+                    if spec.dt is not None:
+                        # the engine step of the training runs is the campaign's choice, not part of
+                        # what the model learned (the field); the runtime's engine takes its own
+                        # automatic step (an older engine's recorded step can be above today's
+                        # stable limit: pile-1's 1.5e-4 s against 5.8e-5 s)
+                        spec = replace(spec, dt=None)
             except (ValueError, TypeError) as exc:
                 log.warning("model's scene_spec does not load (%s); falling back to the settings' scene", exc)
         if spec is not None and scene is not None and spec.scene != scene:

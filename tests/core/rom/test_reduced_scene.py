@@ -99,3 +99,22 @@ def test_construction_is_checked(packed):
     assert blade_edge(load_scene_spec("blade"), 0.5, 0.2)[2] == pytest.approx(0.3)
     given = InitialState(packed.particles, "given")
     assert ReducedScene(PILE, _down(g), initial=given).status()["initial"] == "given"
+
+
+def test_shipped_pile_model_runs_adaptive_at_the_engines_own_step():
+    """pile-1 records its campaign's step (1.5e-4 s, an older engine's); the runtime's engine must
+    take today's automatic step instead of refusing to start (the adaptive service did)."""
+    from pathlib import Path
+
+    from granrom.core.rom.modelfile import load_model
+    from granrom.core.rom.predictor import Predictor
+    from granrom.core.rom.scene import ReducedScene
+    from granrom.core.rom.scene_setup import resolve_scene_spec, settled_state
+
+    models = Path(__file__).resolve().parents[3] / "models"
+    m = load_model(models / "pile-1.h5")
+    spec, _ = resolve_scene_spec(m)
+    assert spec.dt is None and spec.scale == 0.25
+    red = ReducedScene(spec, Predictor(m), "adaptive", initial=settled_state(spec, state=models / "states" / "pile-1.h5"))
+    red.step(0.05, {"outlet_velocity": 0.2, "emitter_rate": 0.0, "emitter_x": 0.0})
+    assert red.scene.sim.dt < 1.5e-4 and red.scene.sim.particles.n > 1000
