@@ -155,6 +155,24 @@ class CommandTree:
                     raise
 
 
+def parse_assignments(items: list[str], option: str = "--set") -> dict:
+    """``["a=1", "b=true", "c=x"]`` -> ``{"a": 1, "b": True, "c": "x"}`` (values as JSON when they
+    parse, else strings). Raises ValueError for an item without ``=`` or with an empty key."""
+    import json
+
+    out = {}
+    for it in items:
+        key, sep, val = it.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(f"{option} expects KEY=VALUE, got {it!r}")
+        try:
+            out[key] = json.loads(val)
+        except json.JSONDecodeError:
+            out[key] = val
+    return out
+
+
 def _unavailable(module: str, path: tuple[str, ...]) -> Handler:
     def handler(args: argparse.Namespace) -> int:
         print(f"granrom: error: {' '.join(path)!r} is not provided by {module}", file=sys.stderr)

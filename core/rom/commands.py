@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from granrom.core.cli import CommandTree
+from granrom.core.cli import CommandTree, parse_assignments
 
 
 def _floats(s: str) -> list[float]:
@@ -191,19 +191,6 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _parse_set(items: list[str]) -> dict:
-    out = {}
-    for it in items:
-        k, sep, v = it.partition("=")
-        if not sep or not k:
-            raise ValueError(f"--set takes FIELD=VALUE, got {it!r}")
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-    return out
-
-
 def _configure_widen(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="a one-column blade model file (e.g. models/blade-5.h5)")
     p.add_argument("--scale", type=float, required=True, help="the wider blade scene's scale (1: the 1.6 m blade)")
@@ -218,7 +205,7 @@ def _widen(args: argparse.Namespace) -> int:
     from granrom.core.scene.spec import load_scene_spec
 
     src = load_model(args.model, expect_scene="blade")
-    spec = load_scene_spec("blade", scale=args.scale, **_parse_set(args.set))
+    spec = load_scene_spec("blade", scale=args.scale, **parse_assignments(args.set))
     wide = widen_blade_model(src, spec)
     wide.provenance["command"] = "granrom " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     out = save_model(args.out, wide)

@@ -81,22 +81,13 @@ def _configure_reliability(p: argparse.ArgumentParser) -> None:
 def parse_settings(items: list[str]) -> dict:
     """``["loop_priority=10", "lock_memory=true"]`` -> ``{"loop_priority": 10, "lock_memory": True}``;
     each key must be a service setting."""
-    import json
-
+    from granrom.core.cli import parse_assignments
     from granrom.server.settings import Settings
 
-    out = {}
-    for it in items:
-        key, sep, val = it.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ValueError(f"--set expects KEY=VALUE, got {it!r}")
+    out = parse_assignments(items)
+    for key in out:
         if key not in Settings.model_fields:
             raise ValueError(f"--set {key}: not a service setting (see granrom.server.settings.Settings)")
-        try:
-            out[key] = json.loads(val)
-        except json.JSONDecodeError:
-            out[key] = val
     return out
 
 

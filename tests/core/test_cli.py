@@ -84,3 +84,13 @@ def test_a_missing_optional_dependency_names_its_extra(monkeypatch, capsys):
     monkeypatch.setattr(cli, "build_parser", lambda argv=None: tree.parser)
     assert cli.main(["needs-sklearn"]) == 2
     assert "granrom[train]" in capsys.readouterr().err
+
+
+def test_parse_assignments_reads_json_values_and_refuses_bare_words():
+    from granrom.core.cli import parse_assignments
+
+    assert parse_assignments(["a=1", "b=true", "c=x", "d=[1, 2]"]) == {"a": 1, "b": True, "c": "x", "d": [1, 2]}
+    import pytest
+
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        parse_assignments(["novalue"])
