@@ -40,6 +40,12 @@ def plot(results: list[ExperimentResult], out_dir: str | Path) -> list[Path]:
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
     for r in results:
+        if r.name == "blade-paper":
+            from granrom.core.experiments.paper_size import plot_blade_paper
+
+            out.append(plot_blade_paper(r.series, d / f"{r.name}.png",
+                                        dt_red=float(r.settings.get("dt_red", 1 / 60))))
+            continue
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
         s = r.series
         for key in ("E_v", "E_v_weighted", "E_T", "E_h"):

@@ -87,3 +87,52 @@ def blade_paper(model_path: str | Path, beds: Sequence[int] = (0, 1, 2), duratio
                "speedup_median_over_beds": float(np.median([b["speedup"] for b in per_bed])),
                "per_bed": per_bed},
         series={f"bed{int(s)}": r.series for s, r in zip(beds, runs)})
+
+
+def plot_blade_paper(series: dict[str, dict], path: str | Path, dt_red: float = 1 / 60) -> Path:
+    """One column per bed of a ``blade-paper`` result's ``series`` (``bed<seed>`` -> the blade
+    experiment's series): E_v over time (top) and the horizontal blade force (bottom): resolved
+    (weight - contact, 1/6 s averages), the model on the resolved occupancy, and the reduced run's
+    own force (1/6 s averages of its ``dt_red`` steps). Writes a PNG; returns its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    beds = sorted(series, key=lambda k: int(k[3:]) if k[3:].isdigit() else 0)
+    fig, axes = plt.subplots(2, max(1, len(beds)), figsize=(4.2 * max(1, len(beds)), 6.0), squeeze=False,
+                             sharex=True)
+    for j, key in enumerate(beds):
+        s = series[key]
+        t = np.asarray(s.get("t", []), float)
+        ax = axes[0, j]
+        if s.get("E_v"):
+            ax.plot(t[: len(s["E_v"])], s["E_v"], color="C0")
+        ax.set_title(f"{key}: E_v (eq. 12)")
+        ax.set_ylim(bottom=0)
+        ax = axes[1, j]
+        fq = np.asarray(s.get("force_resolved_quasi_static") or np.zeros((0, 3)), float)
+        if fq.size:
+            ax.plot(t[: len(fq)], fq[:, 0] / 1e3, color="k", label="resolved")
+        fp = [x for x in s.get("force_model_on_resolved", []) if x is not None]
+        if fp:
+            ax.plot(t[: len(fp)], np.asarray(fp, float)[:, 0] / 1e3, color="C1", label="model on resolved occupancy")
+        fr = [x for x in s.get("force_reduced", []) if x is not None]
+        if fr and t.size:
+            fr = np.asarray(fr, float)[:, 0]
+            tr = (np.arange(fr.size) + 1) * dt_red
+            w = float(t[0]) if t.size else 1 / 6
+            avg = [fr[(tr > te - w + 1e-9) & (tr <= te + 1e-9)].mean() if np.any((tr > te - w + 1e-9) & (tr <= te + 1e-9))
+                   else np.nan for te in t]
+            ax.plot(t, np.asarray(avg) / 1e3, color="C2", label="reduced run")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("fx (kN)")
+        if j == 0:
+            ax.legend(fontsize=8)
+    fig.suptitle("blade-paper: full-width blade, standard trajectory")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
