@@ -61,14 +61,12 @@ class MaterialSpec:
     limit_damping: bool = True
 
     def to_material(self):
+        """The engine's :class:`granrom.core.dem.state.Material` with these values (same field names)."""
+        from dataclasses import fields
+
         from granrom.core.dem.state import Material
 
-        return Material(density=self.density, youngs_modulus=self.youngs_modulus,
-                        poisson_ratio=self.poisson_ratio, restitution=self.restitution,
-                        friction=self.friction, rolling_friction=self.rolling_friction,
-                        restitution_model=self.restitution_model, tangential_damping=self.tangential_damping,
-                        rolling_model=self.rolling_model, rolling_stiffness=self.rolling_stiffness,
-                        rolling_damping=self.rolling_damping, limit_damping=self.limit_damping)
+        return Material(**{f.name: getattr(self, f.name) for f in fields(self)})
 
 
 def _material_value(name: str, value: Any) -> Any:
