@@ -73,7 +73,8 @@ def push_window(profile) -> tuple[float, float]:
 
 def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = None, dt_red: float = 1 / 60,
           cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0, progress: bool = False,
-          trajectory=None, pred=None, name: str = "blade") -> ExperimentResult:
+          overrides: dict[str, Any] | None = None, name: str = "blade", trajectory=None,
+          pred=None) -> ExperimentResult:
     """Paper Fig. 12-14 (see module doc).
 
     ``trajectory``: the blade's prescribed motion, ``"standard"`` (default) or a control profile
@@ -87,7 +88,8 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     ``m dv / T`` of the trajectory's velocity steps); ``force_resolved_quasi_static`` the same
     without the inertial term (weight and contact forces: what the model is trained on). The
     push-phase errors of fx (:func:`push_force_errors`) are in ``extra["force"]``: of the model
-    on the resolved occupancy, and of the reduced run's force averaged over the same windows."""
+    on the resolved occupancy, and of the reduced run's force averaged over the same windows.
+    ``overrides``: scene spec fields (e.g. ``{"bed_front_margin": 2.5}``)."""
     from granrom.core.cg.fields import particle_surface_height
     from granrom.core.grid import GridSpec
     from granrom.core.rom.scene import ReducedScene
@@ -95,7 +97,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     from granrom.core.scene.scene import build_scene
     from granrom.core.scene.spec import load_scene_spec
 
-    spec = load_scene_spec("blade", scale=scale)
+    spec = load_scene_spec("blade", scale=scale, **(overrides or {}))
     traj = "standard" if trajectory is None else trajectory
     custom = not isinstance(traj, str)
     res_scene = build_scene(spec, seed=seed, trajectory=traj)
@@ -179,7 +181,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
         error=float(e_h if np.isfinite(e_h) else 1.0), error_measure="final-surface relative E_h (eq. 13)",
         n_particles=int(p.n),
         settings={"scale": scale, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path),
-                  "controls": names, "dt": float(sim.dt),
+                  "controls": names, "dt": float(sim.dt), "overrides": dict(overrides or {}),
                   "trajectory": traj.name if custom else traj, "t_push": list(t_push) if t_push else None},
         extra={"E_v_mean": float(np.mean(ev)) if ev else None, "force": force_err,
                "cpu_res_s": cpu_res, "cpu_red_s": cpu_red},

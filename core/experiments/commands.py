@@ -11,7 +11,9 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", required=True, help="write the results here")
     p.add_argument("--experiments", nargs="+", default=None, metavar="NAME",
                    help="which experiments to run, space- or comma-separated: pile-discharge, pile-fill, blade, "
-                        "heldout-pile, heldout-blade (default: pile-discharge pile-fill blade, or none with --profile)")
+                        "heldout-pile, heldout-blade, pile-fill-paper, blade-paper (the *-paper ones at the paper's "
+                        "sizes: scale-0.5 hopper, full-width blade; default: pile-discharge pile-fill blade, or none "
+                        "with --profile)")
     p.add_argument("--profile", action="append", default=[], metavar="FILE",
                    help="a control profile (CSV or JSON, docs/profiles.md; or a built-in name): run resolved and "
                         "reduced from the same state under it (pile controls: from the filled pile; blade: the "
@@ -51,6 +53,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sweep-models", nargs="*", default=[], help="extra pile models (e.g. other ranks) for --sweep")
     p.add_argument("--throughput", action="store_true", help="also time the 60 Hz reduced step at 1e5 and 1e6 particles")
     p.add_argument("--plots", default=None, help="directory for PNG plots (default: next to --json)")
+    p.add_argument("--beds", default="0,1,2",
+                   help="blade-paper: comma-separated bed seeds (default 0,1,2; no campaign uses them)")
     p.add_argument("--seed", type=int, default=0,
                    help="built-in experiments: the scene seed; heldout-*: the held-out profile generator's seed")
     p.add_argument("--threads", type=int, default=None, help="numba threads (default: all)")
@@ -73,10 +77,14 @@ def _handler(args: argparse.Namespace) -> int:
     needs_pile = any("pile" in e for e in exps) or args.throughput or any(sc == "pile" for sc, _ in user_profiles)
     needs_blade = any("blade" in e for e in exps) or any(sc == "blade" for sc, _ in user_profiles)
     pile_model, blade_model = args.pile_model, args.blade_model
+    if "blade-paper" in exps and blade_model is None and not args.synthetic:
+        raise ValueError("give --blade-model (the full-width blade's model, e.g. models/blade-scale1-1.h5)")
+    if "pile-fill-paper" in exps and pile_model is None and not args.synthetic:
+        raise ValueError("give --pile-model (the scale-0.5 hopper's model)")
     if needs_pile and pile_model is None and not args.synthetic and not args.quick_model:
-        pile_model = _shipped("pile")
+        pile_model = _shipped("pile", args.pile_scale)
     if needs_blade and blade_model is None and not args.synthetic:
-        blade_model = _shipped("blade")
+        blade_model = _shipped("blade", args.blade_scale)
     args.pile_scale = _scale_for("pile", pile_model, args.pile_scale, 0.25)
     args.blade_scale = _scale_for("blade", blade_model, args.blade_scale, 0.5)
     if needs_pile and pile_model is None and args.quick_model:
@@ -112,6 +120,14 @@ def _handler(args: argparse.Namespace) -> int:
         elif name == "heldout-blade":
             results.append(H.heldout_blade(blade_model, k=args.profiles, profile_seed=args.seed,
                                            scale=args.blade_scale, seed=args.state_seed, progress=True))
+        elif name == "pile-fill-paper":
+            results.append(X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
+                                             dt_red=args.dt_red, seed=args.seed))
+        elif name == "blade-paper":
+            beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
+            results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time))
+        else:
+            raise ValueError(f"unknown experiment {name!r}; known: {', '.join(X.EXPERIMENTS)}")
         print(X.table(results[-1:]), flush=True)
         _print_extra(results[-1])
     for scene in ("pile", "blade"):
@@ -167,7 +183,7 @@ def _handler(args: argparse.Namespace) -> int:
     return 0
 
 
-KNOWN = ("pile-discharge", "pile-fill", "blade", "heldout-pile", "heldout-blade")
+KNOWN = ("pile-discharge", "pile-fill", "blade", "heldout-pile", "heldout-blade", "pile-fill-paper", "blade-paper")
 DEFAULT = ("pile-discharge", "pile-fill", "blade")
 
 
@@ -198,20 +214,50 @@ def _user_profiles(items, interp) -> list[tuple[str, object]]:
     return out
 
 
-def _shipped(scene: str):
-    """The newest shipped ``models/<scene>*.h5`` next to the package, or None."""
+def _shipped(scene: str, scale: float | None = None):
+    """The newest shipped ``<scene>*.h5`` trained at ``scale`` (default 0.25, the shipped small
+    scenes; else the newest of any scale), or None. The folder is ``$GRANROM_MODELS_DIR`` or the
+    ``granrom.models`` package (the repository's ``models/``), as ``granrom serve`` uses."""
+    import math
+    import os
     import re
     from pathlib import Path
 
-    import granrom.core as core
+    from granrom.core.rom.modelfile import ModelFileError, read_model_scale
 
-    root = Path(core.__file__).resolve().parent.parent / "models"
+    root = os.environ.get("GRANROM_MODELS_DIR")
+    if root:
+        root = Path(root).expanduser()
+    else:
+        try:
+            from importlib.resources import files
+
+            root = files("granrom.models")
+        except ModuleNotFoundError:
+            root = None
+        if not isinstance(root, Path):
+            import granrom.core as core
+
+            root = Path(core.__file__).resolve().parent.parent / "models"
+    if not root.is_dir():
+        return None
 
     def key(path):
         return tuple((0, int(t), "") if t.isdigit() else (1, 0, t) for t in re.findall(r"\d+|\D+", path.name))
 
-    files = sorted(root.glob(f"{scene}*.h5"), key=key)
-    return str(files[-1]) if files else None
+    files_ = sorted(root.glob(f"{scene}*.h5"), key=key)
+    if not files_:
+        return None
+    want = 0.25 if scale is None else float(scale)
+
+    def sc(f):
+        try:
+            return read_model_scale(f)
+        except ModelFileError:
+            return None
+
+    match = [f for f in files_ if sc(f) is not None and math.isclose(sc(f), want, rel_tol=1e-9)]
+    return str(match[-1] if match else files_[-1])
 
 
 def _scale_for(scene: str, model, given: float | None, fallback: float) -> float:
