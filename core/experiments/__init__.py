@@ -37,7 +37,7 @@ two cores; the model file must match the scene's grid (``--model``).
 """
 from granrom.core.experiments.blade import blade, push_force_errors
 from granrom.core.experiments.common import EXPERIMENTS, ExperimentResult, synthetic_model_for
-from granrom.core.experiments.output import plot, table, write_json
+from granrom.core.experiments.output import plot, plot_sweep, table, write_json
 from granrom.core.experiments.paper_size import blade_paper, pile_fill_paper
 from granrom.core.experiments.pile_discharge import pile_discharge
 from granrom.core.experiments.pile_fill import fill_schedule, pile_fill
@@ -46,5 +46,5 @@ from granrom.core.experiments.throughput import step_throughput
 from granrom.core.experiments.heldout import heldout_blade, heldout_pile
 
 __all__ = ["EXPERIMENTS", "ExperimentResult", "blade", "blade_paper", "pile_fill_paper", "fill_schedule",
-           "heldout_blade", "heldout_pile", "pile_discharge", "pile_fill", "plot",
+           "heldout_blade", "heldout_pile", "pile_discharge", "pile_fill", "plot", "plot_sweep",
            "push_force_errors", "quick_pile_model", "step_throughput", "synthetic_model_for", "table", "write_json"]

@@ -48,8 +48,10 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--outlet-velocity", type=float, default=0.5, help="discharge outlet velocity, m/s")
     p.add_argument("--dt-red", type=float, default=0.17, help="reduced step for the pile, s")
     p.add_argument("--sweep", action="store_true",
-                   help="also vary the reduced step, eps and the model (--sweep-models) and report speed-up "
-                        "against error, one point per setting")
+                   help="also vary the levers and report speed-up against error, one point per setting, "
+                        "with a plot (sweep.png): with heldout-pile the reduced step and CFL number on the "
+                        "held-out profiles; with pile-discharge / pile-fill the reduced step and eps; "
+                        "--sweep-models for other models")
     p.add_argument("--sweep-models", nargs="*", default=[], help="extra pile models (e.g. other ranks) for --sweep")
     p.add_argument("--throughput", action="store_true", help="also time the 60 Hz reduced step at 1e5 and 1e6 particles")
     p.add_argument("--plots", default=None, help="directory for PNG plots (default: next to --json)")
@@ -145,7 +147,7 @@ def _handler(args: argparse.Namespace) -> int:
         print(X.table(results[-1:]), flush=True)
         _print_extra(r)
     sweep = []
-    if args.sweep and needs_pile:
+    if args.sweep and any(e in ("pile-discharge", "pile-fill") for e in exps):
         for dt in (0.05, 0.17, 0.5, 1.0):
             r = X.pile_discharge(pile_model, scale=args.pile_scale, j=args.outlet_velocity,
                                  duration=args.discharge_time, dt_red=dt, seed=args.seed)
@@ -158,6 +160,19 @@ def _handler(args: argparse.Namespace) -> int:
             r = X.pile_discharge(m, scale=args.pile_scale, j=args.outlet_velocity, duration=args.discharge_time,
                                  dt_red=args.dt_red, seed=args.seed)
             sweep.append({"setting": f"model={m}", **r.row()})
+    if args.sweep and "heldout-pile" in exps:
+        # the levers on the held-out profiles: the reduced step, the advection's CFL number and any
+        # --sweep-models (each resolved profile run is done once and reused)
+        for dt, cfl in ((0.05, 0.3), (0.17, 0.3), (0.5, 0.3), (1.0, 0.3), (0.17, 1.0)):
+            r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+                               duration=args.heldout_time, dt_red=dt, cfl=cfl, seed=args.state_seed,
+                               state=args.pile_state)
+            sweep.append({"setting": f"heldout-pile dt_red={dt} cfl={cfl}", **r.row()})
+        for m in args.sweep_models:
+            r = H.heldout_pile(m, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+                               duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
+                               state=args.pile_state)
+            sweep.append({"setting": f"heldout-pile model={m}", **r.row()})
     thr = X.step_throughput(pile_model) if args.throughput else []
     print()
     print(X.table(results))
@@ -173,6 +188,8 @@ def _handler(args: argparse.Namespace) -> int:
              "series": {r.name: r.series for r in results}}
     X.write_json(out, results, extra)
     plot_dir = args.plots or out.parent / (out.stem + "-plots")
+    if sweep:
+        print(f"sweep plot: {X.plot_sweep(sweep, Path(plot_dir) / 'sweep.png')}")
     plots = X.plot([r for r in results if not isinstance(r, H.ProfilesResult)], plot_dir)
     for r in results:
         if isinstance(r, H.ProfilesResult):

@@ -88,3 +88,33 @@ def plot(results: list[ExperimentResult], out_dir: str | Path) -> list[Path]:
         plt.close(fig)
         out.append(pth)
     return out
+
+
+def plot_sweep(points: list[dict], path: str | Path) -> Path:
+    """Speed-up (log x) against accuracy, one marker per ``bench rom --sweep`` point (its
+    ``setting`` as the label, one colour per experiment name). Writes a PNG; returns its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    names = sorted({p.get("name", "") for p in points})
+    for i, name in enumerate(names):
+        pts = [p for p in points if p.get("name", "") == name and p.get("speedup") and p.get("accuracy") is not None]
+        ax.plot([p["speedup"] for p in pts], [100 * p["accuracy"] for p in pts], "o", color=f"C{i}", label=name)
+        for p in pts:
+            ax.annotate(p["setting"].replace(f"{name} ", ""), (p["speedup"], 100 * p["accuracy"]), fontsize=7,
+                        xytext=(4, 3), textcoords="offset points")
+    ax.set_xscale("log")
+    ax.set_xlabel("speed-up t_res / t_red")
+    ax.set_ylabel("accuracy (%)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("bench rom --sweep: speed against error")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

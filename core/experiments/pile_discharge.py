@@ -75,6 +75,15 @@ def _pile_discharge_resolved(res_scene, pred, grid, spec, controls, j, v0, durat
     return timer.total, res_exit, ts, ev, ev_w, et, nocc, extra
 
 
+def _profile_key(pred, spec, state, profile, *rest) -> tuple:
+    """Cache key of a resolved profile run: the model, scene, state, profile values and settings."""
+    from granrom.core.scene.spec import spec_to_json
+
+    values = tuple((k, np.asarray(v, float).tobytes()) for k, v in sorted(profile.values.items()))
+    return ("profile", str(getattr(pred.model, "path", id(pred.model))), spec_to_json(spec), str(state),
+            profile.name, np.asarray(profile.t, float).tobytes(), values, str(profile.interp), *rest)
+
+
 def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float = 0.17, cfl: float = 0.3,
                      sample_dt: float = 0.5, seed: int = 0, v0: float | None = None, surfaces: bool = True,
                      control_dt: float = 1 / 60) -> dict:
@@ -98,9 +107,14 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
     ids0 = set(res_scene.sim.particles.ids[:n0].tolist())
     h0 = hopper_floor(spec, grid) if surfaces else None
     h_init = _fill_surface(res_scene.sim.particles, grid, h0) if surfaces else None
-    t_res, res_exit, ts, ev, ev_w, et, nocc, rx = _pile_discharge_resolved(
-        res_scene, pred, grid, spec, None, None, v0, duration, sample_dt, profile=profile, control_dt=control_dt,
-        h0=h0)
+    # the resolved run depends on neither the reduced step nor the CFL number: a sweep over them
+    # (bench rom --sweep) reuses it within the process
+    key = _profile_key(pred, spec, state, profile, duration, sample_dt, seed, control_dt, v0, surfaces)
+    if key not in _RESOLVED_CACHE:
+        _RESOLVED_CACHE[key] = _pile_discharge_resolved(
+            res_scene, pred, grid, spec, None, None, v0, duration, sample_dt, profile=profile, control_dt=control_dt,
+            h0=h0)
+    t_res, res_exit, ts, ev, ev_w, et, nocc, rx = _RESOLVED_CACHE[key]
     red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
                        cfl=cfl, predict_period=dt_red, v0=v0, seed=seed)
     rs = red.sim

@@ -124,3 +124,33 @@ def test_bench_rom_refuses_bad_input(tmp_path, capsys):
     bad.write_text("t,outlet_velocity,shovel\n0,1,2\n")
     assert main(["bench", "rom", "--json", str(tmp_path / "x.json"), "--profile", str(bad)]) == 2
     assert "unknown control(s) ['shovel']" in capsys.readouterr().err
+
+
+def test_bench_rom_sweep_places_the_levers_on_the_heldout_profiles(pile_model, pile_state, tmp_path, monkeypatch):
+    """--sweep with heldout-pile: one point per reduced setting on the same held-out profiles, each
+    resolved profile run done once, and the speed-against-error plot."""
+    import importlib
+
+    from granrom.core.cli import main
+
+    PD = importlib.import_module("granrom.core.experiments.pile_discharge")
+    PD._RESOLVED_CACHE.clear()
+    calls = []
+    real = PD._pile_discharge_resolved
+
+    def counting(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(PD, "_pile_discharge_resolved", counting)
+    out = tmp_path / "s.json"
+    rc = main(["bench", "rom", "--json", str(out), "--experiments", "heldout-pile", "--pile-model", str(pile_model),
+               "--profiles", "2", "--heldout-time", "0.3", "--pile-state", str(pile_state), "--sweep",
+               "--threads", "1"])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    settings = [p["setting"] for p in doc["sweep"]]
+    assert len(settings) == 5 and all(s.startswith("heldout-pile dt_red=") for s in settings)
+    assert all(np.isfinite(p["speedup"]) and np.isfinite(p["accuracy"]) and p["accuracy"] <= 1.0 for p in doc["sweep"])
+    assert len(calls) == 2  # two profiles, resolved once each for the experiment and all five sweep points
+    assert (tmp_path / "s-plots" / "sweep.png").exists()
