@@ -88,7 +88,7 @@ def _mutated_models(src: Path, out: Path, other_scene_model: Path | None) -> dic
         f["provenance"].attrs["note"] = "x" * (2 << 20)  # beyond the 64 KiB attribute bound, under upload limits
 
     def many_attributes(f):
-        for i in range(20_000):
+        for i in range(1_000):  # beyond the 64-attribute bound (20,000 took minutes to write under load)
             f["provenance"].attrs[f"k{i}"] = i
 
     def external_link(f):
@@ -98,7 +98,7 @@ def _mutated_models(src: Path, out: Path, other_scene_model: Path | None) -> dic
         f["provenance/leak"] = h5py.ExternalLink(str(other), "/secret")
 
     edit("huge_attribute_2MB", huge_attribute)
-    edit("attributes_20000", many_attributes)
+    edit("attributes_1000", many_attributes)
     edit("external_link", external_link)
     edit("wrong_shape", wrong_shape)
     edit("nan_coefficients", nan_coef)
