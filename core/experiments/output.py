@@ -112,9 +112,7 @@ def plot_sweep(points: list[dict], path: str | Path) -> Path:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title("bench rom --sweep: speed against error")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    from granrom.core.plotting import save_figure
+
+    return save_figure(fig, path)
+

@@ -130,9 +130,6 @@ def plot_blade_paper(series: dict[str, dict], path: str | Path, dt_red: float = 
         if j == 0:
             ax.legend(fontsize=8)
     fig.suptitle("blade-paper: full-width blade, standard trajectory")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    from granrom.core.plotting import save_figure
+
+    return save_figure(fig, path)

@@ -56,12 +56,9 @@ def plot_sweep(result: Any, path: str | Path) -> Path:
     fig.suptitle(f"{result.model.scene}: ridge penalty sweep "
                  f"({result.model.provenance.get('n_train_samples')} train / "
                  f"{result.model.provenance.get('n_test_samples')} test samples, split by run)")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    from granrom.core.plotting import save_figure
+
+    return save_figure(fig, path, dpi=110)
 
 
 def write_report(result: Any, out_dir: str | Path, model_path: str | Path | None = None,

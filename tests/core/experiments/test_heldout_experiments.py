@@ -17,23 +17,6 @@ from granrom.core.scene.spec import load_scene_spec
 SCALE = 0.25
 
 
-@pytest.fixture(scope="module")
-def pile_model(tmp_path_factory):
-    grid = load_scene_spec("pile", scale=SCALE).grid()
-    return train_synthetic_model(tmp_path_factory.mktemp("m") / "pile.h5", scene="pile", grid=grid, seed=0)
-
-
-@pytest.fixture(scope="module")
-def pile_state(tmp_path_factory):
-    """A packed (unsettled) pile of 300 particles: no resolved fill run."""
-    from granrom.core.scene.packing import pack_pile
-    from granrom.core.scene.scene import build_pile
-    from granrom.core.scene.statefile import save_state
-
-    spec = load_scene_spec("pile", scale=SCALE)
-    scene = build_pile(spec, particles=pack_pile(spec, n=300, seed=0))
-    return save_state(tmp_path_factory.mktemp("s") / "pile.h5", scene.sim, {"scene": "pile"})
-
 
 PILE_KEYS = {"speedup", "accuracy", "error_measure", "profiles", "extrapolated_fraction", "per_profile",
              "exit_mad_over_mean_exit", "exit_mad_over_discharge_duration", "E_v", "E_v_weighted"}
