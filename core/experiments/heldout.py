@@ -303,6 +303,8 @@ def plot_profiles_result(r: ProfilesResult, out_dir: str | Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from granrom.core.plotting import save_figure
+
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
     prof = r.series.get("profiles", [])
@@ -330,11 +332,7 @@ def plot_profiles_result(r: ProfilesResult, out_dir: str | Path) -> list[Path]:
         axes[1].set_ylabel("volume / initial (solid resolved, dashed reduced)")
         axes[2].set_xlabel("t (s)")
         axes[2].set_ylabel("outlet velocity (m/s)")
-        fig.tight_layout()
-        pth = d / f"{r.name}.png"
-        fig.savefig(pth, dpi=100)
-        plt.close(fig)
-        out.append(pth)
+        out.append(save_figure(fig, d / f"{r.name}.png", dpi=100))
         return out
     n = len(prof)
     fig, axes = plt.subplots(2, n, figsize=(4 * n, 6.5), squeeze=False)
@@ -364,9 +362,5 @@ def plot_profiles_result(r: ProfilesResult, out_dir: str | Path) -> list[Path]:
         ax.set_title(f"final E_h {row['E_h_final']:.3f}", fontsize=8)
         if i == 0:
             ax.set_ylabel("E_v (eq. 12)")
-    fig.tight_layout()
-    pth = d / f"{r.name}.png"
-    fig.savefig(pth, dpi=90)
-    plt.close(fig)
-    out.append(pth)
+    out.append(save_figure(fig, d / f"{r.name}.png", dpi=90))
     return out

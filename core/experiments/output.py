@@ -36,6 +36,8 @@ def plot(results: list[ExperimentResult], out_dir: str | Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from granrom.core.plotting import save_figure
+
     out = []
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
@@ -82,11 +84,7 @@ def plot(results: list[ExperimentResult], out_dir: str | Path) -> list[Path]:
             axes[1].plot(s["N"], label="N")
             axes[1].set_xlabel("reduced step")
             axes[1].legend()
-        fig.tight_layout()
-        pth = d / f"{r.name}.png"
-        fig.savefig(pth, dpi=100)
-        plt.close(fig)
-        out.append(pth)
+        out.append(save_figure(fig, d / f"{r.name}.png", dpi=100))
     return out
 
 
@@ -97,6 +95,8 @@ def plot_sweep(points: list[dict], path: str | Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from granrom.core.plotting import save_figure
 
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     names = sorted({p.get("name", "") for p in points})
@@ -112,7 +112,5 @@ def plot_sweep(points: list[dict], path: str | Path) -> Path:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title("bench rom --sweep: speed against error")
-    from granrom.core.plotting import save_figure
-
     return save_figure(fig, path)
 
