@@ -1,7 +1,8 @@
 """Training-data campaigns: many resolved DEM runs, resumable, local or on a Dask cluster.
 
 A campaign is a list of :class:`RunSpec` (one DEM run each) grouped in *phases* (the pile first
-builds its initial states, then discharges them). Each run writes exactly one file
+builds its initial states, then discharges them; a discharge starts as soon as its own initial
+state is done). Each run writes exactly one file
 ``<out>/runs/<run_id>.h5`` (samples) or ``<out>/states/<run_id>.h5`` (initial states) atomically (a temporary name, then ``os.replace``), so a file that
 exists is complete. The coordinator keeps ``<out>/manifest.json`` (also replaced atomically after
 every finished run) with each run's parameters, status (``done`` / ``failed``), wall time, error
@@ -57,7 +58,9 @@ class RunSpec:
     Attributes:
         run_id: unique, file-system safe name (the output is ``runs/<run_id>.h5``).
         kind: key of :data:`RUN_KINDS`, or a ``"module:function"`` path.
-        phase: runs of phase k start only after every run of phase < k is done.
+        phase: runs of phase k > 0 start after the earlier-phase runs they name in
+            ``params["initial"]`` / ``params["needs"]`` are done (naming none: after every
+            earlier-phase run; see :meth:`Campaign.needs`).
         params: JSON-serialisable parameters of the run (scene, scale, controls, duration ...).
         seed: random seed of the run.
     """
@@ -277,65 +280,114 @@ class Campaign:
         return [self.run_path(r) for r in self.records if self.is_done(r)]
 
     # -- execution --------------------------------------------------------------------------
+    def needs(self, spec: RunSpec) -> set[str]:
+        """Run ids that must be done before ``spec`` starts.
+
+        A run that names its inputs (``params["initial"]`` or ``params["needs"]``: a run id or a
+        list of them) waits for those runs only; a run of phase k > 0 that names none waits for
+        every run of the phases before k.
+        """
+        named: list[str] = []
+        for key in ("initial", "needs"):
+            v = spec.params.get(key)
+            if isinstance(v, str):
+                named.append(v)
+            elif isinstance(v, (list, tuple)):
+                named.extend(str(x) for x in v)
+        known = [r for r in named if r in self.records]
+        if known:
+            return set(known)
+        if spec.phase == 0:
+            return set()
+        return {rid for rid, rec in self.records.items() if rec.spec.phase < spec.phase}
+
     def run(self, workers: int | None = None, scheduler: Any = None, progress: bool = True,
             max_failures_per_phase: int | None = None) -> dict:
-        """Execute every run that is not done yet, phase by phase; returns :meth:`summary`.
+        """Execute every run that is not done yet; returns :meth:`summary`.
+
+        A run starts as soon as the runs it :meth:`needs` are done (a discharge right after its
+        own initial state, not after all of them). Among the runs that are ready, later phases
+        go first, then plan order: an interrupted campaign leaves finished sample runs rather
+        than initial states nobody has discharged yet. A run whose input failed is not started
+        (it stays pending and runs when a later command redoes its input).
 
         Args:
             workers: local worker processes (default: core count). Ignored with a scheduler.
             scheduler: ``"tcp://host:port"`` of a dask.distributed scheduler, or a
                 ``distributed.Client``; None runs locally.
             progress: tqdm progress bar with ETA.
-            max_failures_per_phase: stop submitting a phase's runs after this many failures
+            max_failures_per_phase: stop starting a phase's runs after this many of them failed
                 (default: never stop).
         """
-        phases = sorted({r.spec.phase for r in self.records.values()})
-        for ph in phases:
-            self.refresh()
-            todo = self.todo(ph)
-            if not todo:
-                continue
-            blocked = [r for r in self.records.values() if r.spec.phase < ph and not self.is_done(r.spec.run_id)]
-            if blocked:
-                # later phases need the earlier runs' files (e.g. initial states)
-                names = ", ".join(r.spec.run_id for r in blocked[:5])
-                print(f"phase {ph}: {len(blocked)} earlier run(s) failed ({names} ...); "
-                      f"running phase {ph} runs that do not depend on them")
-            self._run_phase(ph, todo, workers, scheduler, progress, max_failures_per_phase)
-        return self.summary()
-
-    def _run_phase(self, phase: int, todo: list[RunSpec], workers, scheduler, progress, max_failures) -> None:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(todo), desc=f"phase {phase}", unit="run", disable=not progress, smoothing=0.1)
-        failures = 0
+        self.refresh()
+        todo = self.todo()
+        if not todo:
+            return self.summary()
+        order = {rid: i for i, rid in enumerate(self.records)}
+        waiting = sorted(todo, key=lambda s: (-s.phase, order[s.run_id]))
+        failures: dict[int, int] = {}
+        stopped: set[int] = set()
+        bar = tqdm(total=len(todo), desc="runs", unit="run", disable=not progress, smoothing=0.1)
+        in_flight: set[str] = set()
+        done_now: set[str] = {rid for rid in self.records if rid not in {t.run_id for t in todo}}
+
+        def ready() -> list[RunSpec]:
+            out = []
+            for spec in waiting:
+                if spec.run_id in in_flight or spec.phase in stopped:
+                    continue
+                if all(n in done_now for n in self.needs(spec)):
+                    out.append(spec)
+            return out
+
+        def take(n: int) -> list[RunSpec]:
+            got = ready()[:n]
+            for spec in got:
+                waiting.remove(spec)
+                in_flight.add(spec.run_id)
+            return got
+
         try:
-            for res in self._results(todo, workers, scheduler):
+            for res in self._results(take, workers, scheduler):
+                in_flight.discard(res["run_id"])
                 rec = self.record(res)
                 bar.update(1)
-                if rec.status == "failed":
-                    failures += 1
+                if rec.status == "done":
+                    done_now.add(rec.spec.run_id)
+                else:
+                    ph = rec.spec.phase
+                    failures[ph] = failures.get(ph, 0) + 1
                     first = (rec.error or "").splitlines()[0] if rec.error else ""
                     bar.write(f"run {rec.spec.run_id} failed: {first}")
-                    if max_failures is not None and failures >= max_failures:
-                        bar.write(f"phase {phase}: {failures} failures, stopping this phase")
-                        break
-                bar.set_postfix(done=self.summary()["done"], failed=failures)
+                    if max_failures_per_phase is not None and failures[ph] >= max_failures_per_phase:
+                        bar.write(f"phase {ph}: {failures[ph]} failures, starting no more of its runs")
+                        stopped.add(ph)
+                bar.set_postfix(done=self.summary()["done"], failed=sum(failures.values()))
         finally:
             bar.close()
+        if waiting:
+            blocked = [s.run_id for s in waiting if s.phase not in stopped]
+            if blocked:
+                print(f"{len(blocked)} run(s) not started: an input run failed "
+                      f"({', '.join(blocked[:5])}{' ...' if len(blocked) > 5 else ''})")
+        return self.summary()
 
-    def _results(self, todo: list[RunSpec], workers, scheduler):
+    def _results(self, take: Callable[[int], list[RunSpec]], workers, scheduler):
+        """Yield the result dict of every run ``take(n)`` hands out (up to n new runs whenever
+        a worker is free; an empty list when none is ready), until none is in flight."""
         out = str(self.out)
         if scheduler is not None:
-            yield from _dask_results(todo, out, scheduler)
+            yield from _dask_results(take, out, scheduler)
             return
         workers = workers or os.cpu_count() or 1
         if workers == 1:
-            for spec in todo:
-                yield execute_run(spec.to_dict(), out)
+            while batch := take(1):
+                yield execute_run(batch[0].to_dict(), out)
             return
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            pending = {pool.submit(execute_run, s.to_dict(), out): s for s in todo}
+            pending = {pool.submit(execute_run, s.to_dict(), out): s for s in take(workers)}
             while pending:
                 finished, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in finished:
@@ -345,6 +397,8 @@ class Campaign:
                     except Exception as exc:  # the worker process died (killed, out of memory)
                         yield {"run_id": spec.run_id, "status": "failed", "wall_time_s": None,
                                "sha256": None, "error": f"worker died: {type(exc).__name__}: {exc}", "result": {}}
+                for s in take(workers - len(pending)):
+                    pending[pool.submit(execute_run, s.to_dict(), out)] = s
 
 
 @contextmanager
@@ -360,20 +414,32 @@ def _manifest_lock(folder: Path):
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def _dask_results(todo: list[RunSpec], out: str, scheduler):
+def _dask_results(take: Callable[[int], list[RunSpec]], out: str, scheduler):
     from distributed import Client, as_completed
 
     client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+    width = max(1, sum(client.nthreads().values()))
+
+    def submit(specs):
+        return {client.submit(execute_run, s.to_dict(), out, key=f"granrom-run-{s.run_id}-{time.time_ns()}",
+                              pure=False): s for s in specs}
+
     try:
-        futs = {client.submit(execute_run, s.to_dict(), out, key=f"granrom-run-{s.run_id}-{time.time_ns()}",
-                              pure=False): s for s in todo}
-        for fut in as_completed(futs):
-            spec = futs[fut]
+        futs = submit(take(width))
+        if not futs:
+            return
+        queue = as_completed(list(futs))
+        for fut in queue:
+            spec = futs.pop(fut)
             try:
                 yield fut.result()
             except Exception as exc:
                 yield {"run_id": spec.run_id, "status": "failed", "wall_time_s": None, "sha256": None,
                        "error": f"dask task failed: {type(exc).__name__}: {exc}", "result": {}}
+            new = submit(take(width - len(futs)))
+            futs.update(new)
+            for f in new:
+                queue.add(f)
     finally:
         if client is not scheduler:
             client.close()

@@ -110,3 +110,30 @@ def test_two_campaign_processes_on_one_folder_keep_each_others_records(tmp_path)
     c = Campaign(tmp_path, [])
     assert {r: c.records[r].status for r in c.records} == {"r000": "done", "r001": "done", "other": "done"}
     assert c.todo() == []
+
+
+def test_a_run_starts_when_its_own_input_is_done_and_later_phases_go_first(tmp_path):
+    """b needs only a: it runs right after a, before the unrelated phase-0 run c; d needs the
+    failed run f and is not started (it stays pending for the next command)."""
+    specs = [RunSpec("a", KIND, phase=0, params={"value": 1}),
+             RunSpec("c", KIND, phase=0, params={"value": 3}),
+             RunSpec("f", KIND, phase=0, params={"value": 5, "fail": True}),
+             RunSpec("b", KIND, phase=1, params={"value": 2, "needs": "a"}),
+             RunSpec("d", KIND, phase=1, params={"value": 4, "needs": "f"}),
+             RunSpec("e", KIND, phase=2, params={"value": 6})]  # names nothing: waits for all of 0 and 1
+    c = Campaign(tmp_path, specs)
+    assert c.needs(specs[3]) == {"a"} and c.needs(specs[5]) == {"a", "c", "f", "b", "d"}
+    s = c.run(workers=1, progress=False)
+    assert s == {**s, "done": 3, "failed": 1, "pending": 2}
+    t = {r: os.stat(tmp_path / "runs" / f"{r}.h5").st_mtime_ns for r in "abc"}
+    assert t["a"] < t["b"] < t["c"]
+    assert (tmp_path / "runs" / "b.h5").read_text() == "2 after 1"
+    assert {s.run_id for s in Campaign(tmp_path, []).todo()} == {"f", "d", "e"}
+
+
+def test_process_pool_hands_out_runs_as_their_inputs_finish(tmp_path):
+    specs = [RunSpec(f"i{k}", KIND, phase=0, params={"value": k}) for k in range(2)]
+    specs += [RunSpec(f"d{k}", KIND, phase=1, params={"value": 10 + k, "needs": f"i{k % 2}"}) for k in range(4)]
+    s = Campaign(tmp_path, specs).run(workers=2, progress=False)
+    assert s["done"] == 6
+    assert (tmp_path / "runs" / "d3.h5").read_text() == "13 after 1"
