@@ -83,13 +83,15 @@ def damping_constant(e: float) -> float:
 
 
 LAW_FIELDS = ("e_star", "g_star", "damp", "tdamp", "kr_rel", "ikr_rel", "kr_abs", "ikr_abs", "gr_rel", "gr_abs",
-              "clip")
+              "clip", "kin_cap")
 """Order of the scalars in :attr:`ContactParameters.law` (the kernels' ``law`` array): E* (Pa),
 G* (Pa), D (sqrt(Pa)), gamma_t / gamma, k_r / k_t and its inverse (0 for "sds"), absolute k_r
 (N/m) and its inverse (0 for "relative"), gamma_r / gamma and absolute gamma_r (N s/m), and
 1.0 when the normal force is clipped at zero (``limit_damping``), else 0.0. The rolling
 stiffness is ``kr_rel k_t + kr_abs`` and its inverse ``ikr_rel / k_t + ikr_abs`` (one of the two
-parts is zero), the rolling damping ``gr_rel gamma + gr_abs``."""
+parts is zero), the rolling damping ``gr_rel gamma + gr_abs``. ``kin_cap``: the largest overlap,
+as a multiple of R*, that a pair with a kinematic row counts (``inf``: no cap; see
+:meth:`granrom.core.dem.simulation.Simulation.set_kinematic_overlap_cap`)."""
 
 RESTITUTION_MODELS = ("calibrated", "lammps")
 ROLLING_MODELS = ("relative", "sds")
@@ -144,7 +146,7 @@ class ContactParameters:
         kr, ka = self.rolling_stiffness, self.rolling_stiffness_abs
         return np.array([self.e_star, self.g_star, self.damp, self.tangential_damping, kr,
                          1.0 / kr if kr > 0 else 0.0, ka, 1.0 / ka if ka > 0 else 0.0, self.rolling_damping,
-                         self.rolling_damping_abs, 1.0 if self.limit_damping else 0.0], dtype=np.float64)
+                         self.rolling_damping_abs, 1.0 if self.limit_damping else 0.0, np.inf], dtype=np.float64)
 
     def rolling_k(self, kt):
         """Rolling stiffness, N/m, at a contact of tangential stiffness ``kt`` (N/m; array ok)."""

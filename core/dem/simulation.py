@@ -148,6 +148,30 @@ class Simulation:
                     f"{self._r_min:.3g} m (Rayleigh, Hertz and the damped rotational modes at "
                     f"{self.impact_velocity} m/s); use dt <= {limit:.3g} s (automatic: {self.auto_dt():.3g} s)")
 
+    def set_kinematic_overlap_cap(self, speed: float | None) -> float:
+        """Bound the overlap that a pair with a kinematic row (reduced particles, outlet pistons,
+        sleeping rows) counts to that of a Hertz impact at ``speed`` m/s of a sphere on an equal
+        kinematic sphere (R* = r/2, m* = m: ``delta / R* = (10 pi rho v^2 / E*)^(2/5)``). A
+        kinematic row does not yield, so a resolved sphere driven between kinematic ones (a
+        converging reduced field) would otherwise be crushed to ever deeper overlaps and shot out
+        with the stored energy. Overlaps below the cap (every resting contact of a bed: 10 layers
+        of 0.12 m spheres give 0.02 R*) are unchanged. ``None`` or 0 removes the cap. Returns the
+        cap as a multiple of R* (inf without a cap)."""
+        if speed is None or speed == 0:
+            cap = np.inf
+        elif not speed > 0:
+            raise ValueError(f"speed must be > 0 (or None for no cap), got {speed}")
+        else:
+            cap = float((10.0 * np.pi * self.material.density * speed * speed / self.params.e_star) ** 0.4)
+        self._law[11] = cap
+        self._forces_ok = False
+        return cap
+
+    @property
+    def kinematic_overlap_cap(self) -> float:
+        """The cap of :meth:`set_kinematic_overlap_cap`, a multiple of R* (inf: none)."""
+        return float(self._law[11])
+
     def add_operation(self, op) -> None:
         """Append an operation (``op.trigger(sim) -> bool``, ``op.act(sim)``)."""
         if not (hasattr(op, "trigger") and hasattr(op, "act")):

@@ -95,6 +95,12 @@ class AdaptivePolicy:
             without this it stays resolved for ever).
         park_far_reduced: the engine steps run without the reduced particles that no resolved
             one can reach in the meantime (they need no contact work); see :meth:`AdaptiveSplit._step_parked`.
+        kinematic_overlap_speed: a resolved particle's contact with a reduced (kinematic) one
+            counts at most the overlap of an impact at this speed, m/s
+            (:meth:`~granrom.core.dem.simulation.Simulation.set_kinematic_overlap_cap`); None: no
+            cap. Reduced spheres follow the field whatever is in the way; where the field
+            converges (a sudden outflow jump) they squeezed resolved ones to overlaps of 1.6 R*
+            and launched them at 3-5 m/s.
     """
 
     eps: float = 0.01
@@ -107,6 +113,7 @@ class AdaptivePolicy:
     release_keep_ratio: float = 2.0
     park_far_reduced: bool = True
     wall_support: bool = True
+    kinematic_overlap_speed: float | None = 3.0
 
     def __post_init__(self) -> None:
         if not (self.eps > 0 and self.v0 > 0):
@@ -115,6 +122,8 @@ class AdaptivePolicy:
             raise ValueError("surface_depth and settled_speed must be >= 0")
         if not self.release_keep_ratio >= 1.0:
             raise ValueError(f"release_keep_ratio must be >= 1, got {self.release_keep_ratio}")
+        if self.kinematic_overlap_speed is not None and not self.kinematic_overlap_speed > 0:
+            raise ValueError(f"kinematic_overlap_speed must be > 0 or None, got {self.kinematic_overlap_speed}")
         if self.outside not in (None, "resolved", "rest"):
             raise ValueError(f"outside must be 'resolved' or 'rest', got {self.outside!r}")
 
@@ -258,6 +267,7 @@ class AdaptiveSplit:
         self.state = SplitState(capacity, np.zeros(tuple(grid.shape[:2])))
         self._h = np.asarray(grid.voxel_size, dtype=np.float64)
         self._shape = np.asarray(grid.shape, dtype=np.int64)
+        self._capped = None  # the engine whose kinematic overlap cap was set from the policy
 
     # -- counters ----------------------------------------------------------------------------
     def release_stats(self) -> dict:
@@ -338,6 +348,9 @@ class AdaptiveSplit:
         st = self.state
         n_dem = max(1, int(math.ceil(dt / sim.dt - 1e-9)))
         dt_eff = n_dem * sim.dt
+        if self.policy is not None and sim is not self._capped:
+            sim.set_kinematic_overlap_cap(self.policy.kinematic_overlap_speed)
+            self._capped = sim
         t0 = time.perf_counter()
         self.classify(host, sim.dt)  # impulse of one DEM step
         host.stats.t_classify += time.perf_counter() - t0

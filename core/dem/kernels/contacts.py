@@ -47,7 +47,7 @@ def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, h
     Args: overlap delta (m); unit normal n toward the first body; contact-point relative velocity
     vr (m/s); relative angular velocity wr (rad/s); effective radius (m) and mass (kg); history
     arrays (K, 3) with row k updated in place; ``law``: the
-    :attr:`~granrom.core.dem.contact_law.ContactParameters.law` array (11,).
+    :attr:`~granrom.core.dem.contact_law.ContactParameters.law` array (12,).
     Returns (fx, fy, fz, ftx, fty, ftz, frx, fry, frz, fn) with F = fn n + ft.
     """
     e_star = law[0]
@@ -124,8 +124,9 @@ def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, h
 
 @numba.njit(inline="always", **JIT)
 def law_tuple(lawv):
-    """The law array (11,) as a tuple of scalars (what :func:`_law` takes)."""
-    return (lawv[0], lawv[1], lawv[2], lawv[3], lawv[4], lawv[5], lawv[6], lawv[7], lawv[8], lawv[9], lawv[10])
+    """The law array (12,) as a tuple of scalars (what :func:`_law` takes)."""
+    return (lawv[0], lawv[1], lawv[2], lawv[3], lawv[4], lawv[5], lawv[6], lawv[7], lawv[8], lawv[9], lawv[10],
+            lawv[11])
 
 
 PAIR_BLOCK = 64
@@ -147,11 +148,11 @@ def _law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hi0, hi1
     history rescalings and 1/k_t, one both Coulomb sliders (squared lengths below 1e-140 count
     as zero there, i.e. a history shorter than 1e-70 m restarts from zero). Args as
     :func:`contact_law` with the tangential history hi, the rolling history gi (m) and ``law``
-    the tuple of the 11 scalars of :data:`~granrom.core.dem.contact_law.LAW_FIELDS`
+    the tuple of the 12 scalars of :data:`~granrom.core.dem.contact_law.LAW_FIELDS`
     (:func:`law_tuple`, built once per kernel call). Returns (fn, ft (3), fr (3), h' (3), g' (3))
     flat; with ``mu_r == 0`` fr = 0 and g' = gi (the rolling history is left as it is).
     """
-    e_star, g_star, damp, tdamp, kr_rel, ikr_rel, kr_abs, ikr_abs, gr_rel, gr_abs, clip = law
+    e_star, g_star, damp, tdamp, kr_rel, ikr_rel, kr_abs, ikr_abs, gr_rel, gr_abs, clip, _kin_cap = law
     # normal: Hertz + damping, no attraction (limit_damping; else the sliders use |fn|)
     a = math.sqrt(r_eff * delta)
     vn = vr0 * n0 + vr1 * n1 + vr2 * n2
@@ -290,8 +291,13 @@ def _pair_block(m, bb, law, mu, mu_r, dt):
         vr0 = bb[10 * _B + q] - (s1 * n2 - s2 * n1)
         vr1 = bb[11 * _B + q] - (s2 * n0 - s0 * n2)
         vr2 = bb[12 * _B + q] - (s0 * n1 - s1 * n0)
+        # a pair with a kinematic row (inverse mass 0) counts at most kin_cap R* of overlap: a
+        # kinematic sphere driven into a resolved one cannot store unbounded elastic energy
+        ovl = rs - dist
+        kcap = law[11] * r_eff
+        ovl = kcap if ((bb[6 * _B + q] == 0.0) | (bb[7 * _B + q] == 0.0)) & (ovl > kcap) else ovl
         fn, ft0, ft1, ft2, fr0, fr1, fr2, h0, h1, h2, g0, g1, g2 = _law(
-            rs - dist, n0, n1, n2, vr0, vr1, vr2, wi0 - wj0, wi1 - wj1, wi2 - wj2, r_eff, m_eff, bb[19 * _B + q],
+            ovl, n0, n1, n2, vr0, vr1, vr2, wi0 - wj0, wi1 - wj1, wi2 - wj2, r_eff, m_eff, bb[19 * _B + q],
             bb[20 * _B + q], bb[21 * _B + q], bb[22 * _B + q], bb[23 * _B + q], bb[24 * _B + q], law, mu, mu_r, dt)
         # torques: tangential -r n x ft on both; rolling -/+ r_eff n x fr
         c0 = n1 * ft2 - n2 * ft1
@@ -379,7 +385,7 @@ def pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontac
         ncontact: (nchunks,) int64, number of touching pairs found by each chunk.
         blk: (nchunks, BLOCK_FIELDS * PAIR_BLOCK) float64 and blk_idx: (nchunks, 3, PAIR_BLOCK)
             int64 scratch block buffers (contents irrelevant).
-        lawv: (11,) the law array (:attr:`~granrom.core.dem.contact_law.ContactParameters.law`).
+        lawv: (12,) the law array (:attr:`~granrom.core.dem.contact_law.ContactParameters.law`).
         mu, mu_r: friction and rolling friction coefficients. dt: s (0 re-evaluates the springs
             without advancing them).
     """

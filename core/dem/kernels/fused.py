@@ -79,7 +79,7 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
         wcount: (nrc,) int64 per-chunk number of wall contacts (overwritten).
         blk, blk_idx: (>= nrc, BLOCK_FIELDS * PAIR_BLOCK) float64 / (>= nrc, 3, PAIR_BLOCK) int64
             scratch block buffers (as for the pair kernel).
-        lawv: (11,) the law array (:attr:`~granrom.core.dem.contact_law.ContactParameters.law`).
+        lawv: (12,) the law array (:attr:`~granrom.core.dem.contact_law.ContactParameters.law`).
         dt: s. g0, g1, g2: gravity, m/s^2. kick: apply the half kick ``v += (f/m + g) dt/2``,
             ``w += tq/I dt/2``.
 
