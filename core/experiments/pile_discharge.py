@@ -86,7 +86,7 @@ def _profile_key(pred, spec, state, profile, *rest) -> tuple:
 
 def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float = 0.17, cfl: float = 0.3,
                      sample_dt: float = 0.5, seed: int = 0, v0: float | None = None, surfaces: bool = True,
-                     control_dt: float = 1 / 60) -> dict:
+                     control_dt: float = 1 / 60, field_correction: str | None = None) -> dict:
     """Resolved and fully reduced from the same ``state`` under a control ``profile``
     (:class:`~granrom.core.profiles.Profile` of the pile's controls, time from the start), for
     ``duration`` s. The resolved run sets the controls every ``control_dt`` s; each reduced step
@@ -116,7 +116,7 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
             h0=h0)
     t_res, res_exit, ts, ev, ev_w, et, nocc, rx = _RESOLVED_CACHE[key]
     red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
-                       cfl=cfl, predict_period=dt_red, v0=v0, seed=seed)
+                       cfl=cfl, predict_period=dt_red, v0=v0, seed=seed, field_correction=field_correction)
     rs = red.sim
     zero = {k: 0.0 for k in red.control_names}
     ex0 = dict(getattr(pred, "extrapolation", {}) or {})

@@ -2,6 +2,8 @@
 adaptive (see :mod:`granrom.core.experiments`)."""
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from pathlib import Path
 from typing import Callable
@@ -31,10 +33,13 @@ def fill_schedule(spec, duration: float, rate_fraction: float = 0.6) -> Callable
 
 def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.0, dt_red: float = 0.17,
               eps: float = 0.01, surface_depth: float = 0.25, sample_dt: float = 1.0, seed: int = 0,
-              progress: bool = False, rate_fraction: float = 0.6, name: str = "pile-fill") -> ExperimentResult:
+              progress: bool = False, rate_fraction: float = 0.6, name: str = "pile-fill",
+              policy: dict | None = None) -> ExperimentResult:
     """Paper Fig. 8/9 (see module doc). ``surface_depth`` d_s, m: the paper's 0.5 m is for its
     scale-1 hopper (8.4 m deep); the scale-0.25 hopper is 2.1 m deep with the same particles, and
-    0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md)."""
+    0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md).
+    ``policy``: further :class:`~granrom.core.rom.adaptive.AdaptivePolicy` fields (e.g.
+    ``{"kinematic_overlap_speed": None}``); the policy used is in ``settings["policy"]``."""
     from granrom.core.rom.adaptive import AdaptivePolicy
     from granrom.core.rom.scene import ReducedScene
     from granrom.core.rom.scene_setup import empty_state
@@ -70,7 +75,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     t_res, cpu_res = timer.total, timer.cpu
     n_res = sim.particles.n
     # adaptive, from the empty hopper (the service's adaptive scene)
-    pol = AdaptivePolicy(eps=eps, v0=1.0, surface_depth=surface_depth)
+    pol = AdaptivePolicy(**{"eps": eps, "v0": 1.0, "surface_depth": surface_depth, **(policy or {})})
     red = ReducedScene(spec, pred, "adaptive", initial=empty_state(), grid=grid, policy=pol, predict_period=dt_red,
                        v0=v0, record_counts=True, seed=seed)
     rs, sim2 = red.sim, red.scene.sim
@@ -104,7 +109,8 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         n_particles=n_res, mean_particles=float(np.mean(n_samples)) if n_samples else float(n_res),
         peak_particles=int(max(n_samples)) if n_samples else int(n_res),
         settings={"scale": scale, "dt_red": dt_red, "eps": eps, "surface_depth": surface_depth, "seed": seed,
-                  "model": str(model_path), "rate_fraction": rate_fraction, "duration": duration},
+                  "model": str(model_path), "rate_fraction": rate_fraction, "duration": duration,
+                  "policy": dataclasses.asdict(pol)},
         extra={"E_h_median": float(np.median(finite)) if finite else None,
                "E_h_fraction_below_10pct": float(np.mean(np.asarray(finite) < 0.1)) if finite else None,
                "samples_used": int(np.count_nonzero(keep)),

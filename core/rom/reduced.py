@@ -166,6 +166,11 @@ class ReducedSimulation:
             ``U = b0`` at J = 0, a fitting residual of order 1e-2 m/s that would make a closed
             pile creep); the force is still predicted (the blade's weight).
         record_counts: keep N_A and N of every step in ``stats`` (for plots; grows with the run).
+        field_correction: ``"divergence-free"`` removes the predicted field's divergence over
+            the occupied voxels at every prediction
+            (:func:`granrom.core.rom.projection.divergence_free`: the reduced particles then do
+            not pack closer where the model's field converges); None (default) uses the field as
+            predicted.
 
     ``height_map`` given to :meth:`step` is used at the predictions (the predictor period).
     """
@@ -176,7 +181,8 @@ class ReducedSimulation:
                  outlet=None, outlet_control: str | None = "outlet_velocity", occupancy_threshold: float = 0.0,
                  on_controls: Callable[[dict], None] | None = None, eps: float = 0.01, v0: float = 1.0,
                  control_tolerance: float = 1e-9, policy=None, t0: float | None = None,
-                 static_at_zero_control: bool = True, record_counts: bool = False) -> None:
+                 static_at_zero_control: bool = True, record_counts: bool = False,
+                 field_correction: str | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode == "adaptive" and engine is None:
@@ -214,6 +220,9 @@ class ReducedSimulation:
         self.eps, self.v0 = float(eps), float(v0)
         self.control_tolerance = float(control_tolerance)
         self.static_at_zero_control = bool(static_at_zero_control)
+        if field_correction not in (None, "divergence-free"):
+            raise ValueError(f"field_correction must be None or 'divergence-free', got {field_correction!r}")
+        self.field_correction = field_correction
         self.skip_engine_when_all_reduced = True
         self.record_counts = bool(record_counts)
         self.t = float(t0 if t0 is not None else (engine.t if engine is not None else 0.0))
@@ -364,6 +373,10 @@ class ReducedSimulation:
             self._field_flat[:] = 0.0  # all controls zero: the material is at rest (see class doc)
         else:
             self._field_flat[:] = vel
+            if self.field_correction == "divergence-free":
+                from granrom.core.rom.projection import divergence_free
+
+                divergence_free(self._field, self._occ.reshape(self._field.shape[:3]), self._h, out=self._field)
         self._force = None if out.force is None else np.asarray(out.force, dtype=np.float64).copy()
         self._extrapolating = bool(out.extrapolating)
         self._t_pred = self.t

@@ -1,0 +1,127 @@
+"""Volume-preserving correction of a predicted voxel velocity field (issue 15's packing lever).
+
+The ridge model's field need not conserve volume: where its divergence is negative the reduced
+particles advected by it pack ever closer (they have no contacts), and the surface an operator
+sees sinks. :func:`divergence_free` removes the divergence of the field over the occupied voxels
+by a pressure projection on the voxel grid (the incompressible-flow projection of a
+marker-and-cell scheme):
+
+- face velocities: the mean of the two voxels' normal components between two occupied voxels;
+  the occupied voxel's own component on a face to an empty voxel (the free surface) or to the
+  grid's boundary;
+- ``laplace(p) = div(u*)`` over the occupied voxels, with ``p = 0`` in empty voxels (free
+  surface: the flux through it is free) and no correction on the grid's boundary faces (the
+  predicted flux through them, e.g. the outflow through an outlet at the bottom, is kept);
+- ``u = u* - grad(p)`` on the faces, then each occupied voxel's component is the mean of its two
+  faces. Empty voxels keep the predicted field.
+
+A region of occupied voxels with no free-surface face (a full grid) has a pressure fixed only up
+to a constant: a small diagonal shift (``1e-9`` of the largest diagonal) picks one. Shapes:
+``u`` (nx, ny, nz, 3) m/s, ``occ`` (nx, ny, nz) bool, ``h`` (3,) m. Pure numpy/scipy; a grid of
+a few hundred voxels costs about a millisecond.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def divergence(u: np.ndarray, occ: np.ndarray, h) -> np.ndarray:
+    """Face-flux divergence (1/s) of ``u`` in each occupied voxel (0 elsewhere), with the face
+    velocities of the module doc; shape (nx, ny, nz)."""
+    occ = np.asarray(occ, dtype=bool)
+    h = np.asarray(h, dtype=np.float64)
+    d = np.zeros(occ.shape)
+    for a in range(3):
+        uf = _faces(u[..., a], occ, a)  # (.., n_a + 1, ..) along axis a
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[a] = slice(0, -1)
+        hi[a] = slice(1, None)
+        d += (uf[tuple(hi)] - uf[tuple(lo)]) / h[a]
+    return np.where(occ, d, 0.0)
+
+
+def _faces(c: np.ndarray, occ: np.ndarray, a: int) -> np.ndarray:
+    """Normal velocity on the faces along axis ``a`` ((n_a + 1) faces): the mean between two
+    occupied voxels, else the occupied voxel's own value (0 between two empty voxels)."""
+    cz = np.where(occ, c, 0.0)
+    shape = list(c.shape)
+    shape[a] += 1
+    uf = np.zeros(shape)
+    sl = lambda s: tuple(s if k == a else slice(None) for k in range(3))  # noqa: E731
+    left, right = cz, cz
+    ol, orr = occ, occ
+    # interior faces 1..n_a-1 between voxel k-1 (left) and k (right)
+    L = sl(slice(0, -1))
+    R = sl(slice(1, None))
+    both = ol[L] & orr[R]
+    one_l = ol[L] & ~orr[R]
+    one_r = ~ol[L] & orr[R]
+    uf[sl(slice(1, -1))] = np.where(both, 0.5 * (left[L] + right[R]), np.where(one_l, left[L], np.where(one_r, right[R], 0.0)))
+    uf[sl(slice(0, 1))] = cz[sl(slice(0, 1))]
+    uf[sl(slice(-1, None))] = cz[sl(slice(-1, None))]
+    return uf
+
+
+def divergence_free(u: np.ndarray, occ: np.ndarray, h, out: np.ndarray | None = None) -> np.ndarray:
+    """The field ``u`` with its divergence over the occupied voxels removed (module doc).
+
+    Returns ``out`` (a new array unless given; may be ``u`` itself)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.linalg import spsolve
+
+    u = np.asarray(u, dtype=np.float64)
+    occ = np.asarray(occ, dtype=bool)
+    h = np.asarray(h, dtype=np.float64)
+    res = np.array(u, copy=True) if out is None or out is not u else u
+    cells = np.flatnonzero(occ.reshape(-1))
+    if cells.size == 0:
+        if out is not None and out is not res:
+            out[...] = res
+            return out
+        return res
+    shape = occ.shape
+    index = np.full(occ.size, -1, dtype=np.int64)
+    index[cells] = np.arange(cells.size)
+    index = index.reshape(shape)
+    div = divergence(u, occ, h)
+    rows, cols, vals = [], [], []
+    diag = np.zeros(cells.size)
+    coords = np.array(np.unravel_index(cells, shape)).T  # (m, 3)
+    for a in range(3):
+        w = 1.0 / (h[a] * h[a])
+        for step in (-1, 1):
+            nb = coords.copy()
+            nb[:, a] += step
+            inside = (nb[:, a] >= 0) & (nb[:, a] < shape[a])
+            # grid boundary: no correction (the predicted flux is kept)
+            nb_idx = np.full(cells.size, -1, dtype=np.int64)
+            ins = np.flatnonzero(inside)
+            nb_idx[ins] = index[nb[ins, 0], nb[ins, 1], nb[ins, 2]]
+            # occupied neighbour: coupling; empty neighbour: p = 0 (free surface)
+            diag[inside] -= w
+            m = nb_idx >= 0
+            rows.append(np.flatnonzero(m))
+            cols.append(nb_idx[m])
+            vals.append(np.full(int(m.sum()), w))
+    shift = 1e-9 * float(np.abs(diag).max() or 1.0)
+    A = coo_matrix((np.concatenate(vals + [diag - shift]),
+                    (np.concatenate(rows + [np.arange(cells.size)]), np.concatenate(cols + [np.arange(cells.size)]))),
+                   shape=(cells.size, cells.size)).tocsr()
+    p = np.zeros(shape)
+    p.reshape(-1)[cells] = spsolve(A, div.reshape(-1)[cells])
+    # corrected faces and voxel components
+    for a in range(3):
+        uf = _faces(u[..., a], occ, a)
+        sl = lambda s: tuple(s if k == a else slice(None) for k in range(3))  # noqa: E731
+        L = sl(slice(0, -1))
+        R = sl(slice(1, None))
+        touch = occ[L] | occ[R]  # interior faces next to an occupied voxel
+        grad = (p[R] - p[L]) / h[a]
+        uf[sl(slice(1, -1))] -= np.where(touch, grad, 0.0)
+        comp = 0.5 * (uf[sl(slice(0, -1))] + uf[sl(slice(1, None))])
+        res[..., a] = np.where(occ, comp, u[..., a])
+    if out is not None and out is not res:
+        out[...] = res
+        return out
+    return res

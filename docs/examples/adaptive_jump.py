@@ -1,0 +1,97 @@
+"""Resolved or adaptive pile under a sudden outflow jump (issue 15, docs/reduced.md "Kinematic
+overlap cap"): the shipped scale-0.25 pile model and its state, outflow 0.05 m/s, then ``--jump``
+m/s from 2 s on. Prints (JSON) the highest particle top above the initial pile top and the
+largest overlap of a resolved particle with a wall, in radii, both sampled every 1/60 s.
+
+    python docs/examples/adaptive_jump.py --mode resolved
+    python docs/examples/adaptive_jump.py --mode adaptive --cap 1     # 0: no cap
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numba
+import numpy as np
+
+from granrom.core.dem.kernels.neighbours import wall_gap
+from granrom.core.dem.operations import Callback, EveryTime
+from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED, SLEEPING
+from granrom.core.rom.adaptive import AdaptivePolicy
+from granrom.core.rom.modelfile import load_model
+from granrom.core.rom.predictor import Predictor
+from granrom.core.rom.scene import ReducedScene
+from granrom.core.rom.scene_setup import settled_state
+from granrom.core.scene.scene import build_scene
+from granrom.core.scene.spec import load_scene_spec
+from granrom.server.shipped import shipped_model, shipped_state
+
+
+@numba.njit(cache=True)
+def worst_wall_overlap(x, r, flags, n, skip, point, normal, au, av, hu, hv, one_sided):
+    """Largest wall overlap / radius of the rows without a ``skip`` flag."""
+    worst = 0.0
+    for i in range(n):
+        if flags[i] & skip:
+            continue
+        for w in range(point.shape[0]):
+            g, _, _, _, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], r[i], w, point, normal, au, av, hu, hv,
+                                       one_sided, 2 * r[i])
+            if hit and -g / r[i] > worst:
+                worst = -g / r[i]
+    return worst
+
+
+def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.17) -> dict:
+    spec = load_scene_spec("pile", scale=0.25)
+    model = shipped_model("pile", scale=0.25)
+    state = shipped_state(model)
+
+    def controls(t):
+        return {"outlet_velocity": 0.05 if t < 2.0 else jump, "emitter_rate": 0.0, "emitter_x": 0.0}
+
+    if mode == "resolved":
+        scene = build_scene(spec, state=state)
+        sim = scene.sim
+    else:
+        pred = Predictor(load_model(model))
+        pol = AdaptivePolicy(eps=0.01, v0=1.0, surface_depth=0.25, kinematic_overlap_speed=cap if cap > 0 else None)
+        red = ReducedScene(spec, pred, "adaptive", initial=settled_state(spec, state=state), policy=pol,
+                           predict_period=dt_red, v0=float(pred.model.v0))
+        sim = red.scene.sim
+    p = sim.particles
+    top0 = float(np.max(p.x[:p.n, 2] + p.radius[:p.n]))
+    seen = {"top": top0, "wall": 0.0}
+    skip = int(KINEMATIC | REDUCED | OUTLET | SLEEPING)
+
+    def probe(s):
+        q, w = s.particles, s.walls
+        if q.n:
+            seen["top"] = max(seen["top"], float(np.max(q.x[:q.n, 2] + q.radius[:q.n])))
+            seen["wall"] = max(seen["wall"], worst_wall_overlap(q.x, q.radius, q.flags, q.n, skip, w.point, w.normal,
+                                                                w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided))
+
+    sim.add_operation(Callback(probe, EveryTime(1 / 60)))
+    t, t0 = 0.0, time.perf_counter()
+    while t < duration - 1e-9:
+        if mode == "resolved":
+            scene.set_controls(controls(t))
+            k = int(np.ceil(dt_red / sim.dt))
+            sim.step(k)
+            t += k * sim.dt
+        else:
+            red.step(dt_red, controls(t))
+            t += dt_red
+    return {"mode": mode, "jump": jump, "cap": cap if mode == "adaptive" else None, "rise_m": seen["top"] - top0,
+            "wall_overlap_over_r": seen["wall"], "wall_s": time.perf_counter() - t0}
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mode", choices=("resolved", "adaptive"), default="adaptive")
+    ap.add_argument("--jump", type=float, default=0.9, help="outflow after 2 s, m/s")
+    ap.add_argument("--cap", type=float, default=1.0, help="kinematic_overlap_speed, m/s (0: no cap)")
+    ap.add_argument("--duration", type=float, default=4.0, help="simulated s")
+    a = ap.parse_args()
+    print(json.dumps(main(a.mode, a.jump, a.cap, a.duration)))

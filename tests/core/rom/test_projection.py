@@ -1,0 +1,61 @@
+"""The divergence-free correction of the predicted field (issue 15's packing lever)."""
+import numpy as np
+import pytest
+
+from granrom.core.rom.projection import divergence, divergence_free
+
+H = np.array([0.6, 0.6, 0.6])
+SHAPE = (10, 3, 6)
+
+
+def _block(top=4):
+    occ = np.zeros(SHAPE, bool)
+    occ[:, :, :top] = True
+    return occ
+
+
+def test_a_compacting_column_becomes_a_translating_one():
+    """u_z = -(0.1 + 0.2 z): the top moves down faster than the bottom (the bulk compacts).
+    Projected: no divergence left, and the bottom's outflow (the grid boundary) is kept."""
+    occ = _block()
+    z = (np.arange(SHAPE[2]) + 0.5) * H[2]
+    u = np.zeros(SHAPE + (3,))
+    u[..., 2] = -(0.1 + 0.2 * z)[None, None, :]
+    assert np.abs(divergence(u, occ, H)[occ]).max() == pytest.approx(0.2)
+    v = divergence_free(u, occ, H)
+    assert np.abs(divergence(v, occ, H)[occ]).max() < 1e-6
+    assert np.allclose(v[:, :, 0, 2], u[:, :, 0, 2])       # the bottom voxels' outflow is kept
+    assert np.allclose(v[..., :2][occ], 0.0, atol=1e-9)    # no sideways flow appears
+    assert np.array_equal(v[~occ], u[~occ])                 # empty voxels keep the prediction
+
+
+def test_a_divergence_free_field_is_unchanged_and_out_may_alias():
+    occ = _block()
+    occ[3:7, :, 4] = True  # a heap on top
+    u = np.zeros(SHAPE + (3,))
+    u[..., 2] = -1.0
+    u[..., 0] = 0.25
+    v = divergence_free(u, occ, H)
+    assert np.allclose(v, u, atol=1e-12)
+    w = u.copy()
+    assert divergence_free(w, occ, H, out=w) is w and np.allclose(w, u, atol=1e-12)
+
+
+def test_lateral_convergence_is_turned_upward():
+    """Material converging toward x = 3 m with nowhere to go but up: the projection halves the
+    divergence of the voxel field and lifts the material (the surface rises instead of packing)."""
+    occ = _block()
+    x = (np.arange(SHAPE[0]) + 0.5) * H[0]
+    u = np.zeros(SHAPE + (3,))
+    u[..., 0] = -0.3 * (x - 3.0)[:, None, None]
+    v = divergence_free(u, occ, H)
+    assert np.abs(divergence(v, occ, H)[occ]).max() < 0.6 * np.abs(divergence(u, occ, H)[occ]).max()
+    assert v[..., 2][occ].max() > 0.1
+
+
+def test_empty_and_full_grids():
+    u = np.random.default_rng(1).normal(size=SHAPE + (3,))
+    assert np.array_equal(divergence_free(u, np.zeros(SHAPE, bool), H), u)
+    v = divergence_free(u, np.ones(SHAPE, bool), H)  # no free surface: pressure up to a constant
+    assert np.all(np.isfinite(v))
+    assert np.abs(divergence(v, np.ones(SHAPE, bool), H)).max() < np.abs(divergence(u, np.ones(SHAPE, bool), H)).max()
