@@ -63,28 +63,16 @@ def _faces(c: np.ndarray, occ: np.ndarray, a: int) -> np.ndarray:
     return uf
 
 
-def divergence_free(u: np.ndarray, occ: np.ndarray, h, out: np.ndarray | None = None) -> np.ndarray:
-    """The field ``u`` with its divergence over the occupied voxels removed (module doc).
-
-    Returns ``out`` (a new array unless given; may be ``u`` itself)."""
+def _system(occ: np.ndarray, h: np.ndarray):
+    """The occupied voxels' flat indices and the LU factors of their pressure Laplacian."""
     from scipy.sparse import coo_matrix
-    from scipy.sparse.linalg import spsolve
+    from scipy.sparse.linalg import splu
 
-    u = np.asarray(u, dtype=np.float64)
-    occ = np.asarray(occ, dtype=bool)
-    h = np.asarray(h, dtype=np.float64)
-    res = np.array(u, copy=True) if out is None or out is not u else u
-    cells = np.flatnonzero(occ.reshape(-1))
-    if cells.size == 0:
-        if out is not None and out is not res:
-            out[...] = res
-            return out
-        return res
     shape = occ.shape
+    cells = np.flatnonzero(occ.reshape(-1))
     index = np.full(occ.size, -1, dtype=np.int64)
     index[cells] = np.arange(cells.size)
     index = index.reshape(shape)
-    div = divergence(u, occ, h)
     rows, cols, vals = [], [], []
     diag = np.zeros(cells.size)
     coords = np.array(np.unravel_index(cells, shape)).T  # (m, 3)
@@ -93,35 +81,69 @@ def divergence_free(u: np.ndarray, occ: np.ndarray, h, out: np.ndarray | None = 
         for step in (-1, 1):
             nb = coords.copy()
             nb[:, a] += step
+            # a face on the grid's boundary gets no correction (the predicted flux is kept);
+            # an occupied neighbour couples, an empty one has p = 0 (free surface)
             inside = (nb[:, a] >= 0) & (nb[:, a] < shape[a])
-            # grid boundary: no correction (the predicted flux is kept)
             nb_idx = np.full(cells.size, -1, dtype=np.int64)
             ins = np.flatnonzero(inside)
             nb_idx[ins] = index[nb[ins, 0], nb[ins, 1], nb[ins, 2]]
-            # occupied neighbour: coupling; empty neighbour: p = 0 (free surface)
             diag[inside] -= w
             m = nb_idx >= 0
             rows.append(np.flatnonzero(m))
             cols.append(nb_idx[m])
             vals.append(np.full(int(m.sum()), w))
     shift = 1e-9 * float(np.abs(diag).max() or 1.0)
-    A = coo_matrix((np.concatenate(vals + [diag - shift]),
-                    (np.concatenate(rows + [np.arange(cells.size)]), np.concatenate(cols + [np.arange(cells.size)]))),
-                   shape=(cells.size, cells.size)).tocsr()
-    p = np.zeros(shape)
-    p.reshape(-1)[cells] = spsolve(A, div.reshape(-1)[cells])
-    # corrected faces and voxel components
-    for a in range(3):
-        uf = _faces(u[..., a], occ, a)
-        sl = lambda s: tuple(s if k == a else slice(None) for k in range(3))  # noqa: E731
-        L = sl(slice(0, -1))
-        R = sl(slice(1, None))
-        touch = occ[L] | occ[R]  # interior faces next to an occupied voxel
-        grad = (p[R] - p[L]) / h[a]
-        uf[sl(slice(1, -1))] -= np.where(touch, grad, 0.0)
-        comp = 0.5 * (uf[sl(slice(0, -1))] + uf[sl(slice(1, None))])
-        res[..., a] = np.where(occ, comp, u[..., a])
-    if out is not None and out is not res:
-        out[...] = res
-        return out
-    return res
+    ar = np.arange(cells.size)
+    A = coo_matrix((np.concatenate(vals + [diag - shift]), (np.concatenate(rows + [ar]), np.concatenate(cols + [ar]))),
+                   shape=(cells.size, cells.size)).tocsc()
+    return cells, splu(A)
+
+
+class DivergenceFree:
+    """:func:`divergence_free` with the factorised system of the last occupancy kept (the
+    occupancy changes slowly between predictions; only the right-hand side changes)."""
+
+    def __init__(self, h) -> None:
+        self.h = np.asarray(h, dtype=np.float64)
+        self._key: bytes | None = None
+        self._sys = None
+        self.factorisations = 0
+
+    def __call__(self, u: np.ndarray, occ: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        occ = np.asarray(occ, dtype=bool)
+        key = occ.tobytes() + bytes(str(occ.shape), "ascii")
+        if key != self._key:
+            self._sys = _system(occ, self.h) if occ.any() else None
+            self._key = key
+            self.factorisations += 1
+        return _apply(u, occ, self.h, self._sys, out)
+
+
+def divergence_free(u: np.ndarray, occ: np.ndarray, h, out: np.ndarray | None = None) -> np.ndarray:
+    """The field ``u`` with its divergence over the occupied voxels removed (module doc).
+
+    Returns ``out`` (a new array unless given; may be ``u`` itself)."""
+    occ = np.asarray(occ, dtype=bool)
+    h = np.asarray(h, dtype=np.float64)
+    return _apply(u, occ, h, _system(occ, h) if occ.any() else None, out)
+
+
+def _apply(u, occ, h, system, out):
+    u = np.asarray(u, dtype=np.float64)
+    res = np.array(u, copy=True)
+    if system is not None:
+        cells, lu = system
+        p = np.zeros(occ.shape)
+        p.reshape(-1)[cells] = lu.solve(divergence(u, occ, h).reshape(-1)[cells])
+        for a in range(3):
+            uf = _faces(u[..., a], occ, a)
+            sl = lambda s: tuple(s if k == a else slice(None) for k in range(3))  # noqa: E731
+            L = sl(slice(0, -1))
+            R = sl(slice(1, None))
+            touch = occ[L] | occ[R]  # interior faces next to an occupied voxel
+            uf[sl(slice(1, -1))] -= np.where(touch, (p[R] - p[L]) / h[a], 0.0)
+            res[..., a] = np.where(occ, 0.5 * (uf[sl(slice(0, -1))] + uf[sl(slice(1, None))]), u[..., a])
+    if out is None:
+        return res
+    out[...] = res
+    return out

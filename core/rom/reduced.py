@@ -223,6 +223,11 @@ class ReducedSimulation:
         if field_correction not in (None, "divergence-free"):
             raise ValueError(f"field_correction must be None or 'divergence-free', got {field_correction!r}")
         self.field_correction = field_correction
+        self._projector = None
+        if field_correction == "divergence-free":
+            from granrom.core.rom.projection import DivergenceFree
+
+            self._projector = DivergenceFree(grid.voxel_size)
         self.skip_engine_when_all_reduced = True
         self.record_counts = bool(record_counts)
         self.t = float(t0 if t0 is not None else (engine.t if engine is not None else 0.0))
@@ -373,10 +378,8 @@ class ReducedSimulation:
             self._field_flat[:] = 0.0  # all controls zero: the material is at rest (see class doc)
         else:
             self._field_flat[:] = vel
-            if self.field_correction == "divergence-free":
-                from granrom.core.rom.projection import divergence_free
-
-                divergence_free(self._field, self._occ.reshape(self._field.shape[:3]), self._h, out=self._field)
+            if self._projector is not None:
+                self._projector(self._field, self._occ.reshape(self._field.shape[:3]), out=self._field)
         self._force = None if out.force is None else np.asarray(out.force, dtype=np.float64).copy()
         self._extrapolating = bool(out.extrapolating)
         self._t_pred = self.t

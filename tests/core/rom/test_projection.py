@@ -59,3 +59,18 @@ def test_empty_and_full_grids():
     v = divergence_free(u, np.ones(SHAPE, bool), H)  # no free surface: pressure up to a constant
     assert np.all(np.isfinite(v))
     assert np.abs(divergence(v, np.ones(SHAPE, bool), H)).max() < np.abs(divergence(u, np.ones(SHAPE, bool), H)).max()
+
+
+def test_the_cached_projector_matches_and_refactorises_only_on_a_new_occupancy():
+    from granrom.core.rom.projection import DivergenceFree
+
+    rng = np.random.default_rng(2)
+    proj = DivergenceFree(H)
+    occ = _block()
+    for k in range(3):
+        u = rng.normal(size=SHAPE + (3,))
+        assert np.allclose(proj(u, occ), divergence_free(u, occ, H), atol=1e-12)
+    assert proj.factorisations == 1
+    occ[0, 0, 4] = True
+    proj(u, occ)
+    assert proj.factorisations == 2
