@@ -216,3 +216,29 @@ def test_bad_arguments():
         ReducedSimulation(p, pred, G, cfl=2.0)
     with pytest.raises(ValueError):
         ReducedSimulation(p, pred, GridSpec((0, 0, 0), (1, 1, 1), (1, 1, 1), frame="body:x"))
+
+
+def test_divergence_free_field_correction_stops_a_compacting_column():
+    """u_z = -(0.1 + 0.2 z) packs a column of particles (the top falls faster than the bottom):
+    with field_correction="divergence-free" the occupied voxels move together and the spacing
+    between the top and bottom particle stays."""
+    from granrom.core.rom.projection import divergence
+
+    c = G.centres()
+    f = np.zeros((G.n_voxels, 3))
+    f[:, 2] = -(0.1 + 0.2 * c[:, 2])
+    xs = [[x + 0.5, 0.5, z] for z in (0.5, 1.5, 2.5) for x in range(10)]  # a 10 x 3 layer of voxels
+    gaps = {}
+    for corr in (None, "divergence-free"):
+        p = particles(xs)
+        rs = ReducedSimulation(p, FieldPredictor(G, [f]), G, field_correction=corr)
+        rs.step(0.5, J1)
+        gaps[corr] = p.x[25, 2] - p.x[5, 2]
+        if corr:
+            occ = rs.occupancy.reshape(G.shape)
+            assert occ.sum() == 30
+            assert np.abs(divergence(rs._field, occ, G.voxel_size)[occ]).max() < 1e-6
+    assert gaps[None] < 2.0 - 0.15         # packed by 0.2 (1/s) * 2 m * 0.5 s
+    assert gaps["divergence-free"] == pytest.approx(2.0, abs=1e-6)
+    with pytest.raises(ValueError):
+        ReducedSimulation(particles(xs), FieldPredictor(G, [f]), G, field_correction="smooth")
