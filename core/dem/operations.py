@@ -11,10 +11,17 @@ from typing import Any, Callable
 
 
 class Trigger:
-    """Base trigger: ``trigger(sim) -> bool``."""
+    """Base trigger: ``trigger(sim) -> bool``.
+
+    ``steps_until(sim)``: a lower bound k >= 1 on the steps from now until the trigger can next
+    fire (it does not fire after steps 1 .. k-1), so the simulation may run k-1 steps in one
+    kernel call without asking it. The base class says 1 (ask after every step)."""
 
     def __call__(self, sim: Any) -> bool:  # pragma: no cover - interface
         raise NotImplementedError
+
+    def steps_until(self, sim: Any) -> int:
+        return 1
 
 
 class Periodic(Trigger):
@@ -28,6 +35,9 @@ class Periodic(Trigger):
 
     def __call__(self, sim: Any) -> bool:
         return sim.step_count % self.every_steps == self.phase
+
+    def steps_until(self, sim: Any) -> int:
+        return (self.phase - int(sim.step_count) - 1) % self.every_steps + 1
 
 
 class EveryTime(Trigger):
@@ -47,12 +57,32 @@ class EveryTime(Trigger):
             return True
         return False
 
+    def steps_until(self, sim: Any) -> int:
+        # one step short of the first step that can reach ``next`` (the clock sums dt: round-off)
+        dt = float(sim.dt)
+        if not dt > 0 or not math.isfinite(dt):
+            return 1
+        return max(1, int(math.ceil((self.next - sim.t) / dt)) - 1)
+
 
 class Always(Trigger):
     """Fires after every step."""
 
     def __call__(self, sim: Any) -> bool:
         return True
+
+
+def steps_until(operations, sim: Any) -> int:
+    """The fewest steps from now until any of ``operations`` can act (>= 1; 1 for a trigger that
+    is a plain callable, whose next firing is unknown)."""
+    k = None
+    for op in operations:
+        f = getattr(getattr(op, "trigger", None), "steps_until", None)
+        s = int(f(sim)) if f is not None else 1
+        k = s if k is None else min(k, s)
+        if k <= 1:
+            return 1
+    return k if k is not None else 1 << 30
 
 
 def as_trigger(trigger: Trigger | int | Callable[[Any], bool]) -> Callable[[Any], bool]:

@@ -20,6 +20,7 @@ from granrom.core.dem.kernels import fused as F
 from granrom.core.dem.kernels import integrate as I
 from granrom.core.dem.kernels import neighbours as K
 from granrom.core.dem.neighbour_list import NeighbourList
+from granrom.core.dem.operations import steps_until
 from granrom.core.dem.state import KinematicBodies, Material, Particles, Walls
 from granrom.core.dem.timestep import DEFAULT_COORDINATION, UnstableTimeStepError, auto_dt, stable_dt
 from granrom.core.jitflags import set_num_threads
@@ -343,9 +344,9 @@ class Simulation:
             self.sleeping.update(self, self.step_count + 1)
 
     def _can_run_fused(self) -> bool:
-        """Whole steps may run inside one kernel call (:func:`fused.run_steps`): nothing acts
-        between steps (no operations, sleeping or bodies) and the lists are fresh."""
-        return (self.fused_steps and not self.operations and self.sleeping is None and self.bodies.count == 0
+        """Whole steps may run inside one kernel call (:func:`fused.run_steps`): no sleeping or
+        bodies, and the lists are fresh (operations: see :meth:`step`)."""
+        return (self.fused_steps and self.sleeping is None and self.bodies.count == 0
                 and self.particles.n > 0 and self._ready())
 
     def _run_fused(self, nsteps: int) -> int:
@@ -382,16 +383,22 @@ class Simulation:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` DEM steps; operations act after each step when their trigger fires.
 
-        Without operations, sleeping or bodies, runs of steps between neighbour rebuilds go
-        through one kernel call (:func:`granrom.core.dem.kernels.fused.run_steps`; set
-        ``fused_steps = False`` to drive every step from Python, e.g. for the per-phase timers).
+        Without sleeping or bodies, runs of steps between neighbour rebuilds go through one
+        kernel call (:func:`granrom.core.dem.kernels.fused.run_steps`; set ``fused_steps = False``
+        to drive every step from Python, e.g. for the per-phase timers). With operations, a run
+        stops short of the next step after which a trigger can fire
+        (:func:`granrom.core.dem.operations.steps_until`: an outlet every 5 steps gives runs of
+        4); that step goes through Python and its operations act as before. The trajectory is
+        the same as with every step driven from Python.
         """
         set_num_threads(self.threads)
         left = int(n)
         while left > 0:
             if left > 1 and self._can_run_fused():
-                left -= self._run_fused(left)
-                continue
+                k = min(left, steps_until(self.operations, self) - 1) if self.operations else left
+                if k >= 2:
+                    left -= self._run_fused(k)
+                    continue
             self._step_once()
             self.t += self.dt
             self.step_count += 1
