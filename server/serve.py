@@ -69,11 +69,28 @@ def service_settings(args: argparse.Namespace):
 
 def with_shipped_model(s):
     """``s`` with the shipped model of its scene and scale (and its settled initial state) when no
-    model is given and none is active in the registry: (settings, messages for the user)."""
+    model is given and none is active in the registry, or the active one is trained at another
+    scale than ``--scale`` asks: (settings, messages for the user)."""
     from granrom.server.registry import Registry
 
-    if s.model is not None or Registry(s.model_dir, s.scene).active is not None:
+    if s.model is not None:
         return s, []
+    reg = Registry(s.model_dir, s.scene)
+    act = reg.active
+    notes: list[str] = []
+    if act is not None:
+        if s.scene_scale is None:
+            return s, []
+        import math
+
+        from granrom.core.rom.modelfile import read_model_scale
+
+        trained = read_model_scale(reg.path_of(*act.split("/", 1)))
+        if trained is None or math.isclose(trained, float(s.scene_scale), rel_tol=1e-9):
+            return s, []
+        # the scale asked for wins over the registry's active model of another scale
+        notes.append(f"the registry's active model {act} is trained at scale {trained:g}, not "
+                     f"{float(s.scene_scale):g}: using the shipped one of that scale")
     m = shipped_model(s.scene, scale=s.scene_scale)
     if m is None:
         from granrom.server.shipped import models_dir
@@ -82,7 +99,7 @@ def with_shipped_model(s):
                    "service starts with ready=false; upload one (granrom models upload / POST /models) and "
                    "activate it, or pass --model FILE"]
     s = s.model_copy(update={"model": m})
-    notes = [f"using the shipped model {m}"]
+    notes.append(f"using the shipped model {m}")
     state = shipped_state(m)
     if state is not None and s.initial_state is None:
         # a settled resolved-DEM state of the model's training scene (models/README.md)

@@ -174,3 +174,25 @@ def test_serve_refuses_a_model_of_another_scale_before_starting(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0
     assert "trained at scale 0.25, not 1" in proc.stderr + proc.stdout
+
+
+def test_scale_asked_wins_over_a_registry_model_of_another_scale(tmp_path):
+    """`granrom serve --scene pile --scale 0.5` after a scale-0.25 session: the registry's active
+    model (pile-1, scale 0.25) is not used; the shipped scale-0.5 model is."""
+    from granrom.server.registry import Registry
+    from granrom.server.serve import with_shipped_model
+    from granrom.server.settings import Settings
+
+    repo_models = Path(__file__).resolve().parents[2] / "models"
+    if not (repo_models / "pile-scale0.5-1.h5").exists():
+        pytest.skip("needs the shipped scale-0.5 pile model")
+    reg = Registry(tmp_path / "reg", "pile")
+    e = reg.store_path(repo_models / "pile-1.h5")
+    reg.set_active(e["name"], e["version"])
+    s, notes = with_shipped_model(Settings(scene="pile", scene_scale=0.5, model_dir=tmp_path / "reg"))
+    assert Path(s.model).name == "pile-scale0.5-1.h5" and "scale 0.25, not 0.5" in notes[0]
+    assert Path(s.initial_state).name == "pile-scale0.5-1.h5"
+    s, notes = with_shipped_model(Settings(scene="pile", scene_scale=0.25, model_dir=tmp_path / "reg"))
+    assert s.model is None and notes == []  # the active model has the scale asked: it stays
+    s, notes = with_shipped_model(Settings(scene="pile", model_dir=tmp_path / "reg"))
+    assert s.model is None and notes == []  # no scale asked: the active model stays
