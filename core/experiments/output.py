@@ -55,6 +55,10 @@ def plot(results: list[ExperimentResult], out_dir: str | Path) -> list[Path]:
                 axes[0].plot(s["t"][: len(s[key])], s[key], label=key)
         axes[0].set_xlabel("t (s)")
         axes[0].set_ylabel("error")
+        pos = [v for key in ("E_v", "E_v_weighted", "E_T", "E_h") for v in (s.get(key) or [])
+               if v is not None and np.isfinite(v) and v > 0]
+        if pos and max(pos) > 100 * min(pos):
+            axes[0].set_yscale("log")  # a relative error that diverges as the hopper empties
         axes[0].legend()
         axes[0].set_title(f"{r.name} ({r.mode})")
         if s.get("exit_pairs"):
