@@ -22,7 +22,7 @@ from granrom.core.dem.kernels import neighbours as K
 from granrom.core.dem.neighbour_list import NeighbourList
 from granrom.core.dem.operations import steps_until
 from granrom.core.dem.state import KinematicBodies, Material, Particles, Walls
-from granrom.core.dem.timestep import DEFAULT_COORDINATION, UnstableTimeStepError, auto_dt, stable_dt
+from granrom.core.dem.timestep import DEFAULT_COORDINATION, UnstableTimeStepError, auto_dt, hertz_overlap, stable_dt
 from granrom.core.jitflags import set_num_threads
 
 __all__ = ["Simulation", "UnstableTimeStepError"]
@@ -162,8 +162,9 @@ class Simulation:
             cap = np.inf
         elif not speed > 0:
             raise ValueError(f"speed must be > 0 (or None for no cap), got {speed}")
-        else:
-            cap = float((10.0 * np.pi * self.material.density * speed * speed / self.params.e_star) ** 0.4)
+        else:  # scale-free: the overlap of a unit sphere on an equal kinematic one, per R* = 1/2
+            m = self.material.density * 4.0 / 3.0 * np.pi
+            cap = hertz_overlap(m, 0.5, self.params.e_star, float(speed)) / 0.5
         self._law[11] = cap
         self._forces_ok = False
         return cap
