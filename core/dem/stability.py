@@ -78,8 +78,9 @@ def _touching(sim):
     return ii, jj, nrm, rs - dist, ri * rj / rs, 1.0 / (1.0 / mi + 1.0 / mj)
 
 
-def _walls(sim):
-    """(i, n (k,3), delta (k,), mu_r (k,)) of the touching wall contacts of dynamic rows."""
+def wall_contacts(sim):
+    """(i, n (k,3), delta (k,), mu_r (k,)) of the touching wall contacts of dynamic rows: row,
+    unit normal, overlap (m), rolling friction (the neighbour list must be fresh: after a step)."""
     p, nl, w = sim.particles, sim.nlist, sim.walls
     rows, nrms, deltas, mur = [], [], [], []
     dyn = (p.flags[: p.n] & NONDYN) == 0
@@ -140,7 +141,7 @@ def contact_matrices(sim) -> tuple[sp.csr_matrix, sp.csr_matrix, np.ndarray]:
         if prm.rolling_friction > 0:
             re = r_eff[:, None, None]
             add(idx, np.concatenate([Z, re * S, Z, -re * S], 2), kr, gr)
-    wi, wn, wd, wmur = _walls(sim)
+    wi, wn, wd, wmur = wall_contacts(sim)
     nwall = len(wi)
     if nwall:
         r = p.radius[wi]

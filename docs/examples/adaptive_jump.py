@@ -12,12 +12,10 @@ import argparse
 import json
 import time
 
-import numba
 import numpy as np
 
-from granrom.core.dem.kernels.neighbours import wall_gap
 from granrom.core.dem.operations import Callback, EveryTime
-from granrom.core.dem.state import KINEMATIC, OUTLET, REDUCED, SLEEPING
+from granrom.core.dem.stability import wall_contacts
 from granrom.core.rom.adaptive import AdaptivePolicy
 from granrom.core.rom.modelfile import load_model
 from granrom.core.rom.predictor import Predictor
@@ -26,21 +24,6 @@ from granrom.core.rom.scene_setup import settled_state
 from granrom.core.scene.scene import build_scene
 from granrom.core.scene.spec import load_scene_spec
 from granrom.server.shipped import shipped_model, shipped_state
-
-
-@numba.njit(cache=True)
-def worst_wall_overlap(x, r, flags, n, skip, point, normal, au, av, hu, hv, one_sided):
-    """Largest wall overlap / radius of the rows without a ``skip`` flag."""
-    worst = 0.0
-    for i in range(n):
-        if flags[i] & skip:
-            continue
-        for w in range(point.shape[0]):
-            g, _, _, _, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], r[i], w, point, normal, au, av, hu, hv,
-                                       one_sided, 2 * r[i])
-            if hit and -g / r[i] > worst:
-                worst = -g / r[i]
-    return worst
 
 
 def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.17) -> dict:
@@ -63,14 +46,14 @@ def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.
     p = sim.particles
     top0 = float(np.max(p.x[:p.n, 2] + p.radius[:p.n]))
     seen = {"top": top0, "wall": 0.0}
-    skip = int(KINEMATIC | REDUCED | OUTLET | SLEEPING)
 
     def probe(s):
-        q, w = s.particles, s.walls
+        q = s.particles
         if q.n:
             seen["top"] = max(seen["top"], float(np.max(q.x[:q.n, 2] + q.radius[:q.n])))
-            seen["wall"] = max(seen["wall"], worst_wall_overlap(q.x, q.radius, q.flags, q.n, skip, w.point, w.normal,
-                                                                w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided))
+            rows, _, overlap, _ = wall_contacts(s)  # the wall contacts of dynamic (resolved) rows
+            if rows.size:
+                seen["wall"] = max(seen["wall"], float(np.max(overlap / q.radius[rows])))
 
     sim.add_operation(Callback(probe, EveryTime(1 / 60)))
     t, t0 = 0.0, time.perf_counter()
