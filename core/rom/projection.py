@@ -25,42 +25,38 @@ from __future__ import annotations
 import numpy as np
 
 
-def divergence(u: np.ndarray, occ: np.ndarray, h) -> np.ndarray:
-    """Face-flux divergence (1/s) of ``u`` in each occupied voxel (0 elsewhere), with the face
-    velocities of the module doc; shape (nx, ny, nz)."""
-    occ = np.asarray(occ, dtype=bool)
-    h = np.asarray(h, dtype=np.float64)
-    d = np.zeros(occ.shape)
-    for a in range(3):
-        uf = _faces(u[..., a], occ, a)  # (.., n_a + 1, ..) along axis a
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[a] = slice(0, -1)
-        hi[a] = slice(1, None)
-        d += (uf[tuple(hi)] - uf[tuple(lo)]) / h[a]
-    return np.where(occ, d, 0.0)
+def _along(a: int, s: slice) -> tuple:
+    """Index ``s`` along axis ``a`` of a 3-D array, everything along the others."""
+    return tuple(s if k == a else slice(None) for k in range(3))
 
 
 def _faces(c: np.ndarray, occ: np.ndarray, a: int) -> np.ndarray:
-    """Normal velocity on the faces along axis ``a`` ((n_a + 1) faces): the mean between two
-    occupied voxels, else the occupied voxel's own value (0 between two empty voxels)."""
+    """Normal velocity on the (n_a + 1) faces along axis ``a``: the mean between two occupied
+    voxels, else the occupied voxel's own value (0 between two empty voxels)."""
     cz = np.where(occ, c, 0.0)
     shape = list(c.shape)
     shape[a] += 1
     uf = np.zeros(shape)
-    sl = lambda s: tuple(s if k == a else slice(None) for k in range(3))  # noqa: E731
-    left, right = cz, cz
-    ol, orr = occ, occ
-    # interior faces 1..n_a-1 between voxel k-1 (left) and k (right)
-    L = sl(slice(0, -1))
-    R = sl(slice(1, None))
-    both = ol[L] & orr[R]
-    one_l = ol[L] & ~orr[R]
-    one_r = ~ol[L] & orr[R]
-    uf[sl(slice(1, -1))] = np.where(both, 0.5 * (left[L] + right[R]), np.where(one_l, left[L], np.where(one_r, right[R], 0.0)))
-    uf[sl(slice(0, 1))] = cz[sl(slice(0, 1))]
-    uf[sl(slice(-1, None))] = cz[sl(slice(-1, None))]
+    lo, hi = _along(a, slice(0, -1)), _along(a, slice(1, None))
+    inner = np.where(occ[lo] & occ[hi], 0.5 * (cz[lo] + cz[hi]), cz[lo] + cz[hi])  # one side is 0 if empty
+    uf[_along(a, slice(1, -1))] = inner
+    uf[_along(a, slice(0, 1))] = cz[_along(a, slice(0, 1))]
+    uf[_along(a, slice(-1, None))] = cz[_along(a, slice(-1, None))]
     return uf
+
+
+def _divergence_of_faces(faces: list[np.ndarray], occ: np.ndarray, h: np.ndarray) -> np.ndarray:
+    d = np.zeros(occ.shape)
+    for a, uf in enumerate(faces):
+        d += (uf[_along(a, slice(1, None))] - uf[_along(a, slice(0, -1))]) / h[a]
+    return np.where(occ, d, 0.0)
+
+
+def divergence(u: np.ndarray, occ: np.ndarray, h) -> np.ndarray:
+    """Face-flux divergence (1/s) of ``u`` in each occupied voxel (0 elsewhere), with the face
+    velocities of the module doc; shape (nx, ny, nz)."""
+    occ = np.asarray(occ, dtype=bool)
+    return _divergence_of_faces([_faces(u[..., a], occ, a) for a in range(3)], occ, np.asarray(h, np.float64))
 
 
 def _system(occ: np.ndarray, h: np.ndarray):
@@ -133,16 +129,14 @@ def _apply(u, occ, h, system, out):
     res = np.array(u, copy=True)
     if system is not None:
         cells, lu = system
+        faces = [_faces(u[..., a], occ, a) for a in range(3)]
         p = np.zeros(occ.shape)
-        p.reshape(-1)[cells] = lu.solve(divergence(u, occ, h).reshape(-1)[cells])
-        for a in range(3):
-            uf = _faces(u[..., a], occ, a)
-            sl = lambda s: tuple(s if k == a else slice(None) for k in range(3))  # noqa: E731
-            L = sl(slice(0, -1))
-            R = sl(slice(1, None))
-            touch = occ[L] | occ[R]  # interior faces next to an occupied voxel
-            uf[sl(slice(1, -1))] -= np.where(touch, (p[R] - p[L]) / h[a], 0.0)
-            res[..., a] = np.where(occ, 0.5 * (uf[sl(slice(0, -1))] + uf[sl(slice(1, None))]), u[..., a])
+        p.reshape(-1)[cells] = lu.solve(_divergence_of_faces(faces, occ, h).reshape(-1)[cells])
+        for a, uf in enumerate(faces):
+            lo, hi = _along(a, slice(0, -1)), _along(a, slice(1, None))
+            touch = occ[lo] | occ[hi]  # interior faces next to an occupied voxel
+            uf[_along(a, slice(1, -1))] -= np.where(touch, (p[hi] - p[lo]) / h[a], 0.0)
+            res[..., a] = np.where(occ, 0.5 * (uf[lo] + uf[hi]), u[..., a])
     if out is None:
         return res
     out[...] = res
