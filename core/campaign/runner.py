@@ -330,28 +330,22 @@ class Campaign:
         failures: dict[int, int] = {}
         stopped: set[int] = set()
         bar = tqdm(total=len(todo), desc="runs", unit="run", disable=not progress, smoothing=0.1)
-        in_flight: set[str] = set()
-        done_now: set[str] = {rid for rid in self.records if rid not in {t.run_id for t in todo}}
+        todo_ids = {t.run_id for t in todo}
+        done_now: set[str] = {rid for rid in self.records if rid not in todo_ids}
+        deps = {spec.run_id: self.needs(spec) for spec in waiting}
 
         def ready() -> list[RunSpec]:
-            out = []
-            for spec in waiting:
-                if spec.run_id in in_flight or spec.phase in stopped:
-                    continue
-                if all(n in done_now for n in self.needs(spec)):
-                    out.append(spec)
-            return out
+            return [spec for spec in waiting
+                    if spec.phase not in stopped and deps[spec.run_id] <= done_now]
 
         def take(n: int) -> list[RunSpec]:
             got = ready()[:n]
             for spec in got:
-                waiting.remove(spec)
-                in_flight.add(spec.run_id)
+                waiting.remove(spec)  # handed out: no longer waiting
             return got
 
         try:
             for res in self._results(take, workers, scheduler):
-                in_flight.discard(res["run_id"])
                 rec = self.record(res)
                 bar.update(1)
                 if rec.status == "done":
