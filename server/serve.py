@@ -81,12 +81,8 @@ def with_shipped_model(s):
     if act is not None:
         if s.scene_scale is None:
             return s, []
-        import math
-
-        from granrom.core.rom.modelfile import read_model_scale
-
-        trained = read_model_scale(reg.path_of(*act.split("/", 1)))
-        if trained is None or math.isclose(trained, float(s.scene_scale), rel_tol=1e-9):
+        trained = _other_scale(reg.path_of(*act.split("/", 1)), s.scene_scale)
+        if trained is None:
             return s, []
         # the scale asked for wins over the registry's active model of another scale
         notes.append(f"the registry's active model {act} is trained at scale {trained:g}, not "
@@ -108,16 +104,24 @@ def with_shipped_model(s):
     return s, notes
 
 
-def check_model_scale(s) -> None:
-    """Raise ValueError when ``s.model`` was trained at another scale than ``s.scene_scale``."""
-    if s.model is None or s.scene_scale is None:
-        return
+def _other_scale(model_path, scale: float) -> float | None:
+    """The scale ``model_path`` was trained at when it records one that is not ``scale``, else None."""
     import math
 
     from granrom.core.rom.modelfile import read_model_scale
 
-    trained = read_model_scale(s.model)
-    if trained is not None and not math.isclose(trained, float(s.scene_scale), rel_tol=1e-9):
+    trained = read_model_scale(model_path)
+    if trained is None or math.isclose(trained, float(scale), rel_tol=1e-9):
+        return None
+    return trained
+
+
+def check_model_scale(s) -> None:
+    """Raise ValueError when ``s.model`` was trained at another scale than ``s.scene_scale``."""
+    if s.model is None or s.scene_scale is None:
+        return
+    trained = _other_scale(s.model, s.scene_scale)
+    if trained is not None:
         raise ValueError(f"the model {s.model} was trained at scale {trained:g}, not {s.scene_scale:g}; drop "
                          f"--scale or pass a model trained at scale {s.scene_scale:g}")
 
