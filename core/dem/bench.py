@@ -40,7 +40,7 @@ import time
 import numpy as np
 
 from granrom.core.dem.contact_law import lammps_damping_constant
-from granrom.core.dem.simulation import Simulation
+from granrom.core.dem.simulation import SKIN_STEPS, Simulation
 from granrom.core.dem.snapshot import load_state, save_state
 from granrom.core.dem.state import Material, Walls
 
@@ -155,16 +155,19 @@ not store, builds up again."""
 
 
 def time_granrom(path: str, threads: int, steps: int, profile_steps: int | None = None, case: str = "settled",
-                 skin: float = SKIN) -> dict:
+                 skin: float = SKIN, skin_steps: int | None = SKIN_STEPS) -> dict:
     """Time ``steps`` steps of the state (``case`` "settled" or "collapse") as the engine runs
     them (whole steps between neighbour rebuilds inside one kernel call), after ``REST_STEPS``
     untimed ones, then ``profile_steps`` (default min(steps, 500)) more driven step by step from
     Python with the per-phase timers, for the profile fractions (``profile_fraction``, of that
     run's wall time; its speed is ``profiled_particle_steps_per_s``). ``neighbour_builds`` and
-    ``neighbour_share`` (time share of the builds) are those of the timed steps.
+    ``neighbour_share`` (time share of the builds) are those of the timed steps. ``skin_steps``:
+    granrom's speed-scaled skins (:class:`~granrom.core.dem.simulation.Simulation`, default its
+    default; None: one skin, as LAMMPS).
     """
     p, _, info = load_state(path)
-    sim = Simulation(p, MATERIAL, box_walls(float(info["side"]), case), dt=DT, threads=threads, skin=skin)
+    sim = Simulation(p, MATERIAL, box_walls(float(info["side"]), case), dt=DT, threads=threads, skin=skin,
+                     skin_steps=skin_steps)
     sim.step(1)
     # rows in the engine's cell order from the start (it reorders every ``sort_every`` builds;
     # the state file keeps the order of the pour)
@@ -194,7 +197,7 @@ def time_granrom(path: str, threads: int, steps: int, profile_steps: int | None 
     prof = {k: round(v / el1, 3) for k, v in sim.timers.items() if k != "fused_steps"}
     prof["python_overhead"] = round(max(0.0, 1.0 - sum(prof.values())), 3)
     return {"engine": "granrom", "case": case, "n": p.n, "threads": threads, "steps": steps, "dt": DT, "skin": skin,
-            "seconds": el, "cpu_seconds": cpu, "particle_steps_per_s": p.n * steps / el,
+            "skin_steps": skin_steps, "seconds": el, "cpu_seconds": cpu, "particle_steps_per_s": p.n * steps / el,
             "simulated_s_per_s": steps * DT / el, "contacts_per_particle": cpp,
             "pair_contacts_per_particle": 2.0 * pairs / p.n, "neighbour_builds": builds,
             "neighbour_share": nshare, "profile_fraction": prof,
@@ -319,7 +322,7 @@ WAIT_POLICIES = ("active", "passive")
 
 
 def time_granrom_isolated(path: str, threads: int, steps: int, wait_policy: str = "active", case: str = "settled",
-                          skin: float = SKIN) -> dict:
+                          skin: float = SKIN, skin_steps: int | None = SKIN_STEPS) -> dict:
     """:func:`time_granrom` in a fresh process with exactly ``threads`` numba threads and
     ``OMP_WAIT_POLICY=wait_policy``; the result carries ``wait_policy``."""
     if wait_policy not in WAIT_POLICIES:
@@ -329,7 +332,7 @@ def time_granrom_isolated(path: str, threads: int, steps: int, wait_policy: str 
         spec = os.path.join(tmp, "case.json")
         with open(spec, "w") as f:
             json.dump({"path": os.path.abspath(path), "threads": int(threads), "steps": int(steps), "case": case,
-                       "skin": float(skin)}, f)
+                       "skin": float(skin), "skin_steps": skin_steps}, f)
         out = subprocess.run([sys.executable, "-m", "granrom.core.dem.bench", spec], capture_output=True,
                              text=True, env=env, timeout=3600)
         if out.returncode != 0:
@@ -350,7 +353,7 @@ def _best(runs: list[dict]) -> dict:
 
 def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
         cache: str = ".cache/bench_dem", repeat: int = 1, wait_policy: str = "active",
-        cases: tuple[str, ...] = CASES, skin: float = SKIN) -> dict:
+        cases: tuple[str, ...] = CASES, skin: float = SKIN, skin_steps: int | None = SKIN_STEPS) -> dict:
     """All cases; returns {"cases": [...], "ratio_vs_lammps_1thread": {case: float}|None, ...}.
 
     ``repeat`` > 1 times every case that many times, the engines interleaved (granrom, LAMMPS,
@@ -358,7 +361,8 @@ def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
     a shared machine; both engines get the same treatment); all rates are in ``repeats``.
     Every granrom case runs in its own process with ``wait_policy`` (see the module docstring).
     Both engines run the same step (``dt``, granrom's automatic step for the material), so the
-    ratio per simulated second equals the ratio per step."""
+    ratio per simulated second equals the ratio per step. ``skin_steps``: granrom's speed-scaled
+    skins (LAMMPS keeps ``skin`` for every atom: it has no per-atom skin)."""
     if steps < 1:
         raise ValueError("steps must be >= 1")
     if repeat < 1:
@@ -377,14 +381,14 @@ def run(ns: list[int], threads: list[int], steps: int, vs_lammps: bool = False,
             for _ in range(repeat):
                 for th in threads:
                     runs.setdefault(("granrom", th), []).append(
-                        time_granrom_isolated(path, th, steps, wait_policy, case, skin))
+                        time_granrom_isolated(path, th, steps, wait_policy, case, skin, skin_steps))
                 if vs_lammps:
                     runs.setdefault(("lammps", 1), []).append(time_lammps(path, steps, case, skin))
             out.extend(_best(r) for r in runs.values())
     ratio = _ratios(out) if vs_lammps else None
     return {"cases": out, "ratio_vs_lammps_1thread": ratio, "ratio_vs_lammps": _ratio_table(out) if vs_lammps else None,
             "ratio_vs_lammps_cpu_1thread": _cpu_ratio_table(out) if vs_lammps else None,
-            "wait_policy": wait_policy, "dt": DT, "stable_dt": _stable(), "material": _material_dict(),
+            "wait_policy": wait_policy, "skin_steps": skin_steps, "dt": DT, "stable_dt": _stable(), "material": _material_dict(),
             "lammps_keywords": lammps_keywords(skin), "beds": beds}
 
 
@@ -492,7 +496,7 @@ def _main(spec_path: str) -> None:
     with open(spec_path) as f:
         spec = json.load(f)
     res = time_granrom(spec["path"], spec["threads"], spec["steps"], case=spec.get("case", "settled"),
-                       skin=spec.get("skin", SKIN))
+                       skin=spec.get("skin", SKIN), skin_steps=spec.get("skin_steps", SKIN_STEPS))
     with open(spec_path, "w") as f:
         json.dump(res, f)
 

@@ -49,6 +49,10 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
                         "times dedicated cores; granrom itself defaults to passive)")
     p.add_argument("--case", default="settled,collapse", help="cases (comma-separated): settled, collapse (first 0.3 s), flowing (the collapse after 0.5 s)")
     p.add_argument("--skin", type=float, default=None, help="Verlet skin of both engines, m (default 0.02)")
+    p.add_argument("--skin-steps", type=int, default=None, metavar="K",
+                   help="granrom's speed-scaled skins: a row at speed |v| gets the half skin max(skin/2, |v| K dt) "
+                        "at each build, up to 2 skins (default: the engine's default, 100; 0: one skin for all "
+                        "rows, as LAMMPS)")
     p.add_argument("--json", metavar="FILE", help="write the results here")
 
 
@@ -57,7 +61,8 @@ def _bench(args: argparse.Namespace) -> int:
 
     res = bench.run(_ints(args.n), _ints(args.threads), args.steps, args.vs_lammps, args.cache, args.repeat,
                     args.wait_policy, tuple(c for c in args.case.split(",") if c),
-                    args.skin if args.skin is not None else bench.SKIN)
+                    args.skin if args.skin is not None else bench.SKIN,
+                    bench.SKIN_STEPS if args.skin_steps is None else (args.skin_steps or None))
     print(bench.format_table(res))
     if args.json:
         with open(args.json, "w") as f:

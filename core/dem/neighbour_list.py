@@ -21,6 +21,8 @@ class NeighbourList:
         wstart, widx: wall candidates (CSR over rows). whist_t, whist_r: (K, 3) history, m.
         x_build: (cap, 3) positions at the last build, m. body_build: (B, 3) body positions then.
         cell_of: (n,) cell index of each row at the last build (for spatial sorting).
+        half_skin: (n,) per-row half skins of the last build, m, or (0,) when every row had
+            ``skin / 2`` (see :meth:`build`).
         builds: number of builds so far.
     """
 
@@ -37,6 +39,7 @@ class NeighbourList:
         self.x_build = np.zeros((0, 3))
         self.body_build = np.zeros((0, 3))
         self.cell_of = np.zeros(0, dtype=np.int64)
+        self.half_skin = np.zeros(0)
         self.builds = 0
         self.version = -1
         self.n = 0
@@ -45,16 +48,35 @@ class NeighbourList:
     def npairs(self) -> int:
         return int(self.nbr.shape[0])
 
-    def build(self, p: Particles, walls: Walls, body_position: np.ndarray, depth: float) -> None:
-        """(Re)build both lists for the live rows of ``p`` and carry the history over by id."""
+    def build(self, p: Particles, walls: Walls, body_position: np.ndarray, depth: float,
+              half_skin: np.ndarray | None = None) -> None:
+        """(Re)build both lists for the live rows of ``p`` and carry the history over by id.
+
+        ``half_skin``: optional (n,) per-row half skins h_i >= skin / 2, m: pairs within
+        ``r_i + r_j + h_i + h_j`` and walls within ``2 h_i`` are listed (a fast row gets a wider
+        margin, so it does not force the next build as soon; the rebuild test is then
+        :func:`~granrom.core.dem.kernels.neighbours.reach_excess`). None: ``skin`` for every row.
+        """
         n = p.n
         x, r = p.x, p.radius
-        r_max = float(r[:n].max()) if n else 1.0
-        cell = 2.0 * r_max + self.skin
-        start, nbr, cell_of = K.build_pairs(x, r, n, self.skin, cell, max(64 * n, 4096))
+        if half_skin is None:
+            r_max = float(r[:n].max()) if n else 1.0
+            cell = 2.0 * r_max + self.skin
+            start, nbr, cell_of = K.build_pairs(x, r, n, self.skin, cell, max(64 * n, 4096))
+            wskin = self.skin
+            self.half_skin = np.zeros(0)
+        else:
+            hs = np.ascontiguousarray(half_skin[:n], dtype=np.float64)
+            if hs.shape[0] != n or (n and not float(hs.min()) >= 0.5 * self.skin * (1 - 1e-12)):
+                raise ValueError(f"half_skin must be (n,) with every entry >= skin / 2 = {0.5 * self.skin:g} m")
+            reach = r[:n] + hs  # pairs within reach_i + reach_j
+            cell = 2.0 * float(reach.max()) if n else 1.0
+            start, nbr, cell_of = K.build_pairs(x, reach, n, 0.0, cell, max(64 * n, 4096))
+            wskin = 2.0 * hs
+            self.half_skin = hs.copy()
         ht = np.zeros((nbr.shape[0], 3))
         hr = np.zeros((nbr.shape[0], 3))
-        wstart, widx = K.build_wall_candidates(x, r, n, self.skin, depth, walls.point, walls.normal,
+        wstart, widx = K.build_wall_candidates(x, r, n, wskin, depth, walls.point, walls.normal,
                                                walls.axis_u, walls.axis_v, walls.half_u, walls.half_v,
                                                walls.one_sided)
         wht = np.zeros((widx.shape[0], 3))

@@ -88,6 +88,8 @@ class RestartState:
         if nl is not None and nl.builds:
             arrays = {k: np.array(getattr(nl, k), copy=True) for k in _NL}
             arrays["x_build"] = np.array(nl.x_build[: nl.n], copy=True)
+            if nl.half_skin.shape[0]:
+                arrays["half_skin"] = np.array(nl.half_skin, copy=True)
         pol = sim.sleeping
         quiet = ids = None
         if pol is not None and getattr(pol, "_quiet", None) is not None and pol._quiet.shape[0]:
@@ -192,6 +194,7 @@ def restore(sim: Any, info: dict[str, Any], history: bool = True) -> None:
     nl.x_build = np.zeros((max(p.capacity, xb.shape[0]), 3))
     nl.x_build[: xb.shape[0]] = xb
     nl.n = int(xb.shape[0])
+    nl.half_skin = np.ascontiguousarray(rs.nlist.get("half_skin", np.zeros(0)), dtype=np.float64)
     nl.builds = rs.builds
     nl.version = p.version if rs.fresh else -1
     sim._skin = rs.skin

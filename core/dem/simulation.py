@@ -25,6 +25,12 @@ from granrom.core.dem.state import KinematicBodies, Material, Particles, Walls
 from granrom.core.dem.timestep import DEFAULT_COORDINATION, UnstableTimeStepError, auto_dt, hertz_overlap, stable_dt
 from granrom.core.jitflags import set_num_threads
 
+SKIN_STEPS = 100
+"""Default ``skin_steps`` of :class:`Simulation`: a row's half skin covers about 100 steps at its
+speed at the build (measured on the bench's flowing collapse, 5,000 and 20,000 spheres, one
+thread: 4-7 % more particle-steps/s than one skin for all rows at 50-400 steps; the settled bed
+is unchanged, its rows are slow). None turns speed-scaled skins off."""
+
 __all__ = ["Simulation", "UnstableTimeStepError"]
 
 
@@ -55,6 +61,14 @@ class Simulation:
         sleeping: optional :class:`granrom.core.dem.sleeping.SleepPolicy`.
         coordination: contacts of the caged smallest sphere in the rotational stability limit
             (:func:`granrom.core.dem.timestep.rotational_limit`).
+        skin_steps: speed-scaled skins (default :data:`SKIN_STEPS`; None: one skin for all rows,
+            as LAMMPS). At each neighbour build a
+            row moving at |v| gets the half skin ``max(skin / 2, |v| skin_steps dt)``, at most
+            ``max_skin / 2``: a falling stream or a fast flow then forces a rebuild about every
+            ``skin_steps`` steps instead of every ``skin / (2 |v| dt)``, while slow rows keep the
+            narrow margin (see :meth:`NeighbourList.build`). Results are those of one skin to
+            round-off (the lists hold every contact either way).
+        max_skin: largest pair margin of a row with ``skin_steps``, m (None: 4 x skin).
     """
 
     def __init__(self, particles: Particles, material: Material, walls: Walls | None = None,
@@ -63,11 +77,18 @@ class Simulation:
                  impact_velocity: float = 1.0, min_radius: float | None = None, sort_every: int = 20,
                  move_reduced: bool = True, tangential_damping: float | None = None,
                  rolling_stiffness: float | None = None, sleeping=None,
-                 coordination: float = DEFAULT_COORDINATION) -> None:
+                 coordination: float = DEFAULT_COORDINATION, skin_steps: int | None = SKIN_STEPS,
+                 max_skin: float | None = None) -> None:
         if not (0.0 < dt_safety <= 1.0):
             raise ValueError(f"dt_safety must be in (0, 1], got {dt_safety}")
         if dt is not None and not dt > 0:
             raise ValueError(f"dt must be > 0, got {dt}")
+        if skin_steps is not None and not skin_steps >= 1:
+            raise ValueError(f"skin_steps must be >= 1 (or None), got {skin_steps}")
+        if max_skin is not None and not max_skin > 0:
+            raise ValueError(f"max_skin must be > 0 (or None), got {max_skin}")
+        self.skin_steps = int(skin_steps) if skin_steps is not None else None
+        self.max_skin = float(max_skin) if max_skin is not None else None
         self.particles = particles
         self.material = material
         self.walls = walls if walls is not None else Walls()
@@ -107,9 +128,11 @@ class Simulation:
                        "fused_steps": 0.0}
         self.fused_steps = True
         self.reach_criterion = True
-        """Rebuild when the two largest displacements since the build sum to more than the skin
-        (:func:`granrom.core.dem.kernels.neighbours.pair_reach`; False: when twice the largest
-        does, the half-skin rule of LAMMPS). Either keeps every touching pair listed."""
+        """With one skin (``skin_steps=None``): rebuild when the two largest displacements since
+        the build sum to more than the skin (:func:`granrom.core.dem.kernels.neighbours.pair_reach`;
+        False: when twice the largest does, the half-skin rule of LAMMPS). Either keeps every
+        touching pair listed. (Speed-scaled skins use
+        :func:`~granrom.core.dem.kernels.neighbours.reach_excess`, the first rule per row.)"""
         self._update_radius_limits()
         if self._user_dt is None and not np.isfinite(self.dt):
             raise ValueError("dt=None needs particles or min_radius to set the automatic time step")
@@ -207,9 +230,28 @@ class Simulation:
                 and nl.n == p.n and p.n > 1):
             p.permute(np.argsort(nl.cell_of, kind="stable"))
         self._depth_now = self._depth()
-        nl.build(p, self.walls, self.bodies.position, self._depth_now)
+        nl.build(p, self.walls, self.bodies.position, self._depth_now, self._half_skins())
         self._index_lists()
         self.timers["neighbours"] += time.perf_counter() - t0
+
+    def _half_skins(self) -> np.ndarray | None:
+        """Per-row half skins (n,) m for the next build with ``skin_steps`` (else None)."""
+        if self.skin_steps is None:
+            return None
+        p = self.particles
+        n = p.n
+        skin = self.skin
+        cap = 0.5 * (self.max_skin if self.max_skin is not None else 4.0 * skin)
+        speed = np.sqrt(np.einsum("ij,ij->i", p.v[:n], p.v[:n]))
+        return np.clip(speed * (self.skin_steps * self.dt), 0.5 * skin, max(cap, 0.5 * skin))
+
+    def _lists_outrun(self, n: int) -> bool:
+        """The displacements since the build may bring a pair or wall contact that the lists
+        lack (called once twice the largest displacement exceeds the skin)."""
+        nl = self.nlist
+        if nl.half_skin.shape[0]:
+            return K.reach_excess(n, self.particles.x, nl.x_build, nl.half_skin) > 0.0
+        return not self.reach_criterion or K.pair_reach(n, self.particles.x, nl.x_build) > self.skin
 
     def _index_lists(self) -> None:
         """Work chunks and buffers derived from the current neighbour list (after a build, or
@@ -328,9 +370,9 @@ class Simulation:
                     f"{self.t:.6g} s; reduce dt (now {dt:.3g} s) or raise the skin")
             d_build = np.sqrt(m_build)
             packed = True
-            moved = 2.0 * d_build > skin and (not self.reach_criterion
-                                              or K.pair_reach(n, p.x, self.nlist.x_build) > skin)
-            if moved or d_build + self.nlist.body_displacement(b.position) > skin:
+            moved = 2.0 * d_build > skin and self._lists_outrun(n)
+            bd = self.nlist.body_displacement(b.position)  # body walls: the narrowest margin, skin
+            if moved or (bd > 0.0 and d_build + bd > skin):
                 self._rebuild()
                 packed = False  # rows may have been reordered
             self._compute_forces(kick=True, packed=packed)
@@ -366,7 +408,7 @@ class Simulation:
             self._wrow, nl.whist_t, nl.whist_r, w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided,
             self._depth_now, w.friction, w.rolling_friction, w.body, b.position, b.velocity, self._body_fbuf,
             self._body_tbuf, self._wcount, self._law, prm.friction, prm.rolling_friction, self.dt, g0, g1, g2,
-            self.reach_criterion)
+            self.reach_criterion, nl.half_skin)
         self.timers["fused_steps"] += time.perf_counter() - t0
         if done:
             self._n_pair_contacts = int(self._ncontact.sum())

@@ -184,6 +184,38 @@ def pair_reach(n, x, x_build):
     return np.sqrt(a1) + np.sqrt(a2)
 
 
+@numba.njit(**JIT)
+def reach_excess(n, x, x_build, half_skin):
+    """How far the displacements since the build exceed what per-row half skins cover, m.
+
+    With row skins ``half_skin`` (n,) m, a pair (i, j) not in the list was at least
+    ``half_skin[i] + half_skin[j]`` apart at the build (surface to surface), a wall not among
+    row i's candidates at least ``2 half_skin[i]``. With ``e_i = |d_i| - half_skin[i]`` the pair
+    can touch only once ``e_i + e_j >= 0``, the wall once ``|d_i| >= 2 half_skin[i]``. Returns
+    ``max(e_1 + e_2, max_i |d_i| - 2 half_skin[i])`` (e_1 >= e_2 the two largest): the lists hold
+    every contact while it is < 0. With every half skin = skin / 2 this is ``pair_reach - skin``.
+    """
+    e1 = -np.inf
+    e2 = -np.inf
+    w = -np.inf
+    for i in range(n):
+        a = x[i, 0] - x_build[i, 0]
+        b = x[i, 1] - x_build[i, 1]
+        c = x[i, 2] - x_build[i, 2]
+        d = np.sqrt(a * a + b * b + c * c)
+        e = d - half_skin[i]
+        w = max(w, e - half_skin[i])
+        if e > e2:
+            if e > e1:
+                e2 = e1
+                e1 = e
+            else:
+                e2 = e
+    if n < 2:
+        return w
+    return max(e1 + e2, w)
+
+
 SHORT_AXIS_FASTEST = True
 """Number cells along the shortest grid extent fastest (False: x fastest, z slowest)."""
 
@@ -271,6 +303,7 @@ def wall_gap(px, py, pz, r, w, point, normal, axis_u, axis_v, half_u, half_v, on
 @numba.njit(**JIT_PARALLEL)
 def _wall_pass(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u, half_v, one_sided,
                wstart, widx, fill):
+    """Count (``fill`` False) or list the walls within ``skin[i]`` (m) of each row i."""
     nw = point.shape[0]
     for i in numba.prange(n):
         k = 0
@@ -279,7 +312,7 @@ def _wall_pass(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u,
         for w in range(nw):
             g, _a, _b, _c, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], radius[i], w, point, normal, axis_u,
                                           axis_v, half_u, half_v, one_sided, depth)
-            if hit and g < skin:
+            if hit and g < skin[i]:
                 if fill:
                     widx[k] = w
                 k += 1
@@ -290,7 +323,7 @@ def _wall_pass(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u,
 @numba.njit(**JIT_PARALLEL)
 def _wall_pass_once(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u, half_v, one_sided, near,
                     wstart):
-    """One pass of :func:`_wall_pass`: ``near[i, w]`` = wall w within ``skin`` of row i, and the
+    """One pass of :func:`_wall_pass`: ``near[i, w]`` = wall w within ``skin[i]`` of row i, and the
     number of such walls into ``wstart[i + 1]``."""
     nw = point.shape[0]
     for i in numba.prange(n):
@@ -298,7 +331,7 @@ def _wall_pass_once(x, radius, n, skin, depth, point, normal, axis_u, axis_v, ha
         for w in range(nw):
             g, _a, _b, _c, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], radius[i], w, point, normal, axis_u,
                                           axis_v, half_u, half_v, one_sided, depth)
-            ok = hit and g < skin
+            ok = hit and g < skin[i]
             near[i, w] = ok
             if ok:
                 k += 1
@@ -317,9 +350,10 @@ def _gather_walls(near, wstart, n, widx):
 
 
 def build_wall_candidates(x, radius, n, skin, depth, point, normal, axis_u, axis_v, half_u, half_v, one_sided):
-    """Per-row CSR (wstart (n+1,), widx (K,)) of walls within ``skin`` (m) of each sphere (one
-    pass over the wall gaps into an n x walls table, then a gather; above ``_TABLE_BYTES``
-    counting then filling, the same list)."""
+    """Per-row CSR (wstart (n+1,), widx (K,)) of walls within ``skin`` (m: one for all rows, or
+    (n,) per row) of each sphere (one pass over the wall gaps into an n x walls table, then a
+    gather; above ``_TABLE_BYTES`` counting then filling, the same list)."""
+    skin = np.ascontiguousarray(np.broadcast_to(np.asarray(skin, dtype=np.float64), (n,)))
     wstart = np.zeros(n + 1, dtype=np.int64)
     nw = point.shape[0]
     if nw == 0:

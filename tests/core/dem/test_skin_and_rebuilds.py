@@ -33,7 +33,7 @@ def _scene(skin: float, threads: int = 1, seed: int = 5) -> Simulation:
     w.add("x0", (0, 0, 0), (0, 1, 0), (0, 0, 1))
     w.add("y0", (0, 0, 0), (0, 0, 1), (1, 0, 0))
     w.add("y1", (0, k * a, 0), (1, 0, 0), (0, 0, 1))
-    return Simulation(p, MAT, w, skin=skin, threads=threads, sort_every=4)
+    return Simulation(p, MAT, w, skin=skin, threads=threads, sort_every=4, skin_steps=None)  # one skin: the rules below
 
 
 def _state(sim):
