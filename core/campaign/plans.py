@@ -148,6 +148,12 @@ PROFILES: dict[str, dict[str, object]] = {
                               scene_overrides={"bed_front_margin": 2.5},
                               controls=("blade_velocity", "blade_vertical_velocity"), trajectory_runs=48),
     },
+    "wide-fill": {
+        # scale 0.25 with initial states from nearly empty to nearly full (the standard profile
+        # spans 30-65 %): the held-out discharges drain the hopper below the standard fills
+        "pile": PileProfile(scale=0.25, n_initial=8, runs=40, duration=8.0, transient=1.5,
+                            fill_fraction=(0.1, 0.9), rate_fraction=(0.8, 1.0)),
+    },
     "paper-exact": {
         "blade": BladeProfile(scale=1.0, runs=0, duration=1.5, dt=None,
                               scene_overrides={"bed_front_margin": 2.5},
