@@ -429,29 +429,36 @@ class Simulation:
         Without sleeping or bodies, runs of steps between neighbour rebuilds go through one
         kernel call (:func:`granrom.core.dem.kernels.fused.run_steps`; set ``fused_steps = False``
         to drive every step from Python, e.g. for the per-phase timers). With operations, a run
-        stops short of the next step after which a trigger can fire
+        ends at the next step after which a trigger can fire
         (:func:`granrom.core.dem.operations.steps_until`: an outlet every 5 steps gives runs of
-        4); that step goes through Python and its operations act as before. The trajectory is
-        the same as with every step driven from Python.
+        5), and the triggers are asked after the run as after any step: none can fire before a
+        run's last step, so the trajectory and the operations' acts are those of every step
+        driven from Python.
         """
         set_num_threads(self.threads)
         left = int(n)
         while left > 0:
             if left > 1 and self._can_run_fused():
-                k = min(left, steps_until(self.operations, self) - 1) if self.operations else left
+                k = min(left, steps_until(self.operations, self)) if self.operations else left
                 if k >= 2:
                     left -= self._run_fused(k)
+                    self._act_operations()
                     continue
             self._step_once()
             self.t += self.dt
             self.step_count += 1
             left -= 1
-            if self.operations:
-                t0 = time.perf_counter()
-                for op in self.operations:
-                    if op.trigger(self):
-                        op.act(self)
-                self.timers["operations"] += time.perf_counter() - t0
+            self._act_operations()
+
+    def _act_operations(self) -> None:
+        """Let every operation whose trigger fires now act (in order)."""
+        if not self.operations:
+            return
+        t0 = time.perf_counter()
+        for op in self.operations:
+            if op.trigger(self):
+                op.act(self)
+        self.timers["operations"] += time.perf_counter() - t0
 
     def run(self, duration: float, progress: bool = False) -> int:
         """Advance by ``duration`` seconds (rounded to whole steps); returns the steps taken."""

@@ -184,14 +184,15 @@ def test_scale_asked_wins_over_a_registry_model_of_another_scale(tmp_path):
     from granrom.server.settings import Settings
 
     repo_models = Path(__file__).resolve().parents[2] / "models"
-    if not (repo_models / "pile-scale0.5-1.h5").exists():
+    shipped = sorted(repo_models.glob("pile-scale0.5-*.h5"))
+    if not shipped:
         pytest.skip("needs the shipped scale-0.5 pile model")
     reg = Registry(tmp_path / "reg", "pile")
     e = reg.store_path(repo_models / "pile-1.h5")
     reg.set_active(e["name"], e["version"])
     s, notes = with_shipped_model(Settings(scene="pile", scene_scale=0.5, model_dir=tmp_path / "reg"))
-    assert Path(s.model).name == "pile-scale0.5-1.h5" and "scale 0.25, not 0.5" in notes[0]
-    assert Path(s.initial_state).name == "pile-scale0.5-1.h5"
+    assert Path(s.model).name.startswith("pile-scale0.5-") and "scale 0.25, not 0.5" in notes[0]
+    assert Path(s.initial_state).name == Path(s.model).name  # its state, models/states/<model file name>
     s, notes = with_shipped_model(Settings(scene="pile", scene_scale=0.25, model_dir=tmp_path / "reg"))
     assert s.model is None and notes == []  # the active model has the scale asked: it stays
     s, notes = with_shipped_model(Settings(scene="pile", model_dir=tmp_path / "reg"))
