@@ -245,14 +245,6 @@ class Simulation:
         speed = np.sqrt(np.einsum("ij,ij->i", p.v[:n], p.v[:n]))
         return np.clip(speed * (self.skin_steps * self.dt), 0.5 * skin, max(cap, 0.5 * skin))
 
-    def _lists_outrun(self, n: int) -> bool:
-        """The displacements since the build may bring a pair or wall contact that the lists
-        lack (called once twice the largest displacement exceeds the skin)."""
-        nl = self.nlist
-        if nl.half_skin.shape[0]:
-            return K.reach_excess(n, self.particles.x, nl.x_build, nl.half_skin) > 0.0
-        return not self.reach_criterion or K.pair_reach(n, self.particles.x, nl.x_build) > self.skin
-
     def _index_lists(self) -> None:
         """Work chunks and buffers derived from the current neighbour list (after a build, or
         after :func:`granrom.core.dem.restart.restore` put a saved list in place)."""
@@ -368,11 +360,10 @@ class Simulation:
                 raise UnstableTimeStepError(
                     f"a particle moved {np.sqrt(m_step):.3g} m in one step (> skin {skin:.3g} m) at t = "
                     f"{self.t:.6g} s; reduce dt (now {dt:.3g} s) or raise the skin")
-            d_build = np.sqrt(m_build)
             packed = True
-            moved = 2.0 * d_build > skin and self._lists_outrun(n)
-            bd = self.nlist.body_displacement(b.position)  # body walls: the narrowest margin, skin
-            if moved or (bd > 0.0 and d_build + bd > skin):
+            nl = self.nlist
+            if K.lists_outrun(n, p.x, nl.x_build, m_build, skin, nl.half_skin, self.reach_criterion,
+                              nl.body_displacement(b.position)):
                 self._rebuild()
                 packed = False  # rows may have been reordered
             self._compute_forces(kick=True, packed=packed)

@@ -18,7 +18,7 @@ import numba
 from granrom.core.jitflags import JIT, JIT_HOT, JIT_PARALLEL_HOT
 from granrom.core.dem.kernels.contacts import BLOCK_FIELDS, NONDYN, PAIR_BLOCK, _wall_block, law_tuple, pair_forces
 from granrom.core.dem.kernels.integrate import half_kick, kick_drift
-from granrom.core.dem.kernels.neighbours import pair_reach, reach_excess, wall_gap
+from granrom.core.dem.kernels.neighbours import lists_outrun, wall_gap
 
 _B = PAIR_BLOCK
 
@@ -178,17 +178,15 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
 def run_steps(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_build, move_reduced, pack, start, nbr,
               hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, row_bounds, wstart, widx, wrow, whist, whrol,
               point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r, wall_body, body_pos,
-              body_vel, body_fbuf, body_tbuf, wcount, lawv, mu, mu_r, dt, g0, g1, g2, reach=True, half_skin=None):
+              body_vel, body_fbuf, body_tbuf, wcount, lawv, mu, mu_r, dt, g0, g1, g2, reach, half_skin):
     """Up to ``nsteps`` whole velocity-Verlet steps in one call (no bodies, operations, sleeping).
 
     Each step is the same three parallel kernels as a step driven from Python:
     :func:`~granrom.core.dem.kernels.integrate.kick_drift`, :func:`pair_forces`,
     :func:`finish_step` (with the second half kick). The loop stops after the kick-drift of a
     step whose state needs the caller: a non-finite row, a displacement above ``skin`` (m) in one
-    step, or a neighbour rebuild (the two largest displacements since the build sum to more than
-    the skin, :func:`~granrom.core.dem.kernels.neighbours.pair_reach`; with ``reach=False``: twice
-    the largest, the half-skin criterion of LAMMPS; with per-row ``half_skin`` (n,) m, those of
-    the list's build: :func:`~granrom.core.dem.kernels.neighbours.reach_excess` > 0).
+    step, or a neighbour rebuild (:func:`~granrom.core.dem.kernels.neighbours.lists_outrun` with
+    ``reach`` and the list's per-row ``half_skin``, (0,) for one skin).
     Arguments are those of the three kernels.
 
     Returns (steps completed, m_step, m_build): when fewer than ``nsteps`` steps completed, step
@@ -200,12 +198,8 @@ def run_steps(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_b
                                      move_reduced, pack)
         if not (m_step <= skin * skin):
             return s, m_step, m_build
-        if 4.0 * m_build > skin * skin:
-            if half_skin is not None and half_skin.shape[0] > 0:
-                if reach_excess(n, x, x_build, half_skin) > 0.0:
-                    return s, m_step, m_build
-            elif not reach or pair_reach(n, x, x_build) > skin:
-                return s, m_step, m_build
+        if lists_outrun(n, x, x_build, m_build, skin, half_skin, reach, 0.0):
+            return s, m_step, m_build
         pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, lawv, mu, mu_r,
                     dt)
         finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, inertia, flags, wstart, widx, wrow,
