@@ -328,14 +328,16 @@ class Simulation:
         n = p.n
         t0 = time.perf_counter()
         m_step = m_build = 0.0
+        m_over = -np.inf
         if n:
-            m_step, m_build = I.kick_drift(n, p.x, p.v, p.w, p.f, p.tq, p.radius, p.mass, p.inertia, p.flags, dt,
-                                           g0, g1, g2, self.nlist.x_build, self.move_reduced, self._pack)
+            m_step, m_build, m_over = I.kick_drift(n, p.x, p.v, p.w, p.f, p.tq, p.radius, p.mass, p.inertia, p.flags,
+                                                   dt, g0, g1, g2, self.nlist.x_build, self.nlist.half_skin,
+                                                   self.move_reduced, self._pack)
         if b.count:
             b.position += b.velocity * dt
             self._place_body_walls()
         self.timers["integrate"] += time.perf_counter() - t0
-        self._finish_step(m_step, m_build)
+        self._finish_step(m_step, m_build, m_over)
 
     def _ready(self) -> bool:
         """Neighbour lists and forces are fresh for the current rows."""
@@ -343,8 +345,9 @@ class Simulation:
         return self._forces_ok and not ((self.nlist is not None and self.nlist.version != p.version) or (
             self.nlist is None and p.n))
 
-    def _finish_step(self, m_step: float, m_build: float) -> None:
-        """The rest of a step after the kick-drift (squared displacements m_step, m_build, m^2):
+    def _finish_step(self, m_step: float, m_build: float, m_over: float) -> None:
+        """The rest of a step after the kick-drift (its squared displacements m_step, m_build and
+        excess m_over, m^2; see :func:`~granrom.core.dem.kernels.integrate.kick_drift`):
         checks, rebuild when needed, forces with the second half kick, body reactions, sleeping."""
         p = self.particles
         b = self.bodies
@@ -362,7 +365,7 @@ class Simulation:
                     f"{self.t:.6g} s; reduce dt (now {dt:.3g} s) or raise the skin")
             packed = True
             nl = self.nlist
-            if K.lists_outrun(n, p.x, nl.x_build, m_build, skin, nl.half_skin, self.reach_criterion,
+            if K.lists_outrun(n, p.x, nl.x_build, m_build, m_over, skin, nl.half_skin, self.reach_criterion,
                               nl.body_displacement(b.position)):
                 self._rebuild()
                 packed = False  # rows may have been reordered
@@ -392,7 +395,7 @@ class Simulation:
             self._body_tbuf = np.zeros((self.threads, b.count, 3))
         g0, g1, g2 = self.gravity
         t0 = time.perf_counter()
-        done, m_step, m_build = F.run_steps(
+        done, m_step, m_build, m_over = F.run_steps(
             nsteps, self.skin, p.n, p.x, p.v, p.w, p.f, p.tq, p.radius, p.mass, p.inertia, p.flags, nl.x_build,
             self.move_reduced, self._pack, nl.start, nl.nbr, nl.hist_t, nl.hist_r, self._bounds, self._halo_hi,
             self._ft, self._hbuf, self._ncontact, self._blk, self._blk_idx, self._row_bounds, nl.wstart, nl.widx,
@@ -408,7 +411,7 @@ class Simulation:
             self.t += self.dt
         self.step_count += done
         if done < nsteps:
-            self._finish_step(m_step, m_build)
+            self._finish_step(m_step, m_build, m_over)
             self.t += self.dt
             self.step_count += 1
             done += 1

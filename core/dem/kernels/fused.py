@@ -14,6 +14,7 @@ sleeping between steps), so Python is entered only at neighbour rebuilds.
 from __future__ import annotations
 
 import numba
+import numpy as np
 
 from granrom.core.jitflags import JIT, JIT_HOT, JIT_PARALLEL_HOT
 from granrom.core.dem.kernels.contacts import BLOCK_FIELDS, NONDYN, PAIR_BLOCK, _wall_block, law_tuple, pair_forces
@@ -189,21 +190,21 @@ def run_steps(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_b
     ``reach`` and the list's per-row ``half_skin``, (0,) for one skin).
     Arguments are those of the three kernels.
 
-    Returns (steps completed, m_step, m_build): when fewer than ``nsteps`` steps completed, step
-    number ``completed`` has been kicked and drifted (its squared displacements m_step, m_build in
-    m^2 are returned) and the caller finishes it (checks, rebuild, forces).
+    Returns (steps completed, m_step, m_build, m_over): when fewer than ``nsteps`` steps completed,
+    step number ``completed`` has been kicked and drifted (its kick-drift results, m^2, are
+    returned) and the caller finishes it (checks, rebuild, forces).
     """
     for s in range(nsteps):
-        m_step, m_build = kick_drift(n, x, v, w, f, tq, radius, mass, inertia, flags, dt, g0, g1, g2, x_build,
-                                     move_reduced, pack)
+        m_step, m_build, m_over = kick_drift(n, x, v, w, f, tq, radius, mass, inertia, flags, dt, g0, g1, g2,
+                                             x_build, half_skin, move_reduced, pack)
         if not (m_step <= skin * skin):
-            return s, m_step, m_build
-        if lists_outrun(n, x, x_build, m_build, skin, half_skin, reach, 0.0):
-            return s, m_step, m_build
+            return s, m_step, m_build, m_over
+        if lists_outrun(n, x, x_build, m_build, m_over, skin, half_skin, reach, 0.0):
+            return s, m_step, m_build, m_over
         pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, lawv, mu, mu_r,
                     dt)
         finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, inertia, flags, wstart, widx, wrow,
                     whist, whrol, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r,
                     wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, blk, blk_idx, lawv, dt, g0, g1,
                     g2, True)
-    return nsteps, 0.0, 0.0
+    return nsteps, 0.0, 0.0, -np.inf

@@ -8,6 +8,7 @@ and outlet rows keep their prescribed v, w and drift with v (reduced rows only w
 from __future__ import annotations
 
 import numba
+import numpy as np
 
 from granrom.core.jitflags import JIT, JIT_PARALLEL
 from granrom.core.dem.kernels.contacts import NONDYN
@@ -58,13 +59,22 @@ def pack_state(n, x, v, w, radius, mass, flags, pack):
 
 
 @numba.njit(**JIT_PARALLEL)
-def kick_drift(n, x, v, w, f, tq, radius, mass, inertia, flags, dt, g0, g1, g2, x_build, move_reduced, pack):
+def kick_drift(n, x, v, w, f, tq, radius, mass, inertia, flags, dt, g0, g1, g2, x_build, half_skin, move_reduced,
+               pack):
     """Half kick then drift; also refreshes ``pack`` (cap, 12), the pair kernel's copy of each row
-    (see :func:`pack_row`). Returns (max squared step displacement, max squared displacement since
-    the last neighbour build), m^2, both NaN when any row became non-finite."""
+    (see :func:`pack_row`).
+
+    Returns (max squared step displacement, max squared displacement since the last neighbour
+    build, m^2, both NaN when any row became non-finite; the largest ``|d_i|^2 - h_i^2 (1 - 1e-9)``
+    over the rows, m^2, with ``d_i`` the displacement since the build and ``h_i`` the row's half
+    skin ``half_skin[i]``: > 0 when some row may have moved beyond its own half skin, -inf when
+    ``half_skin`` is empty (one skin)). The last one lets the rebuild test skip its per-row pass
+    (:func:`granrom.core.dem.kernels.neighbours.lists_outrun`)."""
     h = 0.5 * dt
     m0 = 0.0
     m1 = 0.0
+    m2 = -np.inf
+    per_row = half_skin.shape[0] > 0
     bad = 0
     for i in numba.prange(n):
         fl = flags[i]
@@ -91,6 +101,9 @@ def kick_drift(n, x, v, w, f, tq, radius, mass, inertia, flags, dt, g0, g1, g2, 
             bad += 1
         m0 = max(m0, s0)
         m1 = max(m1, s1)
+        if per_row:
+            hi = half_skin[i]
+            m2 = max(m2, s1 - hi * hi * (1.0 - 1e-9))
     if bad > 0:
-        return float("nan"), float("nan")
-    return m0, m1
+        return float("nan"), float("nan"), float("nan")
+    return m0, m1, m2

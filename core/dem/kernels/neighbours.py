@@ -217,22 +217,25 @@ def reach_excess(n, x, x_build, half_skin):
 
 
 @numba.njit(**JIT)
-def lists_outrun(n, x, x_build, m_build, skin, half_skin, reach, body_disp):
+def lists_outrun(n, x, x_build, m_build, m_over, skin, half_skin, reach, body_disp):
     """True when the displacements since the build may bring a pair or wall contact that the
     lists lack: the rebuild test of both step paths (fused and Python-driven).
 
     Args: rows 0..n-1 of x, x_build (cap, 3) m; m_build: the largest squared displacement since
-    the build, m^2 (from the kick-drift); skin: m; half_skin: (n,) per-row half skins of the
-    build, m, or (0,) for one skin; reach: with one skin, the two-largest rule
+    the build, m^2, and m_over: the largest ``|d_i|^2 - half_skin[i]^2`` (slightly
+    conservative), m^2, both from the kick-drift; skin: m; half_skin: (n,) per-row half skins of
+    the build, m, or (0,) for one skin; reach: with one skin, the two-largest rule
     (:func:`pair_reach`; False: twice the largest, LAMMPS's rule); body_disp: largest body
     displacement since the build, m (body walls are listed within the narrowest margin, skin).
-    A largest displacement of at most skin / 2 needs no further test (every margin is >= skin).
+    A largest displacement of at most skin / 2 needs no further test (every margin is >= skin);
+    with per-row half skins, neither does one where no row has moved beyond its own half skin
+    (``m_over <= 0``: every ``e_i <= 0`` in :func:`reach_excess`, so it is <= 0).
     """
     d_max = np.sqrt(m_build)
     if half_skin.shape[0] > 0:
         if body_disp > 0.0 and d_max + body_disp > skin:
             return True
-        return 2.0 * d_max > skin and reach_excess(n, x, x_build, half_skin) > 0.0
+        return m_over > 0.0 and 2.0 * d_max > skin and reach_excess(n, x, x_build, half_skin) > 0.0
     if d_max + body_disp > skin:
         return True
     return 2.0 * d_max > skin and (not reach or pair_reach(n, x, x_build) > skin)

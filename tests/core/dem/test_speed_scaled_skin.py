@@ -4,6 +4,7 @@ and the trajectories are those of one skin to round-off.
 
 - :func:`reach_excess` with every half skin = skin / 2 is :func:`pair_reach` - skin, and it
   bounds what a missing pair or wall needs (checked against brute force on random motions).
+- The kick-drift's per-row excess skips that pass exactly when no row outran its half skin.
 - A built list holds every pair within ``r_i + r_j + h_i + h_j`` and every wall within ``2 h_i``.
 - A polydisperse column thrown at up to 3 m/s and a stream falling onto it: same states as one
   skin to round-off, every touching pair listed at every step, fewer builds.
@@ -50,6 +51,37 @@ def test_reach_excess_bounds_every_missing_contact():
             if dist[i] >= 2 * hs[i]:
                 assert e >= 0
 
+
+
+def test_kick_drift_excess_lets_the_rebuild_test_skip_exactly_when_no_row_outran_its_half_skin():
+    """The kick-drift's third result m_over (largest |d_i|^2 - h_i^2, slightly conservative) is a
+    prefilter of the per-row pass: the rebuild decision is that of reach_excess alone, whether
+    no row, one row or several rows moved beyond their half skins (rows at rest, no forces)."""
+    from granrom.core.dem.kernels.integrate import kick_drift
+
+    rng = np.random.default_rng(7)
+    skin = 0.02
+    seen = {True: 0, False: 0}
+    for trial in range(300):
+        n = int(rng.integers(2, 40))
+        hs = rng.uniform(0.5 * skin, 2 * skin, n)
+        xb = rng.uniform(0, 1, (n, 3))
+        d = rng.normal(size=(n, 3))
+        d *= (hs * rng.uniform(0.2, 1.0 if trial % 3 else 1.6, n) / np.linalg.norm(d, axis=1))[:, None]
+        x = xb + d
+        z3, zn = np.zeros((n, 3)), np.zeros(n)
+        _, m_build, m_over = kick_drift(n, x, z3.copy(), z3.copy(), z3, z3, zn + 0.1, zn + 1.0, zn + 1.0,
+                                        np.zeros(n, np.uint8), 0.0, 0.0, 0.0, 0.0, xb, hs, True, np.zeros((n, 12)))
+        want = 2.0 * np.sqrt(m_build) > skin and K.reach_excess(n, x, xb, hs) > 0.0
+        assert K.lists_outrun(n, x, xb, m_build, m_over, skin, hs, True, 0.0) == want
+        assert (m_over > 0) == bool(np.any(np.linalg.norm(d, axis=1) > hs * (1 - 1e-9) ** 0.5))
+        seen[bool(want)] += 1
+    assert seen[True] > 20 and seen[False] > 20
+    # one skin: no per-row excess
+    _, _, m_over = kick_drift(2, np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 3)),
+                              np.zeros((2, 3)), np.full(2, 0.1), np.ones(2), np.ones(2), np.zeros(2, np.uint8), 0.0,
+                              0.0, 0.0, 0.0, np.zeros((2, 3)), np.zeros(0), True, np.zeros((2, 12)))
+    assert m_over == -np.inf
 
 def _column(v_scale: float = 3.0, seed: int = 3, **kw) -> Simulation:
     """A polydisperse column (d 0.1-0.3 m) thrown at up to ``v_scale`` m/s in a box open at x1,
