@@ -47,6 +47,11 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--blade-time", type=float, default=None, help="blade duration, s (default: the trajectory)")
     p.add_argument("--outlet-velocity", type=float, default=0.5, help="discharge outlet velocity, m/s")
     p.add_argument("--dt-red", type=float, default=0.17, help="reduced step for the pile, s")
+    p.add_argument("--reuse-resolved", action="store_true",
+                   help="pile-fill, pile-fill-paper: take the resolved run from the cache of an earlier run with "
+                        "the same scene, schedule, seed and engine code instead of running it again (every "
+                        "resolved run is saved there); for comparing models: the speed-up then uses that run's "
+                        "timing, and the JSON says so (settings.resolved_reference)")
     p.add_argument("--sweep", action="store_true",
                    help="also vary the levers and report speed-up against error, one point per setting, "
                         "with a plot (sweep.png): with heldout-pile the reduced step and CFL number on the "
@@ -112,7 +117,7 @@ def _handler(args: argparse.Namespace) -> int:
                                             duration=args.discharge_time, dt_red=args.dt_red, seed=args.seed))
         elif name == "pile-fill":
             results.append(X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time,
-                                       dt_red=args.dt_red, seed=args.seed))
+                                       dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved))
         elif name == "blade":
             results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed))
         elif name == "heldout-pile":
@@ -124,7 +129,7 @@ def _handler(args: argparse.Namespace) -> int:
                                            scale=args.blade_scale, seed=args.state_seed, progress=True))
         elif name == "pile-fill-paper":
             results.append(X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
-                                             dt_red=args.dt_red, seed=args.seed))
+                                             dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved))
         elif name == "blade-paper":
             beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
             results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time))
@@ -154,7 +159,7 @@ def _handler(args: argparse.Namespace) -> int:
             sweep.append({"setting": f"dt_red={dt}", **r.row()})
         for eps in (0.005, 0.01, 0.05):
             r = X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time, dt_red=args.dt_red,
-                            eps=eps, seed=args.seed)
+                            eps=eps, seed=args.seed, reuse_resolved=args.reuse_resolved)
             sweep.append({"setting": f"eps={eps}", **r.row()})
         for m in args.sweep_models:
             r = X.pile_discharge(m, scale=args.pile_scale, j=args.outlet_velocity, duration=args.discharge_time,

@@ -34,12 +34,19 @@ def fill_schedule(spec, duration: float, rate_fraction: float = 0.6) -> Callable
 def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.0, dt_red: float = 0.17,
               eps: float = 0.01, surface_depth: float = 0.25, sample_dt: float = 1.0, seed: int = 0,
               progress: bool = False, rate_fraction: float = 0.6, name: str = "pile-fill",
-              policy: dict | None = None) -> ExperimentResult:
+              policy: dict | None = None, reuse_resolved: bool = False,
+              reference_dir: str | Path | None = None) -> ExperimentResult:
     """Paper Fig. 8/9 (see module doc). ``surface_depth`` d_s, m: the paper's 0.5 m is for its
     scale-1 hopper (8.4 m deep); the scale-0.25 hopper is 2.1 m deep with the same particles, and
     0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md).
     ``policy``: further :class:`~granrom.core.rom.adaptive.AdaptivePolicy` fields (e.g.
-    ``{"kinematic_overlap_speed": None}``); the policy used is in ``settings["policy"]``."""
+    ``{"kinematic_overlap_speed": None}``); the policy used is in ``settings["policy"]``.
+
+    The resolved run is saved as a reference (:mod:`granrom.core.experiments.reference`, in
+    ``reference_dir``, default the cache); with ``reuse_resolved`` a saved reference of the same
+    scene, schedule, seed and engine code is used instead of running it again
+    (``settings["resolved_reference"]["reused"]``; the speed-up then compares with that run's
+    timing)."""
     from granrom.core.rom.adaptive import AdaptivePolicy
     from granrom.core.rom.scene import ReducedScene
     from granrom.core.rom.scene_setup import empty_state
@@ -61,19 +68,33 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     # fraction of a step apart differ by more than the model error
     import math
 
-    timer = Timer()
+    from granrom.core.experiments import reference as R
+
     sim = res_scene.sim
-    h_res, n_samples = [], []
-    t0 = sim.t
-    while sim.t - t0 < duration - 1e-9:
-        tt = sim.t - t0
-        res_scene.set_controls(sched(np.floor(tt / sample_dt + 1e-9) * sample_dt))
-        timer(sim.step, max(1, int(math.ceil(dt_red / sim.dt - 1e-9))))
-        while sim.t - t0 >= (len(h_res) + 1) * sample_dt - 1e-9:
-            h_res.append(_fill_surface(sim.particles, grid, h0))
-            n_samples.append(int(sim.particles.n))
-    t_res, cpu_res = timer.total, timer.cpu
-    n_res = sim.particles.n
+    key = R.reference_key(spec, duration=duration, dt_red=dt_red, sample_dt=sample_dt, seed=seed,
+                          rate_fraction=rate_fraction, dt=sim.dt, experiment="pile-fill")
+    ref = R.load(name, key, reference_dir) if reuse_resolved else None
+    if ref is not None:
+        h_res, n_samples = list(ref.h), [int(k) for k in ref.n]
+        t_res, cpu_res, n_res = ref.t_res, ref.cpu_res, ref.n_final
+        ref_info = {"reused": True, "file": str(ref.path), "created": ref.created}
+        print(f"{name}: resolved run taken from {ref.path} (saved {ref.created}; its timing, not this run's)",
+              flush=True)
+    else:
+        timer = Timer()
+        h_res, n_samples = [], []
+        t0 = sim.t
+        while sim.t - t0 < duration - 1e-9:
+            tt = sim.t - t0
+            res_scene.set_controls(sched(np.floor(tt / sample_dt + 1e-9) * sample_dt))
+            timer(sim.step, max(1, int(math.ceil(dt_red / sim.dt - 1e-9))))
+            while sim.t - t0 >= (len(h_res) + 1) * sample_dt - 1e-9:
+                h_res.append(_fill_surface(sim.particles, grid, h0))
+                n_samples.append(int(sim.particles.n))
+        t_res, cpu_res = timer.total, timer.cpu
+        n_res = sim.particles.n
+        path = R.save(name, key, h_res, n_samples, t_res, cpu_res, n_res, reference_dir)
+        ref_info = {"reused": False, "file": str(path)}
     # adaptive, from the empty hopper (the service's adaptive scene)
     pol = AdaptivePolicy(**{"eps": eps, "v0": 1.0, "surface_depth": surface_depth, **(policy or {})})
     red = ReducedScene(spec, pred, "adaptive", initial=empty_state(), grid=grid, policy=pol, predict_period=dt_red,
@@ -110,7 +131,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         peak_particles=int(max(n_samples)) if n_samples else int(n_res),
         settings={"scale": scale, "dt_red": dt_red, "eps": eps, "surface_depth": surface_depth, "seed": seed,
                   "model": str(model_path), "rate_fraction": rate_fraction, "duration": duration,
-                  "policy": dataclasses.asdict(pol)},
+                  "policy": dataclasses.asdict(pol), "resolved_reference": ref_info},
         extra={"E_h_median": float(np.median(finite)) if finite else None,
                "E_h_fraction_below_10pct": float(np.mean(np.asarray(finite) < 0.1)) if finite else None,
                "samples_used": int(np.count_nonzero(keep)),

@@ -26,3 +26,4 @@ def pile_state(tmp_path_factory):
     spec = load_scene_spec("pile", scale=SCALE)
     scene = build_pile(spec, particles=pack_pile(spec, n=300, seed=0))
     return save_state(tmp_path_factory.mktemp("s") / "pile.h5", scene.sim, {"scene": "pile"})
+

@@ -44,6 +44,30 @@ def test_pile_fill_small(pile_model):
     assert set(r.extra["release"]) == {"moved", "kept_reduced", "max_move"}
 
 
+
+@pytest.mark.slow
+def test_pile_fill_saves_its_resolved_run_and_reuses_only_the_same_one(pile_model, tmp_path):
+    """Every resolved pile-fill run is saved as a reference; with reuse_resolved a later run with
+    the same scene, schedule and seed takes it (same surfaces, hence the same errors, and the
+    saved timing), and says so; another seed runs its own resolved run."""
+    from granrom.core.experiments import reference as R
+
+    kw = dict(scale=SCALE, duration=0.4, sample_dt=0.2, reference_dir=tmp_path)
+    first = X.pile_fill(pile_model, **kw)
+    info = first.settings["resolved_reference"]
+    assert info["reused"] is False and len(list(tmp_path.glob("pile-fill-*.npz"))) == 1
+    again = X.pile_fill(pile_model, reuse_resolved=True, **kw)
+    assert again.settings["resolved_reference"]["reused"] is True
+    assert again.settings["resolved_reference"]["file"] == info["file"]
+    assert again.t_res == first.t_res and again.series["N_resolved"] == first.series["N_resolved"]
+    assert again.series["E_h"] == pytest.approx(first.series["E_h"], rel=1e-6, abs=1e-9)
+    other = X.pile_fill(pile_model, reuse_resolved=True, seed=1, **kw)
+    assert other.settings["resolved_reference"]["reused"] is False
+    assert len(list(tmp_path.glob("pile-fill-*.npz"))) == 2
+    # a key that differs in anything (here the engine code) finds nothing
+    key = R.reference_key(load_scene_spec("pile", scale=SCALE), x=1)
+    assert R.load("pile-fill", {**key, "engine_code": "0" * 16}, tmp_path) is None
+
 @pytest.mark.slow
 def test_blade_small(tmp_path):
     grid = load_scene_spec("blade", scale=0.5).grid()
