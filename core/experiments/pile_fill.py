@@ -93,8 +93,12 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
                 n_samples.append(int(sim.particles.n))
         t_res, cpu_res = timer.total, timer.cpu
         n_res = sim.particles.n
-        path = R.save(name, key, h_res, n_samples, t_res, cpu_res, n_res, reference_dir)
-        ref_info = {"reused": False, "file": str(path)}
+        try:
+            ref_info = {"reused": False, "file": str(R.save(name, key, h_res, n_samples, t_res, cpu_res, n_res,
+                                                           reference_dir))}
+        except OSError as e:  # a full or read-only cache must not cost the run
+            print(f"{name}: could not save the resolved reference ({e})", flush=True)
+            ref_info = {"reused": False, "file": None, "error": str(e)}
     # adaptive, from the empty hopper (the service's adaptive scene)
     pol = AdaptivePolicy(**{"eps": eps, "v0": 1.0, "surface_depth": surface_depth, **(policy or {})})
     red = ReducedScene(spec, pred, "adaptive", initial=empty_state(), grid=grid, policy=pol, predict_period=dt_red,

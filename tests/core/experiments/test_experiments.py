@@ -64,6 +64,11 @@ def test_pile_fill_saves_its_resolved_run_and_reuses_only_the_same_one(pile_mode
     other = X.pile_fill(pile_model, reuse_resolved=True, seed=1, **kw)
     assert other.settings["resolved_reference"]["reused"] is False
     assert len(list(tmp_path.glob("pile-fill-*.npz"))) == 2
+    # a cache that cannot be written costs the reference, not the run
+    blocked = tmp_path / "blocked"
+    blocked.write_text("a file where the folder would be")
+    r = X.pile_fill(pile_model, **{**kw, "reference_dir": blocked})
+    assert r.settings["resolved_reference"]["file"] is None and "error" in r.settings["resolved_reference"]
     # a key that differs in anything (here the engine code) finds nothing
     key = R.reference_key(load_scene_spec("pile", scale=SCALE), x=1)
     assert R.load("pile-fill", {**key, "engine_code": "0" * 16}, tmp_path) is None
