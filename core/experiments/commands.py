@@ -78,6 +78,10 @@ def _handler(args: argparse.Namespace) -> int:
 
     set_num_threads(args.threads)
     out = Path(args.json)
+    can_plot = _plots_available()
+    if not can_plot:
+        print("matplotlib is not installed: the results go to the JSON only, no plots "
+              "(pip install 'granrom[plot]' for them)", flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="granrom-bench-rom-"))
     exps = _experiment_names(args.experiments, bool(args.profile))
     user_profiles = _user_profiles(args.profile, args.interp)
@@ -197,17 +201,27 @@ def _handler(args: argparse.Namespace) -> int:
     extra = {"synthetic": bool(args.synthetic), "sweep": sweep, "throughput": thr,
              "series": {r.name: r.series for r in results}}
     X.write_json(out, results, extra)
-    plot_dir = args.plots or out.parent / (out.stem + "-plots")
-    if sweep:
-        print(f"sweep plot: {X.plot_sweep(sweep, Path(plot_dir) / 'sweep.png')}")
-    plots = X.plot([r for r in results if not isinstance(r, H.ProfilesResult)], plot_dir)
-    for r in results:
-        if isinstance(r, H.ProfilesResult):
-            plots += H.plot_profiles_result(r, plot_dir)
+    plots = []
+    if can_plot:
+        plot_dir = args.plots or out.parent / (out.stem + "-plots")
+        if sweep:
+            print(f"sweep plot: {X.plot_sweep(sweep, Path(plot_dir) / 'sweep.png')}")
+        plots = X.plot([r for r in results if not isinstance(r, H.ProfilesResult)], plot_dir)
+        for r in results:
+            if isinstance(r, H.ProfilesResult):
+                plots += H.plot_profiles_result(r, plot_dir)
     print(f"\nwrote {out} and {len(plots)} plots")
     if args.synthetic:
         print("NOTE: synthetic models -- the accuracy numbers only check the machinery.")
     return 0
+
+
+def _plots_available() -> bool:
+    """matplotlib (the ``plot`` extra) is importable: without it the bench writes its JSON and
+    skips the plots instead of failing after the runs."""
+    import importlib.util
+
+    return importlib.util.find_spec("matplotlib") is not None
 
 
 KNOWN = ("pile-discharge", "pile-fill", "blade", "heldout-pile", "heldout-blade", "pile-fill-paper", "blade-paper")

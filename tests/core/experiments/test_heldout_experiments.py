@@ -70,6 +70,23 @@ def test_heldout_blade_small(tmp_path):
     assert png.exists()
 
 
+def test_bench_rom_without_matplotlib_writes_the_json_and_skips_the_plots(pile_model, pile_state, tmp_path,
+                                                                         monkeypatch, capsys):
+    """A long bench run must not end in an error for want of the plot extra: the JSON is written,
+    the plots are skipped, and it says so before the runs start."""
+    from granrom.core.cli import main
+    from granrom.core.experiments import commands as EC
+
+    monkeypatch.setattr(EC, "_plots_available", lambda: False)
+    out = tmp_path / "r.json"
+    rc = main(["bench", "rom", "--json", str(out), "--experiments", "heldout-pile", "--pile-model", str(pile_model),
+               "--profiles", "1", "--heldout-time", "0.3", "--pile-state", str(pile_state), "--threads", "1"])
+    assert rc == 0
+    assert json.loads(out.read_text())["experiments"][0]["name"] == "heldout-pile"
+    assert not (tmp_path / "r-plots").exists()
+    text = capsys.readouterr().out
+    assert text.index("matplotlib is not installed") < text.index("heldout-pile") and "and 0 plots" in text
+
 def test_bench_rom_cli_heldout_pile_and_profile_file(pile_model, pile_state, tmp_path):
     from granrom.core.cli import main
 
