@@ -14,6 +14,27 @@ from granrom.core.rom import metrics as M
 _RESOLVED_CACHE: dict = {}
 
 
+_WARMED: set = set()
+"""Keys of the reduced pile scenes already run once in this process (:func:`_warm_reduced`)."""
+
+
+def _warm_reduced(spec, pred, grid, make_scene, controls: dict[str, float], dt_red: float, key: tuple) -> None:
+    """Run a throwaway reduced scene (``make_scene()``) for two steps, once per ``key`` and
+    process, so the timed run does not include numba compiling its kernels on a cold cache (13 s
+    of a 12 s held-out profile at scale 0.5 in session 9). The predictor's cached occupancy and
+    its extrapolation counters are put back as they were."""
+    if key in _WARMED:
+        return
+    counts = dict(getattr(pred, "extrapolation", {}) or {})
+    red = make_scene()
+    for _ in range(2):
+        red.step(dt_red, controls)
+    pred.reset()
+    for k, v in counts.items():
+        pred.extrapolation[k] = v
+    _WARMED.add(key)
+
+
 def _model_controls(names, c: dict[str, float]) -> list[float]:
     return [float(c.get(n, 0.0)) for n in names]
 
@@ -115,8 +136,13 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
             res_scene, pred, grid, spec, None, None, v0, duration, sample_dt, profile=profile, control_dt=control_dt,
             h0=h0)
     t_res, res_exit, ts, ev, ev_w, et, nocc, rx = _RESOLVED_CACHE[key]
-    red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
-                       cfl=cfl, predict_period=dt_red, v0=v0, seed=seed, field_correction=field_correction)
+    def make_scene():
+        return ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
+                            cfl=cfl, predict_period=dt_red, v0=v0, seed=seed, field_correction=field_correction)
+
+    _warm_reduced(spec, pred, grid, make_scene, {**{k: 0.0 for k in pred.control_names}, **profile.at(0.0)},
+                  dt_red, ("profile", spec.scale, grid.shape, field_correction, str(state)))
+    red = make_scene()
     rs = red.sim
     zero = {k: 0.0 for k in red.control_names}
     ex0 = dict(getattr(pred, "extrapolation", {}) or {})
@@ -175,8 +201,12 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
         return float(np.mean(a)) if a.size else None
 
     # reduced, same controls, from the same state (the service's reduced scene)
-    red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
-                       cfl=cfl, predict_period=dt_red, v0=v0, seed=seed)
+    def make_scene():
+        return ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
+                            cfl=cfl, predict_period=dt_red, v0=v0, seed=seed)
+
+    _warm_reduced(spec, pred, grid, make_scene, controls, dt_red, ("discharge", spec.scale, grid.shape, str(state)))
+    red = make_scene()
     rs = red.sim
     ex0 = dict(getattr(pred, "extrapolation", {}) or {})
     timer = Timer()

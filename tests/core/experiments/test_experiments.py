@@ -152,3 +152,33 @@ def test_blade_paper_aggregates_the_beds(monkeypatch):
     assert len(r.extra["per_bed"]) == 3
     with pytest.raises(ValueError):
         X.blade_paper("m.h5", beds=())
+
+
+def test_reduced_runs_are_warmed_once_per_process_and_leave_the_predictor_as_it_was():
+    """The timed reduced run of pile-discharge and the held-out profiles follows a throwaway
+    two-step run (numba compiles there on a cold cache), once per scene key; the predictor's
+    extrapolation counts and cached occupancy are put back."""
+    from granrom.core.experiments import pile_discharge as PD
+
+    class Pred:
+        def __init__(self):
+            self.extrapolation = {"predictions": 3, "extrapolating": 1}
+            self.resets = 0
+
+        def reset(self):
+            self.resets += 1
+
+    steps = []
+
+    class Scene:
+        def step(self, dt, controls):
+            steps.append((dt, dict(controls)))
+            pred.extrapolation["predictions"] += 1
+
+    pred = Pred()
+    key = ("test-warm", object())
+    PD._warm_reduced(None, pred, None, Scene, {"outlet_velocity": 0.2}, 0.17, key)
+    assert steps == [(0.17, {"outlet_velocity": 0.2})] * 2
+    assert pred.extrapolation == {"predictions": 3, "extrapolating": 1} and pred.resets == 1
+    PD._warm_reduced(None, pred, None, Scene, {"outlet_velocity": 0.2}, 0.17, key)
+    assert len(steps) == 2 and pred.resets == 1
