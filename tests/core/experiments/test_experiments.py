@@ -158,7 +158,9 @@ def test_reduced_runs_are_warmed_once_per_process_and_leave_the_predictor_as_it_
     """The timed reduced run of pile-discharge and the held-out profiles follows a throwaway
     two-step run (numba compiles there on a cold cache), once per scene key; the predictor's
     extrapolation counts and cached occupancy are put back."""
-    from granrom.core.experiments import pile_discharge as PD
+    import importlib
+
+    PD = importlib.import_module("granrom.core.experiments.pile_discharge")  # the module, not the function
 
     class Pred:
         def __init__(self):
