@@ -120,3 +120,25 @@ def extrapolation_since(pred, start: dict[str, int] | None = None) -> dict[str, 
     n = d.get("predictions", 0)
     d["fraction"] = (d.get("extrapolating", 0) / n) if n else None
     return d
+
+
+_WARMED: set = set()
+"""Keys of the reduced pile scenes already run once in this process (:func:`warm_once`)."""
+
+
+def warm_once(pred, make_scene, controls: dict[str, float], dt_red: float, key: tuple) -> None:
+    """Run a throwaway reduced or adaptive scene (``make_scene()``) for two steps of ``dt_red`` s,
+    once per ``key`` and process, so the timed run does not include numba compiling its kernels
+    on a cold cache (13 s of a 12 s held-out profile at scale 0.5, 18 s of pile-fill-paper's
+    adaptive run, in session 9). The predictor's cached occupancy and
+    its extrapolation counters are put back as they were."""
+    if key in _WARMED:
+        return
+    counts = dict(getattr(pred, "extrapolation", {}) or {})
+    red = make_scene()
+    for _ in range(2):
+        red.step(dt_red, controls)
+    pred.reset()
+    for k, v in counts.items():
+        pred.extrapolation[k] = v
+    _WARMED.add(key)

@@ -7,32 +7,11 @@ from pathlib import Path
 import numpy as np
 
 from granrom.core.experiments.common import (ExperimentResult, Timer, check_grid, coarse_grain_particles,
-                                             extrapolation_since, load_predictor)
+                                             extrapolation_since, load_predictor, warm_once)
 from granrom.core.rom import metrics as M
 
 
 _RESOLVED_CACHE: dict = {}
-
-
-_WARMED: set = set()
-"""Keys of the reduced pile scenes already run once in this process (:func:`_warm_reduced`)."""
-
-
-def _warm_reduced(spec, pred, grid, make_scene, controls: dict[str, float], dt_red: float, key: tuple) -> None:
-    """Run a throwaway reduced scene (``make_scene()``) for two steps, once per ``key`` and
-    process, so the timed run does not include numba compiling its kernels on a cold cache (13 s
-    of a 12 s held-out profile at scale 0.5 in session 9). The predictor's cached occupancy and
-    its extrapolation counters are put back as they were."""
-    if key in _WARMED:
-        return
-    counts = dict(getattr(pred, "extrapolation", {}) or {})
-    red = make_scene()
-    for _ in range(2):
-        red.step(dt_red, controls)
-    pred.reset()
-    for k, v in counts.items():
-        pred.extrapolation[k] = v
-    _WARMED.add(key)
 
 
 def _model_controls(names, c: dict[str, float]) -> list[float]:
@@ -140,7 +119,7 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
         return ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
                             cfl=cfl, predict_period=dt_red, v0=v0, seed=seed, field_correction=field_correction)
 
-    _warm_reduced(spec, pred, grid, make_scene, {**{k: 0.0 for k in pred.control_names}, **profile.at(0.0)},
+    warm_once(pred, make_scene, {**{k: 0.0 for k in pred.control_names}, **profile.at(0.0)},
                   dt_red, ("profile", spec.scale, grid.shape, field_correction, str(state)))
     red = make_scene()
     rs = red.sim
@@ -205,7 +184,7 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
         return ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
                             cfl=cfl, predict_period=dt_red, v0=v0, seed=seed)
 
-    _warm_reduced(spec, pred, grid, make_scene, controls, dt_red, ("discharge", spec.scale, grid.shape, str(state)))
+    warm_once(pred, make_scene, controls, dt_red, ("discharge", spec.scale, grid.shape, str(state)))
     red = make_scene()
     rs = red.sim
     ex0 = dict(getattr(pred, "extrapolation", {}) or {})

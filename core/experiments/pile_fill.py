@@ -10,7 +10,8 @@ from typing import Callable
 
 import numpy as np
 
-from granrom.core.experiments.common import ExperimentResult, Timer, check_grid, extrapolation_since, load_predictor
+from granrom.core.experiments.common import (ExperimentResult, Timer, check_grid, extrapolation_since, load_predictor,
+                                             warm_once)
 from granrom.core.rom import metrics as M
 
 
@@ -101,8 +102,15 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
             ref_info = {"reused": False, "file": None, "error": str(e)}
     # adaptive, from the empty hopper (the service's adaptive scene)
     pol = AdaptivePolicy(**{"eps": eps, "v0": 1.0, "surface_depth": surface_depth, **(policy or {})})
-    red = ReducedScene(spec, pred, "adaptive", initial=empty_state(), grid=grid, policy=pol, predict_period=dt_red,
-                       v0=v0, record_counts=True, seed=seed)
+
+    def make_scene():
+        return ReducedScene(spec, pred, "adaptive", initial=empty_state(), grid=grid, policy=pol,
+                            predict_period=dt_red, v0=v0, record_counts=True, seed=seed)
+
+    c0 = sched(0.0)
+    warm_once(pred, make_scene, {**c0, **{n: c0.get(n, 0.0) for n in pred.control_names}}, dt_red,
+              ("fill", spec.scale, grid.shape))
+    red = make_scene()
     rs, sim2 = red.sim, red.scene.sim
     ex0 = dict(getattr(pred, "extrapolation", {}) or {})
     timer = Timer()

@@ -155,12 +155,10 @@ def test_blade_paper_aggregates_the_beds(monkeypatch):
 
 
 def test_reduced_runs_are_warmed_once_per_process_and_leave_the_predictor_as_it_was():
-    """The timed reduced run of pile-discharge and the held-out profiles follows a throwaway
-    two-step run (numba compiles there on a cold cache), once per scene key; the predictor's
+    """The timed reduced run of pile-discharge, the held-out profiles and the adaptive pile-fill
+    follows a throwaway two-step run (numba compiles there on a cold cache), once per scene key; the predictor's
     extrapolation counts and cached occupancy are put back."""
-    import importlib
-
-    PD = importlib.import_module("granrom.core.experiments.pile_discharge")  # the module, not the function
+    from granrom.core.experiments.common import warm_once
 
     class Pred:
         def __init__(self):
@@ -179,8 +177,8 @@ def test_reduced_runs_are_warmed_once_per_process_and_leave_the_predictor_as_it_
 
     pred = Pred()
     key = ("test-warm", object())
-    PD._warm_reduced(None, pred, None, Scene, {"outlet_velocity": 0.2}, 0.17, key)
+    warm_once(pred, Scene, {"outlet_velocity": 0.2}, 0.17, key)
     assert steps == [(0.17, {"outlet_velocity": 0.2})] * 2
     assert pred.extrapolation == {"predictions": 3, "extrapolating": 1} and pred.resets == 1
-    PD._warm_reduced(None, pred, None, Scene, {"outlet_velocity": 0.2}, 0.17, key)
+    warm_once(pred, Scene, {"outlet_velocity": 0.2}, 0.17, key)
     assert len(steps) == 2 and pred.resets == 1
