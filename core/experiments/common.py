@@ -130,8 +130,9 @@ def warm_once(pred, make_scene, controls: dict[str, float], dt_red: float, key: 
     """Run a throwaway reduced or adaptive scene (``make_scene()``) for two steps of ``dt_red`` s,
     once per ``key`` and process, so the timed run does not include numba compiling its kernels
     on a cold cache (13 s of a 12 s held-out profile at scale 0.5, 18 s of pile-fill-paper's
-    adaptive run, in session 9). The predictor's cached occupancy and
-    its extrapolation counters are put back as they were."""
+    adaptive run, in session 9). Afterwards the predictor forgets its cached occupancy (its next
+    prediction rebuilds the sums, as after :meth:`~granrom.core.rom.predictor.Predictor.warmup`)
+    and its extrapolation counters are put back as they were."""
     if key in _WARMED:
         return
     counts = dict(getattr(pred, "extrapolation", {}) or {})

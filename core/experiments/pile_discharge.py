@@ -115,12 +115,13 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
             res_scene, pred, grid, spec, None, None, v0, duration, sample_dt, profile=profile, control_dt=control_dt,
             h0=h0)
     t_res, res_exit, ts, ev, ev_w, et, nocc, rx = _RESOLVED_CACHE[key]
+
     def make_scene():
         return ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
                             cfl=cfl, predict_period=dt_red, v0=v0, seed=seed, field_correction=field_correction)
 
-    warm_once(pred, make_scene, {**{k: 0.0 for k in pred.control_names}, **profile.at(0.0)},
-                  dt_red, ("profile", spec.scale, grid.shape, field_correction, str(state)))
+    warm_once(pred, make_scene, {**{k: 0.0 for k in pred.control_names}, **profile.at(0.0)}, dt_red,
+              ("profile", spec.scale, grid.shape, field_correction, str(state)))
     red = make_scene()
     rs = red.sim
     zero = {k: 0.0 for k in red.control_names}
