@@ -26,8 +26,7 @@ from typing import Any
 
 import numpy as np
 
-_CODE_DIRS = ("dem", "scene")
-"""Packages under ``granrom.core`` whose source decides a resolved run (engine and scenes)."""
+from granrom.core.codehash import engine_code_hash
 
 
 def cache_dir() -> Path:
@@ -36,17 +35,6 @@ def cache_dir() -> Path:
     if os.environ.get("GRANROM_REFERENCE_DIR"):
         return Path(os.environ["GRANROM_REFERENCE_DIR"])
     return Path(os.environ.get("GRANROM_CACHE_DIR", Path.home() / ".cache" / "granrom")) / "references"
-
-
-def engine_code_hash() -> str:
-    """sha256 (16 hex digits) of the engine and scene sources (``core/dem``, ``core/scene``)."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for d in _CODE_DIRS:
-        for f in sorted((root / d).rglob("*.py")):
-            h.update(str(f.relative_to(root)).encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
 
 
 def reference_key(spec: Any, **settings: Any) -> dict:

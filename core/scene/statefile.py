@@ -7,7 +7,7 @@ scene built from one (``build_scene(spec, state=...)``) is a new start: its spri
 zero and a settled state re-settles within a few steps.
 
 Cached states live in ``$GRANROM_CACHE_DIR`` (default ``~/.cache/granrom/states``), named by a
-hash of the spec and the recipe, so tests and campaigns reuse them (:mod:`.blade_bed`, :mod:`.pile_state`).
+hash of the spec, the recipe and the engine code, so tests and campaigns reuse them (:mod:`.blade_bed`, :mod:`.pile_state`).
 """
 from __future__ import annotations
 
@@ -56,7 +56,13 @@ def load_state(path: str | Path) -> tuple[Particles, float, dict[str, Any]]:
 
 
 def cache_key(spec, recipe: dict[str, Any]) -> str:
-    blob = json.dumps({"spec": spec_to_dict(spec), "recipe": recipe}, sort_keys=True, default=str)
+    """16 hex digits naming a cached state: a hash of the scene spec, the recipe and the engine
+    and scene code (:func:`granrom.core.codehash.engine_code_hash`), so a state made by older code
+    is never reused (a bed settled by another engine differs in its particle count)."""
+    from granrom.core.codehash import engine_code_hash
+
+    blob = json.dumps({"spec": spec_to_dict(spec), "recipe": recipe, "engine_code": engine_code_hash()},
+                      sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

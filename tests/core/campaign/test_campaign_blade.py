@@ -31,5 +31,9 @@ def test_quick_blade_campaign(tmp_path):
     for r in set(ss.run.tolist()):
         j = ss.J[ss.run == r, 0]
         assert np.allclose(j, j[0])
-    # the blade's weight is in the vertical reaction (it holds the blade up)
-    assert np.all(ss.F[:, 2] > 0)
+    # both runs cut into the bed: the bed resists the push, so the reaction pushes forward (+x).
+    # (The vertical reaction is the blade's weight, 1962 N, less the bed's push up on the blade's
+    # edge; a blade 5 mm into the top layer at 1.4 m/s is pushed up by more than its weight, so its
+    # sign is no invariant.)
+    assert np.all(np.array([s.params["depth"] for s in specs]) > 0)
+    assert np.all(ss.F[:, 0] > 0)
