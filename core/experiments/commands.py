@@ -182,6 +182,11 @@ def _handler(args: argparse.Namespace) -> int:
                            duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
                            state=args.pile_state, field_correction="divergence-free")
         sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} divergence-free field", **r.row()})
+        # the other packing lever: reduced particles kept apart after each advection
+        r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+                           duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
+                           state=args.pile_state, packing="relax")
+        sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} packing relax", **r.row()})
         for m in args.sweep_models:
             r = H.heldout_pile(m, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,

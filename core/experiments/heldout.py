@@ -163,13 +163,13 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
                  duration: float = 20.0, dt_red: float = 0.17, cfl: float = 0.3, sample_dt: float = 0.5,
                  seed: int = 0, state: str | Path | None = None, beyond: float = 0.2,
                  name: str = "heldout-pile", progress: bool = False,
-                 field_correction: str | None = None) -> ProfilesResult:
+                 field_correction: str | None = None, packing: str | None = None) -> ProfilesResult:
     """``heldout-pile`` (see module doc). ``profiles``: a list of
     :class:`~granrom.core.profiles.Profile` (default: ``k`` held-out profiles of generator seed
     ``profile_seed`` over the model's outlet-velocity envelope, ``beyond`` above its top);
     ``duration``: s per profile (default 20; a user's profile: its own duration if longer than 0);
     ``seed``/``state``: the initial state (default the cached filled pile of ``seed``, as
-    ``pile-discharge``); ``field_correction``: of the reduced runs (see
+    ``pile-discharge``); ``field_correction``, ``packing``: of the reduced runs (see
     :class:`~granrom.core.rom.reduced.ReducedSimulation`)."""
     from granrom.core.experiments.pile_discharge import pile_profile_run
     from granrom.core.profiles import check_scene_controls
@@ -196,7 +196,7 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
     for p in profiles:
         dur = duration if generated else float(p.duration if p.duration > 0 else duration)
         run = pile_profile_run(pred, spec, state, p, dur, dt_red=dt_red, cfl=cfl, sample_dt=sample_dt, seed=seed,
-                               field_correction=field_correction)
+                               field_correction=field_correction, packing=packing)
         m = pile_profile_metrics(run)
         s = m.pop("_series")
         j_lo, j_hi = p.range("outlet_velocity") if "outlet_velocity" in p.names else (0.0, 0.0)
@@ -224,7 +224,7 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
         error_measure=f"median over profiles of the time-mean relative E_h (eq. 13) while >= "
                       f"{100 * REMAINING_FRACTION:.0f}% of the initial volume remains",
         n_particles=int(rows[0]["n_particles"]) if rows else 0,
-        settings={"field_correction": field_correction, "scale": scale, "dt_red": dt_red, "cfl": cfl, "sample_dt": sample_dt, "seed": seed,
+        settings={"field_correction": field_correction, "packing": packing, "scale": scale, "dt_red": dt_red, "cfl": cfl, "sample_dt": sample_dt, "seed": seed,
                   "state": str(state), "model": str(model_path), "profile_seed": profile_seed if generated else None,
                   "duration": duration, "beyond": beyond, "j_range": j_range, "generated": generated},
         extrapolation=ex, summary=summary, per_profile=rows, series={"profiles": series})

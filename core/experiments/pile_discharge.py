@@ -86,7 +86,8 @@ def _profile_key(pred, spec, state, profile, *rest) -> tuple:
 
 def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float = 0.17, cfl: float = 0.3,
                      sample_dt: float = 0.5, seed: int = 0, v0: float | None = None, surfaces: bool = True,
-                     control_dt: float = 1 / 60, field_correction: str | None = None) -> dict:
+                     control_dt: float = 1 / 60, field_correction: str | None = None,
+                     packing: str | None = None) -> dict:
     """Resolved and fully reduced from the same ``state`` under a control ``profile``
     (:class:`~granrom.core.profiles.Profile` of the pile's controls, time from the start), for
     ``duration`` s. The resolved run sets the controls every ``control_dt`` s; each reduced step
@@ -118,10 +119,11 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
 
     def make_scene():
         return ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
-                            cfl=cfl, predict_period=dt_red, v0=v0, seed=seed, field_correction=field_correction)
+                            cfl=cfl, predict_period=dt_red, v0=v0, seed=seed, field_correction=field_correction,
+                            packing=packing)
 
     warm_once(pred, make_scene, {**{k: 0.0 for k in pred.control_names}, **profile.at(0.0)}, dt_red,
-              ("profile", spec.scale, grid.shape, field_correction, str(state)))
+              ("profile", spec.scale, grid.shape, field_correction, packing, str(state)))
     red = make_scene()
     rs = red.sim
     zero = {k: 0.0 for k in red.control_names}

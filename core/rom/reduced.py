@@ -129,6 +129,9 @@ class StepStats:
     t_advect: float = 0.0
     t_engine: float = 0.0
     t_classify: float = 0.0
+    t_packing: float = 0.0
+    packing_moved: int = 0
+    packing_worst: float = 0.0
     engine_skipped: int = 0
     ratio_sum: float = 0.0
     ratio_count: int = 0
@@ -171,6 +174,13 @@ class ReducedSimulation:
             (:func:`granrom.core.rom.projection.divergence_free`: the reduced particles then do
             not pack closer where the model's field converges); None (default) uses the field as
             predicted.
+        packing: ``"relax"`` keeps the reduced particles apart after each advection
+            (:func:`granrom.core.rom.kernels.packing.relax_overlaps`: overlaps above
+            ``packing_overlap`` of the sum of radii removed along the line of centres, at most
+            ``packing_sweeps`` Gauss-Seidel sweeps, a row moved at most ``packing_max_move`` of its
+            radius per step; only overlaps among reduced rows count: the outlet's pistons and
+            resolved rows neither move nor push); None (default) lets them overlap as the field
+            takes them. Fully reduced steps only (no engine).
 
     ``height_map`` given to :meth:`step` is used at the predictions (the predictor period).
     """
@@ -182,7 +192,8 @@ class ReducedSimulation:
                  on_controls: Callable[[dict], None] | None = None, eps: float = 0.01, v0: float = 1.0,
                  control_tolerance: float = 1e-9, policy=None, t0: float | None = None,
                  static_at_zero_control: bool = True, record_counts: bool = False,
-                 field_correction: str | None = None) -> None:
+                 field_correction: str | None = None, packing: str | None = None,
+                 packing_overlap: float = 0.02, packing_sweeps: int = 4, packing_max_move: float = 0.5) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode == "adaptive" and engine is None:
@@ -223,6 +234,15 @@ class ReducedSimulation:
         if field_correction not in (None, "divergence-free"):
             raise ValueError(f"field_correction must be None or 'divergence-free', got {field_correction!r}")
         self.field_correction = field_correction
+        if packing not in (None, "relax"):
+            raise ValueError(f"packing must be None or 'relax', got {packing!r}")
+        if not (packing_overlap >= 0 and packing_sweeps >= 1 and packing_max_move > 0):
+            raise ValueError("packing_overlap must be >= 0, packing_sweeps >= 1 and packing_max_move > 0, got "
+                             f"{packing_overlap}, {packing_sweeps}, {packing_max_move}")
+        self.packing = packing
+        self.packing_overlap = float(packing_overlap)
+        self.packing_sweeps = int(packing_sweeps)
+        self.packing_max_move = float(packing_max_move)
         self._projector = None
         if field_correction == "divergence-free":
             from granrom.core.rom.projection import DivergenceFree
@@ -281,6 +301,7 @@ class ReducedSimulation:
         self._mask = np.zeros(cap, dtype=np.uint8)       # rows advected by the field (no engine)
         self._inside = np.zeros(cap, dtype=np.uint8)
         self._u = np.zeros((cap, 3))                     # field at particles
+        self._x0 = np.zeros((cap, 3))                    # scratch of the packing correction
 
     def ensure_capacity(self) -> None:
         """Resize the per-row buffers to the particle capacity (rows added since)."""
@@ -480,6 +501,22 @@ class ReducedSimulation:
                  np.ascontiguousarray(wp), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, wvel)
         self.stats.t_advect += time.perf_counter() - t0
 
+    def relax_packing(self, mask: np.ndarray) -> None:
+        """The packing correction (``packing="relax"``): move the rows with ``mask == 1``
+        ((cap,) uint8) out of their overlaps with each other; counters in ``stats``."""
+        from granrom.core.rom.kernels.packing import relax_overlaps
+
+        p = self.particles
+        w = self.walls
+        t0 = time.perf_counter()
+        moved, worst = relax_overlaps(p.x, p.radius, mask, mask, p.n, self.packing_overlap, self.packing_sweeps,
+                                      self.packing_max_move, self._x0, np.ascontiguousarray(w.point),
+                                      self.wall_velocity(), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v,
+                                      w.one_sided)
+        self.stats.t_packing += time.perf_counter() - t0
+        self.stats.packing_moved += int(moved)
+        self.stats.packing_worst = max(self.stats.packing_worst, float(worst))
+
     def refresh_velocity(self, mask: np.ndarray) -> None:
         """Rows with ``mask == 1`` get the field velocity at their current position."""
         u, _ = self.field_at_particles()
@@ -497,6 +534,8 @@ class ReducedSimulation:
         p = self.particles
         S.mark_reduced(p.flags, p.n, int(OUTLET), int(REDUCED), self._mask)
         self.advect(self._mask, dt)
+        if self.packing is not None:
+            self.relax_packing(self._mask)
         if self.outlet is not None:
             self._outlet_step(dt)
         if self.bodies is not None and self.bodies.count:

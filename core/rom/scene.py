@@ -95,7 +95,7 @@ class ReducedScene:
             a control profile of the blade's velocities (:class:`~granrom.core.profiles.Profile`,
             or phases; prescribed the same way) or None (the blade moves by the controls).
         policy: the adaptive split's thresholds (default ``AdaptivePolicy()``).
-        cfl, predict_period, v0, record_counts, field_correction: of the
+        cfl, predict_period, v0, record_counts, field_correction, packing: of the
             :class:`~granrom.core.rom.reduced.ReducedSimulation`.
         seed: random seed (emitter).
     """
@@ -104,7 +104,7 @@ class ReducedScene:
                  grid: GridSpec | None = None, engine: bool | None = None, trajectory: Any = None,
                  policy: AdaptivePolicy | None = None, cfl: float = DEFAULT_CFL,
                  predict_period: float | None = None, v0: float = 1.0, record_counts: bool = False,
-                 seed: int = 0, field_correction: str | None = None) -> None:
+                 seed: int = 0, field_correction: str | None = None, packing: str | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.engine = bool(mode == "adaptive" if engine is None else engine)
@@ -121,7 +121,8 @@ class ReducedScene:
         self.grid: GridSpec = grid if grid is not None else predictor.grid
         self._predictor = predictor
         self._sim_kw: dict[str, Any] = dict(policy=policy, cfl=cfl, predict_period=predict_period, v0=v0,
-                                            record_counts=record_counts, field_correction=field_correction)
+                                            record_counts=record_counts, field_correction=field_correction,
+                                            packing=packing)
         self.initial = initial if initial is not None else initial_state(spec, seed=self.seed)
         model_names = tuple(getattr(predictor, "control_names", None) or predictor.model.control_names)
         self.model_control_names = model_names

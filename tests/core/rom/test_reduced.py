@@ -242,3 +242,50 @@ def test_divergence_free_field_correction_stops_a_compacting_column():
     assert gaps["divergence-free"] == pytest.approx(2.0, abs=1e-6)
     with pytest.raises(ValueError):
         ReducedSimulation(particles(xs), FieldPredictor(G, [f]), G, field_correction="smooth")
+
+
+def test_packing_relax_keeps_a_compacting_column_apart_and_out_of_the_floor():
+    """A field that drives a column of particles into the floor packs them into each other; with
+    packing="relax" the overlaps stay at the allowed fraction (2 % of the sum of radii, up to the
+    sweeps' residue) and nobody ends below the floor. (The correction moves a row at most
+    ``packing_max_move`` radii per step: a field that compacts faster outruns it.)"""
+    w = Walls()
+    w.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0))  # normal +z
+    f = np.zeros((G.n_voxels, 3))
+    f[:, 2] = -0.05
+    xs = [[2.0, 0.5, 0.1 + 0.25 * k] for k in range(8)]  # radius 0.1: 0.05 apart
+    worst = {}
+    for packing in (None, "relax"):
+        p = particles(xs)
+        rs = ReducedSimulation(p, FieldPredictor(G, [f]), G, walls=w, packing=packing, packing_sweeps=16)
+        for _ in range(80):
+            # 0.025 m per step (half the 0.5-radius cap of a row's move per step), 2 m in all: the
+            # field alone stacks them all at the floor
+            rs.step(0.5, J1)
+        z = np.sort(p.x[:8, 2])
+        assert z[0] >= 0.1 - 1e-9
+        worst[packing] = float(np.max((0.2 - np.diff(z)) / 0.2))
+    assert worst[None] > 0.9                      # all on the floor: fully overlapping
+    assert worst["relax"] < 0.05                  # apart again (allow 0.02 + residue)
+    assert rs.stats.packing_moved > 0 and rs.stats.t_packing > 0
+
+
+def test_packing_relax_moves_only_reduced_rows_and_rejects_bad_settings():
+    from granrom.core.rom.kernels.packing import relax_overlaps
+
+    x = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.15, 0.0, 0.0]])
+    r = np.full(3, 0.1)
+    movable = np.array([1, 0, 1], np.uint8)
+    x0 = np.zeros_like(x)
+    w = Walls()
+    x_before = x.copy()
+    moved, worst = relax_overlaps(x, r, movable, movable, 3, 0.0, 50, 10.0, x0, w.point, np.zeros((0, 3)),
+                                  w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided)
+    np.testing.assert_array_equal(x[1], x_before[1])   # not movable: stays
+    assert moved == 2 and worst < 1e-9                 # rows 0 and 2 (the partners) apart
+    assert np.linalg.norm(x[2] - x[0]) == pytest.approx(0.2, abs=1e-9)
+    with pytest.raises(ValueError):
+        ReducedSimulation(particles([[1.0, 0.5, 1.0]]), FieldPredictor(G, [uniform(G, (0, 0, 0))]), G, packing="pack")
+    with pytest.raises(ValueError):
+        ReducedSimulation(particles([[1.0, 0.5, 1.0]]), FieldPredictor(G, [uniform(G, (0, 0, 0))]), G,
+                          packing="relax", packing_sweeps=0)
