@@ -177,11 +177,15 @@ def _handler(args: argparse.Namespace) -> int:
                                duration=args.heldout_time, dt_red=dt, cfl=cfl, seed=args.state_seed,
                                state=args.pile_state)
             sweep.append({"setting": f"heldout-pile dt_red={dt} cfl={cfl}", **r.row()})
-        # the packing lever: the field made divergence-free over the occupied voxels
-        r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
-                           duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
-                           state=args.pile_state, field_correction="divergence-free")
-        sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} divergence-free field", **r.row()})
+        # the packing lever: the field made divergence-free over the occupied voxels; the same with
+        # the walls closed; and with the outflow through the bottom set by the outlet's piston
+        for fc, label in (("divergence-free", "divergence-free field"),
+                          ("divergence-free-walls", "divergence-free field, walls closed"),
+                          ("divergence-free-outlet", "divergence-free field, walls closed, piston outflow")):
+            r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+                               duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
+                               state=args.pile_state, field_correction=fc)
+            sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} {label}", **r.row()})
         # the other packing lever: reduced particles kept apart after each advection
         r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                            duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,

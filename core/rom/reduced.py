@@ -116,6 +116,26 @@ class ReducedFields:
         return self._surface
 
 
+def _outlet_fraction(grid: GridSpec, outlet) -> np.ndarray:
+    """(nx, ny) fraction of each bottom face of ``grid`` that lies in the ``outlet``'s opening
+    (an x range ``x_centre +- width / 2`` across the whole y extent), if the grid's bottom is the
+    outlet plane; zeros otherwise."""
+    nx, ny, _ = grid.shape
+    frac = np.zeros((nx, ny))
+    if abs(float(grid.origin[2]) - float(getattr(outlet, "z_outlet", np.nan))) > 1e-6:
+        return frac
+    hx = float(grid.voxel_size[0])
+    lo = float(grid.origin[0]) + hx * np.arange(nx)
+    xa, xb = outlet.x_centre - 0.5 * outlet.width, outlet.x_centre + 0.5 * outlet.width
+    over = np.clip(np.minimum(lo + hx, xb) - np.maximum(lo, xa), 0.0, hx) / hx
+    frac[:] = over[:, None]
+    return frac
+
+
+FIELD_CORRECTIONS = (None, "divergence-free", "divergence-free-walls", "divergence-free-outlet")
+"""Values of ``ReducedSimulation(field_correction=...)``."""
+
+
 @dataclass
 class StepStats:
     """Bookkeeping of a run (wall times in seconds). ``n_*_samples`` (per step N_A and N) are
@@ -172,8 +192,13 @@ class ReducedSimulation:
         field_correction: ``"divergence-free"`` removes the predicted field's divergence over
             the occupied voxels at every prediction
             (:func:`granrom.core.rom.projection.divergence_free`: the reduced particles then do
-            not pack closer where the model's field converges); None (default) uses the field as
-            predicted.
+            not pack closer where the model's field converges); ``"divergence-free-walls"`` the
+            same with the voxels inside the scene's walls closed (no flux through them;
+            :func:`granrom.core.rom.projection.solid_voxels`, world grids only);
+            ``"divergence-free-outlet"`` that and the outflow through the grid's bottom set by the
+            outlet's piston (``-j`` times the opened fraction of each bottom face,
+            :meth:`_outlet_bottom_flux`; fully reduced with an ``outlet``); None (default) uses
+            the field as predicted.
         packing: ``"relax"`` keeps the reduced particles apart after each advection
             (:func:`granrom.core.rom.kernels.packing.relax_overlaps`: overlaps above
             ``packing_overlap`` of the sum of radii removed along the line of centres, at most
@@ -231,8 +256,8 @@ class ReducedSimulation:
         self.eps, self.v0 = float(eps), float(v0)
         self.control_tolerance = float(control_tolerance)
         self.static_at_zero_control = bool(static_at_zero_control)
-        if field_correction not in (None, "divergence-free"):
-            raise ValueError(f"field_correction must be None or 'divergence-free', got {field_correction!r}")
+        if field_correction not in FIELD_CORRECTIONS:
+            raise ValueError(f"field_correction must be one of {FIELD_CORRECTIONS}, got {field_correction!r}")
         self.field_correction = field_correction
         if packing not in (None, "relax"):
             raise ValueError(f"packing must be None or 'relax', got {packing!r}")
@@ -244,10 +269,16 @@ class ReducedSimulation:
         self.packing_sweeps = int(packing_sweeps)
         self.packing_max_move = float(packing_max_move)
         self._projector = None
-        if field_correction == "divergence-free":
-            from granrom.core.rom.projection import DivergenceFree
+        self._outlet_open = None
+        if field_correction is not None:
+            from granrom.core.rom.projection import DivergenceFree, solid_voxels
 
-            self._projector = DivergenceFree(grid.voxel_size)
+            solid = None
+            if field_correction != "divergence-free" and grid.body is None and len(self.walls.normal):
+                solid = solid_voxels(grid, self.walls)
+            self._projector = DivergenceFree(grid.voxel_size, solid=solid)
+            if field_correction == "divergence-free-outlet" and outlet is not None and grid.body is None:
+                self._outlet_open = _outlet_fraction(grid, outlet)
         self.skip_engine_when_all_reduced = True
         self.record_counts = bool(record_counts)
         self.t = float(t0 if t0 is not None else (engine.t if engine is not None else 0.0))
@@ -400,7 +431,11 @@ class ReducedSimulation:
         else:
             self._field_flat[:] = vel
             if self._projector is not None:
-                self._projector(self._field, self._occ.reshape(self._field.shape[:3]), out=self._field)
+                bottom = None
+                if self._outlet_open is not None and self.outlet_control is not None:
+                    bottom = self._outlet_bottom_flux()
+                self._projector(self._field, self._occ.reshape(self._field.shape[:3]), out=self._field,
+                                bottom_flux=bottom)
         self._force = None if out.force is None else np.asarray(out.force, dtype=np.float64).copy()
         self._extrapolating = bool(out.extrapolating)
         self._t_pred = self.t
@@ -408,6 +443,13 @@ class ReducedSimulation:
         g = self.grid_velocity()
         self._umax = max(K.max_speed(self._field), K.max_speed(self._field - g))
         self.stats.predictions += 1
+
+    def _outlet_bottom_flux(self) -> np.ndarray:
+        """(nx, ny) normal velocity through the grid's bottom faces for
+        ``field_correction="divergence-free-outlet"``, m/s: ``-j`` times each face's opened
+        fraction (the outlet's piston), NaN (keep the prediction) beside the opening."""
+        j = max(0.0, float(self._J[self.control_names.index(self.outlet_control)]))
+        return np.where(self._outlet_open > 0, -j * self._outlet_open, np.nan)
 
     def _need_prediction(self) -> str | None:
         """``"full"`` when the predictor period is over (new occupancy), ``"controls"`` when only

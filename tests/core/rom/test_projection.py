@@ -74,3 +74,46 @@ def test_the_cached_projector_matches_and_refactorises_only_on_a_new_occupancy()
     occ[0, 0, 4] = True
     proj(u, occ)
     assert proj.factorisations == 2
+
+
+def test_closed_wall_voxels_carry_no_flux_and_the_flow_turns_along_them():
+    """A field pushing the material sideways into a wall (solid voxels at x >= 4.8 m): with the
+    walls closed, no flux crosses the faces to the wall and the divergence this makes at the wall
+    drops (not to zero: the voxel field is the mean of its faces, module doc); without, the wall
+    is a free surface and the flux into it stays."""
+    occ = np.zeros(SHAPE, bool)
+    occ[:8, :, :3] = True
+    solid = np.zeros(SHAPE, bool)
+    solid[8:, :, :] = True
+    u = np.zeros(SHAPE + (3,))
+    u[..., 0] = 0.2
+    v = divergence_free(u, occ, H, solid=solid)
+    d0 = np.abs(divergence(u, occ, H, solid=solid)[occ]).max()
+    assert d0 == pytest.approx(0.2 / 0.6)
+    assert np.abs(divergence(v, occ, H, solid=solid)[occ]).max() < 0.3 * d0
+    # the last occupied column's face flux to the wall is zero: its own x velocity is half the
+    # inner face's, and the material goes up instead
+    assert np.all(v[7, :, :3, 0] < 0.5 * 0.2 + 1e-9)
+    assert v[..., 2][occ].max() > 0.01
+    w = divergence_free(u, occ, H)                 # open: the flux into the wall stays
+    assert np.allclose(w[7, :, :3, 0], 0.2)
+
+
+def test_bottom_flux_sets_the_outflow_and_solid_voxels_of_the_hopper():
+    from granrom.core.rom.projection import DivergenceFree, solid_voxels
+    from granrom.core.scene.scene import build_scene
+    from granrom.core.scene.spec import load_scene_spec
+
+    occ = _block()
+    u = np.zeros(SHAPE + (3,))
+    bottom = np.full(SHAPE[:2], np.nan)
+    bottom[4:6, :] = -0.3                           # an opening under two columns
+    v = DivergenceFree(H)(u, occ, bottom_flux=bottom)
+    assert np.all(np.isfinite(v))
+    # the bottom voxels over the opening move down, the others stay put at the floor
+    assert np.all(v[4:6, :, 0, 2] < -0.1) and np.allclose(v[:3, :, 0, 2], v[:3, :, 0, 2].mean(), atol=0.2)
+    spec = load_scene_spec("pile", scale=0.25)
+    sc = build_scene(spec, seed=0)
+    s = solid_voxels(sc.grid, sc.sim.walls)
+    assert s.shape == sc.grid.shape and not s[4:6].any()    # nothing solid over the outlet
+    assert s[0, :, 0].all() and not s[:, :, -1].any()       # under the inclined walls; the top is open

@@ -289,3 +289,21 @@ def test_packing_relax_moves_only_reduced_rows_and_rejects_bad_settings():
     with pytest.raises(ValueError):
         ReducedSimulation(particles([[1.0, 0.5, 1.0]]), FieldPredictor(G, [uniform(G, (0, 0, 0))]), G,
                           packing="relax", packing_sweeps=0)
+
+
+def test_outlet_fraction_of_the_bottom_faces():
+    """divergence-free-outlet: the opened fraction of each bottom face is the outlet's x range
+    over the face (1.2 m opening centred on x = 0 over 0.5 m voxels: 0.2, 1, 1, 0.2)."""
+    from types import SimpleNamespace
+
+    from granrom.core.rom.reduced import _outlet_fraction
+
+    g = GridSpec((-2.5, -0.75, 0.0), (5.0, 1.5, 3.0), (10, 3, 6))
+    f = _outlet_fraction(g, SimpleNamespace(z_outlet=0.0, x_centre=0.0, width=1.2))
+    np.testing.assert_allclose(f[:, 0], [0, 0, 0, 0.2, 1, 1, 0.2, 0, 0, 0], atol=1e-12)
+    assert np.allclose(f, f[:, :1])                      # across y the same
+    assert f.sum() * 0.5 / 3 == pytest.approx(1.2)
+    assert not _outlet_fraction(g, SimpleNamespace(z_outlet=-1.0, x_centre=0.0, width=1.2)).any()
+    with pytest.raises(ValueError):
+        ReducedSimulation(particles([[1.0, 0.5, 1.0]]), FieldPredictor(G, [uniform(G, (0, 0, 0))]), G,
+                          field_correction="smooth")
