@@ -47,6 +47,11 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--blade-time", type=float, default=None, help="blade duration, s (default: the trajectory)")
     p.add_argument("--outlet-velocity", type=float, default=0.5, help="discharge outlet velocity, m/s")
     p.add_argument("--dt-red", type=float, default=0.17, help="reduced step for the pile, s")
+    p.add_argument("--field-correction", default="auto",
+                   choices=("auto", "none", "divergence-free", "divergence-free-walls", "divergence-free-outlet"),
+                   help="pile-fill, pile-fill-paper, heldout-pile: the reduced runs' field correction "
+                        "(docs/reduced.md, 'Divergence-free field'); auto (default): divergence-free-walls "
+                        "for the fully reduced pile, none for the adaptive one")
     p.add_argument("--reuse-resolved", action="store_true",
                    help="pile-fill, pile-fill-paper: take the resolved run from the cache of an earlier run with "
                         "the same scene, schedule, seed and engine code instead of running it again (every "
@@ -121,19 +126,22 @@ def _handler(args: argparse.Namespace) -> int:
                                             duration=args.discharge_time, dt_red=args.dt_red, seed=args.seed))
         elif name == "pile-fill":
             results.append(X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time,
-                                       dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved))
+                                       dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
+                                       field_correction=args.field_correction))
         elif name == "blade":
             results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed))
         elif name == "heldout-pile":
             results.append(H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                           duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
-                                          state=args.pile_state, progress=True))
+                                          state=args.pile_state, progress=True,
+                                          field_correction=args.field_correction))
         elif name == "heldout-blade":
             results.append(H.heldout_blade(blade_model, k=args.profiles, profile_seed=args.seed,
                                            scale=args.blade_scale, seed=args.state_seed, progress=True))
         elif name == "pile-fill-paper":
             results.append(X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
-                                             dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved))
+                                             dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
+                                       field_correction=args.field_correction))
         elif name == "blade-paper":
             beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
             results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time))

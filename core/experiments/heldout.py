@@ -163,7 +163,7 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
                  duration: float = 20.0, dt_red: float = 0.17, cfl: float = 0.3, sample_dt: float = 0.5,
                  seed: int = 0, state: str | Path | None = None, beyond: float = 0.2,
                  name: str = "heldout-pile", progress: bool = False,
-                 field_correction: str | None = None, packing: str | None = None) -> ProfilesResult:
+                 field_correction: str | None = "auto", packing: str | None = None) -> ProfilesResult:
     """``heldout-pile`` (see module doc). ``profiles``: a list of
     :class:`~granrom.core.profiles.Profile` (default: ``k`` held-out profiles of generator seed
     ``profile_seed`` over the model's outlet-velocity envelope, ``beyond`` above its top);
@@ -172,6 +172,7 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
     ``pile-discharge``); ``field_correction``, ``packing``: of the reduced runs (see
     :class:`~granrom.core.rom.reduced.ReducedSimulation`)."""
     from granrom.core.experiments.pile_discharge import pile_profile_run
+    from granrom.core.rom.scene import resolve_field_correction
     from granrom.core.profiles import check_scene_controls
     from granrom.core.profiles.heldout import heldout_profiles
     from granrom.core.scene.pile_state import pile_state
@@ -224,7 +225,7 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
         error_measure=f"median over profiles of the time-mean relative E_h (eq. 13) while >= "
                       f"{100 * REMAINING_FRACTION:.0f}% of the initial volume remains",
         n_particles=int(rows[0]["n_particles"]) if rows else 0,
-        settings={"field_correction": field_correction, "packing": packing, "scale": scale, "dt_red": dt_red, "cfl": cfl, "sample_dt": sample_dt, "seed": seed,
+        settings={"field_correction": resolve_field_correction(field_correction, "pile", "reduced"), "packing": packing, "scale": scale, "dt_red": dt_red, "cfl": cfl, "sample_dt": sample_dt, "seed": seed,
                   "state": str(state), "model": str(model_path), "profile_seed": profile_seed if generated else None,
                   "duration": duration, "beyond": beyond, "j_range": j_range, "generated": generated},
         extrapolation=ex, summary=summary, per_profile=rows, series={"profiles": series})

@@ -30,9 +30,10 @@ PILE_FILL_PAPER = {"scale": 0.5, "duration": 120.0, "rate_fraction": 0.75, "surf
 
 
 def pile_fill_paper(model_path: str | Path, duration: float | None = None, dt_red: float = 0.17,
-                    eps: float = 0.01, seed: int = 0, reuse_resolved: bool = False) -> ExperimentResult:
-    """``pile-fill-paper`` (module doc); ``duration`` default 120 s; ``reuse_resolved``: see
-    :func:`~granrom.core.experiments.pile_fill.pile_fill`."""
+                    eps: float = 0.01, seed: int = 0, reuse_resolved: bool = False,
+                    field_correction: str | None = "auto") -> ExperimentResult:
+    """``pile-fill-paper`` (module doc); ``duration`` default 120 s; ``reuse_resolved``,
+    ``field_correction``: see :func:`~granrom.core.experiments.pile_fill.pile_fill`."""
     from granrom.core.experiments.pile_fill import pile_fill
 
     cfg = dict(PILE_FILL_PAPER)
@@ -40,7 +41,7 @@ def pile_fill_paper(model_path: str | Path, duration: float | None = None, dt_re
         cfg["duration"] = float(duration)
     return pile_fill(model_path, scale=cfg["scale"], duration=cfg["duration"], dt_red=dt_red, eps=eps,
                      surface_depth=cfg["surface_depth"], seed=seed, rate_fraction=cfg["rate_fraction"],
-                     name="pile-fill-paper", reuse_resolved=reuse_resolved)
+                     name="pile-fill-paper", reuse_resolved=reuse_resolved, field_correction=field_correction)
 
 
 def _mean(values: Sequence[float | None]) -> float | None:

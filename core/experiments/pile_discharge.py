@@ -86,7 +86,7 @@ def _profile_key(pred, spec, state, profile, *rest) -> tuple:
 
 def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float = 0.17, cfl: float = 0.3,
                      sample_dt: float = 0.5, seed: int = 0, v0: float | None = None, surfaces: bool = True,
-                     control_dt: float = 1 / 60, field_correction: str | None = None,
+                     control_dt: float = 1 / 60, field_correction: str | None = "auto",
                      packing: str | None = None) -> dict:
     """Resolved and fully reduced from the same ``state`` under a control ``profile``
     (:class:`~granrom.core.profiles.Profile` of the pile's controls, time from the start), for
@@ -205,7 +205,8 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
         name="pile-discharge", mode="reduced", t_real=duration, t_res=t_res, t_red=t_red, reduction=0.0,
         error=float(err), error_measure="exit-time MAD / discharge duration", n_particles=n0,
         mean_particles=float(np.mean(np.r_[n0, n_t])), peak_particles=int(n0),
-        settings={"scale": scale, "j": j, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path)},
+        settings={"scale": scale, "j": j, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path),
+                  "field_correction": red.field_correction},
         extra={"exit": {k: v for k, v in cmp_.summary().items() if k not in ("bins", "rate_resolved", "rate_reduced")},
                "E_v_mean": live_mean(ev), "E_v_weighted_mean": live_mean(ev_w), "E_T_mean": live_mean(et),
                "error_means_over": "samples with material in the grid", "samples_with_material": int(live.sum()),

@@ -36,12 +36,13 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
               eps: float = 0.01, surface_depth: float = 0.25, sample_dt: float = 1.0, seed: int = 0,
               progress: bool = False, rate_fraction: float = 0.6, name: str = "pile-fill",
               policy: dict | None = None, reuse_resolved: bool = False,
-              reference_dir: str | Path | None = None) -> ExperimentResult:
+              reference_dir: str | Path | None = None, field_correction: str | None = "auto") -> ExperimentResult:
     """Paper Fig. 8/9 (see module doc). ``surface_depth`` d_s, m: the paper's 0.5 m is for its
     scale-1 hopper (8.4 m deep); the scale-0.25 hopper is 2.1 m deep with the same particles, and
     0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md).
     ``policy``: further :class:`~granrom.core.rom.adaptive.AdaptivePolicy` fields (e.g.
     ``{"kinematic_overlap_speed": None}``); the policy used is in ``settings["policy"]``.
+    ``field_correction``: of the adaptive run's field (:class:`~granrom.core.rom.reduced.ReducedSimulation`).
 
     The resolved run is saved as a reference (:mod:`granrom.core.experiments.reference`, in
     ``reference_dir``, default the cache); with ``reuse_resolved`` a saved reference of the same
@@ -49,7 +50,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     (``settings["resolved_reference"]["reused"]``; the speed-up then compares with that run's
     timing)."""
     from granrom.core.rom.adaptive import AdaptivePolicy
-    from granrom.core.rom.scene import ReducedScene
+    from granrom.core.rom.scene import ReducedScene, resolve_field_correction
     from granrom.core.rom.scene_setup import empty_state
     from granrom.core.scene.scene import build_scene
     from granrom.core.scene.spec import load_scene_spec
@@ -105,11 +106,12 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
 
     def make_scene():
         return ReducedScene(spec, pred, "adaptive", initial=empty_state(), grid=grid, policy=pol,
-                            predict_period=dt_red, v0=v0, record_counts=True, seed=seed)
+                            predict_period=dt_red, v0=v0, record_counts=True, seed=seed,
+                            field_correction=field_correction)
 
     c0 = sched(0.0)
     warm_once(pred, make_scene, {**c0, **{n: c0.get(n, 0.0) for n in pred.control_names}}, dt_red,
-              ("fill", spec.scale, grid.shape))
+              ("fill", spec.scale, grid.shape, field_correction))
     red = make_scene()
     rs, sim2 = red.sim, red.scene.sim
     ex0 = dict(getattr(pred, "extrapolation", {}) or {})
@@ -142,6 +144,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         n_particles=n_res, mean_particles=float(np.mean(n_samples)) if n_samples else float(n_res),
         peak_particles=int(max(n_samples)) if n_samples else int(n_res),
         settings={"scale": scale, "dt_red": dt_red, "eps": eps, "surface_depth": surface_depth, "seed": seed,
+                  "field_correction": resolve_field_correction(field_correction, "pile", "adaptive"),
                   "model": str(model_path), "rate_fraction": rate_fraction, "duration": duration,
                   "policy": dataclasses.asdict(pol), "resolved_reference": ref_info},
         extra={"E_h_median": float(np.median(finite)) if finite else None,

@@ -49,6 +49,26 @@ from granrom.core.rom.reduced import DEFAULT_CFL, MODES, ReducedFields, ReducedS
 from granrom.core.rom.scene_setup import InitialState, initial_state
 
 
+def default_field_correction(scene: str, mode: str) -> str | None:
+    """The field correction a scene's reduced DEM uses unless told (``field_correction="auto"``):
+    ``"divergence-free-walls"`` for the fully reduced pile, None (the field as predicted) for the
+    adaptive pile and the blade.
+
+    Measured on the held-out pile profiles (docs/results/README.md, session 10): at scale 0.25 and
+    0.5 the closed-wall projection lowers both the surface error and the exit-time error of the
+    fully reduced hopper (scale 0.5: median E_h 0.252 -> 0.217, exit MAD / mean exit 0.089 ->
+    0.070, speed-up 2,354x -> 1,182x); on the adaptive pile-fill-paper it costs 9 points of
+    accuracy (88.1 -> 78.9 %)."""
+    return "divergence-free-walls" if scene == "pile" and mode == "reduced" else None
+
+
+def resolve_field_correction(value: str | None, scene: str, mode: str) -> str | None:
+    """``value`` with ``"auto"`` replaced by :func:`default_field_correction` and ``"none"`` by None."""
+    if value == "auto":
+        return default_field_correction(scene, mode)
+    return None if value == "none" else value
+
+
 class _Shim:
     """What a scene operation's ``act(sim)`` needs: particles and the time."""
 
@@ -96,7 +116,9 @@ class ReducedScene:
             or phases; prescribed the same way) or None (the blade moves by the controls).
         policy: the adaptive split's thresholds (default ``AdaptivePolicy()``).
         cfl, predict_period, v0, record_counts, field_correction, packing: of the
-            :class:`~granrom.core.rom.reduced.ReducedSimulation`.
+            :class:`~granrom.core.rom.reduced.ReducedSimulation`; ``field_correction="auto"``
+            (default) is :func:`default_field_correction` of the scene and mode, ``"none"`` or
+            None the field as predicted.
         seed: random seed (emitter).
     """
 
@@ -104,7 +126,7 @@ class ReducedScene:
                  grid: GridSpec | None = None, engine: bool | None = None, trajectory: Any = None,
                  policy: AdaptivePolicy | None = None, cfl: float = DEFAULT_CFL,
                  predict_period: float | None = None, v0: float = 1.0, record_counts: bool = False,
-                 seed: int = 0, field_correction: str | None = None, packing: str | None = None) -> None:
+                 seed: int = 0, field_correction: str | None = "auto", packing: str | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.engine = bool(mode == "adaptive" if engine is None else engine)
@@ -120,8 +142,10 @@ class ReducedScene:
         self.seed = int(seed)
         self.grid: GridSpec = grid if grid is not None else predictor.grid
         self._predictor = predictor
+        self.field_correction = resolve_field_correction(field_correction, spec.scene, mode)
+        """The field correction of the reduced runs (``"auto"`` resolved)."""
         self._sim_kw: dict[str, Any] = dict(policy=policy, cfl=cfl, predict_period=predict_period, v0=v0,
-                                            record_counts=record_counts, field_correction=field_correction,
+                                            record_counts=record_counts, field_correction=self.field_correction,
                                             packing=packing)
         self.initial = initial if initial is not None else initial_state(spec, seed=self.seed)
         model_names = tuple(getattr(predictor, "control_names", None) or predictor.model.control_names)
