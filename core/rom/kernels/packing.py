@@ -14,7 +14,32 @@ import numba
 import numpy as np
 
 from granrom.core.jitflags import JIT
+from granrom.core.rom.kernels.cells import cell_list
 from granrom.core.rom.kernels.interp import project_walls_point
+
+
+@numba.njit(**JIT, inline="always")
+def _move(x, x0, k, s, n0, n1, n2, cap, r, wp, wvel, wn, wu, wv, hu, hv, one_sided):
+    """Move row ``k`` by ``s`` (m) along the unit vector ``n``, its total move since ``x0`` capped
+    at ``cap`` (m) and projected out of the walls; returns ``(moved, along)``: whether the row
+    moved, and by how much along ``n`` (m)."""
+    t0 = x[k, 0] + s * n0 - x0[k, 0]
+    t1 = x[k, 1] + s * n1 - x0[k, 1]
+    t2 = x[k, 2] + s * n2 - x0[k, 2]
+    tm = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    if tm > cap:
+        t0 *= cap / tm
+        t1 *= cap / tm
+        t2 *= cap / tm
+    p0, p1, p2 = project_walls_point(x[k, 0], x[k, 1], x[k, 2], x0[k, 0] + t0, x0[k, 1] + t1, x0[k, 2] + t2, r,
+                                     wp, wvel, 0.0, wn, wu, wv, hu, hv, one_sided)
+    if p0 == x[k, 0] and p1 == x[k, 1] and p2 == x[k, 2]:
+        return False, 0.0
+    along = (p0 - x[k, 0]) * n0 + (p1 - x[k, 1]) * n1 + (p2 - x[k, 2]) * n2
+    x[k, 0] = p0
+    x[k, 1] = p1
+    x[k, 2] = p2
+    return True, along
 
 
 @numba.njit(**JIT)
@@ -47,50 +72,17 @@ def relax_overlaps(x: np.ndarray, radius: np.ndarray, movable: np.ndarray, partn
     if n < 2:
         return 0, 0.0
     rmax = 0.0
-    lo0 = np.inf
-    lo1 = np.inf
-    lo2 = np.inf
-    hi0 = -np.inf
-    hi1 = -np.inf
-    hi2 = -np.inf
     nm = 0
     for a in range(n):
         rmax = max(rmax, radius[a])
-        lo0 = min(lo0, x[a, 0])
-        lo1 = min(lo1, x[a, 1])
-        lo2 = min(lo2, x[a, 2])
-        hi0 = max(hi0, x[a, 0])
-        hi1 = max(hi1, x[a, 1])
-        hi2 = max(hi2, x[a, 2])
         if movable[a] != 0:
             nm += 1
     if nm == 0:
         return 0, 0.0
     # cells of 2 r_max + the moves of both rows of a pair: every pair that can touch is in the
     # 27 cells around a row's cell of the start positions
-    cell = 2.0 * rmax * (1.0 + max_move)
-    while True:
-        d0 = int((hi0 - lo0) / cell) + 1
-        d1 = int((hi1 - lo1) / cell) + 1
-        d2 = int((hi2 - lo2) / cell) + 1
-        if d0 * d1 * d2 <= 8 * n + 64:
-            break
-        cell *= 1.26
-    nc = d0 * d1 * d2
-    cstart = np.zeros(nc + 1, dtype=np.int64)
-    cof = np.empty(n, dtype=np.int64)
-    for a in range(n):
-        c = (min(int((x[a, 0] - lo0) / cell), d0 - 1)
-             + d0 * (min(int((x[a, 1] - lo1) / cell), d1 - 1) + d1 * min(int((x[a, 2] - lo2) / cell), d2 - 1)))
-        cof[a] = c
-        cstart[c + 1] += 1
-    for c in range(nc):
-        cstart[c + 1] += cstart[c]
-    fill = cstart[:-1].copy()
-    rows = np.empty(n, dtype=np.int64)
-    for a in range(n):
-        rows[fill[cof[a]]] = a
-        fill[cof[a]] += 1
+    _lo, _cell, d0, d1, d2, cof, cstart, rows = cell_list(x, n, 2.0 * rmax * (1.0 + max_move),
+                                                          np.ones(n, dtype=np.uint8))
     for a in range(n):
         x0[a, 0] = x[a, 0]
         x0[a, 1] = x[a, 1]
@@ -153,46 +145,17 @@ def relax_overlaps(x: np.ndarray, radius: np.ndarray, movable: np.ndarray, partn
                             rest = excess
                             if movable[j] != 0:
                                 # j takes half, as far as its cap and the walls let it; i the rest
-                                rj = radius[j]
-                                h = 0.5 * excess
-                                u0 = x[j, 0] - h * n0 - x0[j, 0]
-                                u1 = x[j, 1] - h * n1 - x0[j, 1]
-                                u2 = x[j, 2] - h * n2 - x0[j, 2]
-                                um = np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
-                                cj = max_move * rj
-                                if um > cj:
-                                    u0 *= cj / um
-                                    u1 *= cj / um
-                                    u2 *= cj / um
-                                p0, p1, p2 = project_walls_point(x[j, 0], x[j, 1], x[j, 2], x0[j, 0] + u0,
-                                                                 x0[j, 1] + u1, x0[j, 2] + u2, rj, wp, wvel, 0.0,
-                                                                 wn, wu, wv, hu, hv, one_sided)
-                                got = (x[j, 0] - p0) * n0 + (x[j, 1] - p1) * n1 + (x[j, 2] - p2) * n2
-                                if p0 != x[j, 0] or p1 != x[j, 1] or p2 != x[j, 2]:
-                                    x[j, 0] = p0
-                                    x[j, 1] = p1
-                                    x[j, 2] = p2
+                                mj, along = _move(x, x0, j, -0.5 * excess, n0, n1, n2, max_move * radius[j],
+                                                  radius[j], wp, wvel, wn, wu, wv, hu, hv, one_sided)
+                                if mj:
                                     moved[j] = 1
                                     changed = True
-                                rest = excess - max(0.0, min(got, excess))
+                                rest = excess - max(0.0, min(-along, excess))
                             if rest <= 0.0:
                                 continue
-                            t0 = x[i, 0] + rest * n0 - x0[i, 0]
-                            t1 = x[i, 1] + rest * n1 - x0[i, 1]
-                            t2 = x[i, 2] + rest * n2 - x0[i, 2]
-                            tm = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-                            cap = max_move * ri
-                            if tm > cap:
-                                t0 *= cap / tm
-                                t1 *= cap / tm
-                                t2 *= cap / tm
-                            p0, p1, p2 = project_walls_point(x[i, 0], x[i, 1], x[i, 2], x0[i, 0] + t0,
-                                                             x0[i, 1] + t1, x0[i, 2] + t2, ri, wp, wvel, 0.0,
-                                                             wn, wu, wv, hu, hv, one_sided)
-                            if p0 != x[i, 0] or p1 != x[i, 1] or p2 != x[i, 2]:
-                                x[i, 0] = p0
-                                x[i, 1] = p1
-                                x[i, 2] = p2
+                            mi, _along = _move(x, x0, i, rest, n0, n1, n2, max_move * ri, ri, wp, wvel, wn, wu, wv,
+                                               hu, hv, one_sided)
+                            if mi:
                                 moved[i] = 1
                                 changed = True
         if last:

@@ -12,6 +12,7 @@ import numpy as np
 
 from granrom.core.dem.kernels.neighbours import neighbour_cell
 from granrom.core.jitflags import JIT, JIT_PARALLEL
+from granrom.core.rom.kernels.cells import cell_list
 from granrom.core.rom.kernels.interp import project_walls_point
 
 
@@ -258,49 +259,15 @@ def release_overlaps(x: np.ndarray, v: np.ndarray, radius: np.ndarray, mass: np.
     """
     nt = 0
     rmax = 0.0
-    lo0 = np.inf
-    lo1 = np.inf
-    lo2 = np.inf
-    hi0 = -np.inf
-    hi1 = -np.inf
-    hi2 = -np.inf
     for a in range(n):
         rmax = max(rmax, radius[a])
         if turned[a] != 0:
             nt += 1
-        lo0 = min(lo0, x[a, 0])
-        lo1 = min(lo1, x[a, 1])
-        lo2 = min(lo2, x[a, 2])
-        hi0 = max(hi0, x[a, 0])
-        hi1 = max(hi1, x[a, 1])
-        hi2 = max(hi2, x[a, 2])
     if nt == 0 or n < 2:
         return 0, 0, 0.0
     # cell list at the start; a turned row moves at most its radius, so two rows touching after
     # the moves were closer than 4 r_max before: cells of 4 r_max, 27 neighbour cells
-    cell = 4.0 * rmax
-    while True:
-        d0 = int((hi0 - lo0) / cell) + 1
-        d1 = int((hi1 - lo1) / cell) + 1
-        d2 = int((hi2 - lo2) / cell) + 1
-        if d0 * d1 * d2 <= 8 * n + 64:
-            break
-        cell *= 1.26
-    nc = d0 * d1 * d2
-    cstart = np.zeros(nc + 1, dtype=np.int64)
-    cof = np.empty(n, dtype=np.int64)
-    for a in range(n):
-        c = (min(int((x[a, 0] - lo0) / cell), d0 - 1)
-             + d0 * (min(int((x[a, 1] - lo1) / cell), d1 - 1) + d1 * min(int((x[a, 2] - lo2) / cell), d2 - 1)))
-        cof[a] = c
-        cstart[c + 1] += 1
-    for c in range(nc):
-        cstart[c + 1] += cstart[c]
-    fill = cstart[:-1].copy()
-    rows = np.empty(n, dtype=np.int64)
-    for a in range(n):
-        rows[fill[cof[a]]] = a
-        fill[cof[a]] += 1
+    _lo, _cell, d0, d1, d2, cof, cstart, rows = cell_list(x, n, 4.0 * rmax, np.ones(n, dtype=np.uint8))
     for a in range(n):
         if turned[a] != 0:
             x0[a, 0] = x[a, 0]
@@ -376,54 +343,23 @@ def mark_far_reduced(x: np.ndarray, v: np.ndarray, radius: np.ndarray, flags: np
     rmax = 0.0
     reach_max = 0.0
     na = 0
-    lo0 = np.inf
-    lo1 = np.inf
-    lo2 = np.inf
-    hi0 = -np.inf
-    hi1 = -np.inf
-    hi2 = -np.inf
     base = skin + u_max * interval + 0.5 * g * interval * interval
+    sel = np.zeros(n, dtype=np.uint8)
     for a in range(n):
         far[a] = 0
         rmax = max(rmax, radius[a])
         fl = int(flags[a])
         if (fl & (reduced_bit | outlet_bit)) == 0:
             na += 1
+            sel[a] = 1
             sp = np.sqrt(v[a, 0] * v[a, 0] + v[a, 1] * v[a, 1] + v[a, 2] * v[a, 2])
             reach_max = max(reach_max, base + sp * interval)
-            lo0 = min(lo0, x[a, 0])
-            lo1 = min(lo1, x[a, 1])
-            lo2 = min(lo2, x[a, 2])
-            hi0 = max(hi0, x[a, 0])
-            hi1 = max(hi1, x[a, 1])
-            hi2 = max(hi2, x[a, 2])
     if na == 0:
         return 0
-    cell = 2.0 * rmax + reach_max
-    while True:
-        d0 = int((hi0 - lo0) / cell) + 1
-        d1 = int((hi1 - lo1) / cell) + 1
-        d2 = int((hi2 - lo2) / cell) + 1
-        if d0 * d1 * d2 <= 8 * na + 64:
-            break
-        cell *= 1.26
-    nc = d0 * d1 * d2
-    cstart = np.zeros(nc + 1, dtype=np.int64)
-    cof = np.full(n, -1, dtype=np.int64)
-    for a in range(n):
-        if (int(flags[a]) & (reduced_bit | outlet_bit)) == 0:
-            c = (min(int((x[a, 0] - lo0) / cell), d0 - 1)
-                 + d0 * (min(int((x[a, 1] - lo1) / cell), d1 - 1) + d1 * min(int((x[a, 2] - lo2) / cell), d2 - 1)))
-            cof[a] = c
-            cstart[c + 1] += 1
-    for c in range(nc):
-        cstart[c + 1] += cstart[c]
-    fill = cstart[:-1].copy()
-    rows = np.empty(na, dtype=np.int64)
-    for a in range(n):
-        if cof[a] >= 0:
-            rows[fill[cof[a]]] = a
-            fill[cof[a]] += 1
+    lo, cell, d0, d1, d2, cof, cstart, rows = cell_list(x, n, 2.0 * rmax + reach_max, sel)
+    lo0 = lo[0]
+    lo1 = lo[1]
+    lo2 = lo[2]
     nfar = 0
     for a in range(n):
         fl = int(flags[a])
