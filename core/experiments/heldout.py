@@ -172,7 +172,6 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
     ``pile-discharge``); ``field_correction``, ``packing``: of the reduced runs (see
     :class:`~granrom.core.rom.reduced.ReducedSimulation`)."""
     from granrom.core.experiments.pile_discharge import pile_profile_run
-    from granrom.core.rom.scene import resolve_field_correction
     from granrom.core.profiles import check_scene_controls
     from granrom.core.profiles.heldout import heldout_profiles
     from granrom.core.scene.pile_state import pile_state
@@ -194,10 +193,12 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
         check_scene_controls(p, spec)
     state = state or pile_state(spec, seed=seed, progress=progress)
     rows, series = [], []
+    used_correction = None
     for p in profiles:
         dur = duration if generated else float(p.duration if p.duration > 0 else duration)
         run = pile_profile_run(pred, spec, state, p, dur, dt_red=dt_red, cfl=cfl, sample_dt=sample_dt, seed=seed,
                                field_correction=field_correction, packing=packing)
+        used_correction = run["field_correction"]
         m = pile_profile_metrics(run)
         s = m.pop("_series")
         j_lo, j_hi = p.range("outlet_velocity") if "outlet_velocity" in p.names else (0.0, 0.0)
@@ -225,7 +226,8 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
         error_measure=f"median over profiles of the time-mean relative E_h (eq. 13) while >= "
                       f"{100 * REMAINING_FRACTION:.0f}% of the initial volume remains",
         n_particles=int(rows[0]["n_particles"]) if rows else 0,
-        settings={"field_correction": resolve_field_correction(field_correction, "pile", "reduced"), "packing": packing, "scale": scale, "dt_red": dt_red, "cfl": cfl, "sample_dt": sample_dt, "seed": seed,
+        settings={"field_correction": used_correction, "packing": packing, "scale": scale, "dt_red": dt_red,
+                  "cfl": cfl, "sample_dt": sample_dt, "seed": seed,
                   "state": str(state), "model": str(model_path), "profile_seed": profile_seed if generated else None,
                   "duration": duration, "beyond": beyond, "j_range": j_range, "generated": generated},
         extrapolation=ex, summary=summary, per_profile=rows, series={"profiles": series})

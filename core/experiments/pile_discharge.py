@@ -94,7 +94,7 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
     (``dt_red``, cut to end on the sample times) gets the profile's mean over the step. Returns
     the raw numbers (wall times, exit times, E_v/E_T series of the model on the resolved
     occupancy, the surfaces h of both runs at every ``sample_dt`` with the hopper floor h0, the
-    predictor's extrapolation counts of both runs)."""
+    predictor's extrapolation counts of both runs, the reduced scene's field correction)."""
     from granrom.core.experiments.pile_fill import _fill_surface, hopper_floor
     from granrom.core.rom.scene import ReducedScene
     from granrom.core.rom.scene_setup import settled_state
@@ -148,7 +148,8 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
             "n0": n0, "t": ts, "E_v": ev, "E_v_weighted": ev_w, "E_T": et, "occupied": nocc,
             "h_res": rx["surfaces"], "h_red": h_red, "h0": h0, "h_init": h_init,
             "cell_area": float(grid.voxel_size[0] * grid.voxel_size[1]), "predictions": rs.stats.predictions,
-            "extrapolation_resolved": rx["extrapolation"], "extrapolation": extrapolation_since(pred, ex0)}
+            "extrapolation_resolved": rx["extrapolation"], "extrapolation": extrapolation_since(pred, ex0),
+            "field_correction": red.field_correction}
 
 
 def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, duration: float = 30.0,

@@ -50,7 +50,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     (``settings["resolved_reference"]["reused"]``; the speed-up then compares with that run's
     timing)."""
     from granrom.core.rom.adaptive import AdaptivePolicy
-    from granrom.core.rom.scene import ReducedScene, resolve_field_correction
+    from granrom.core.rom.scene import ReducedScene
     from granrom.core.rom.scene_setup import empty_state
     from granrom.core.scene.scene import build_scene
     from granrom.core.scene.spec import load_scene_spec
@@ -144,7 +144,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         n_particles=n_res, mean_particles=float(np.mean(n_samples)) if n_samples else float(n_res),
         peak_particles=int(max(n_samples)) if n_samples else int(n_res),
         settings={"scale": scale, "dt_red": dt_red, "eps": eps, "surface_depth": surface_depth, "seed": seed,
-                  "field_correction": resolve_field_correction(field_correction, "pile", "adaptive"),
+                  "field_correction": red.field_correction,
                   "model": str(model_path), "rate_fraction": rate_fraction, "duration": duration,
                   "policy": dataclasses.asdict(pol), "resolved_reference": ref_info},
         extra={"E_h_median": float(np.median(finite)) if finite else None,

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from granrom.core.codehash import engine_code_hash
+from granrom.core.fileio import atomic_path
 
 
 def cache_dir() -> Path:
@@ -34,7 +35,9 @@ def cache_dir() -> Path:
     ``~/.cache/granrom/references``)."""
     if os.environ.get("GRANROM_REFERENCE_DIR"):
         return Path(os.environ["GRANROM_REFERENCE_DIR"])
-    return Path(os.environ.get("GRANROM_CACHE_DIR", Path.home() / ".cache" / "granrom")) / "references"
+    from granrom.core.scene.statefile import cache_root
+
+    return cache_root() / "references"
 
 
 def reference_key(spec: Any, **settings: Any) -> dict:
@@ -66,15 +69,15 @@ def _path(name: str, key: dict, folder: Path | None) -> Path:
 
 def save(name: str, key: dict, h: list[np.ndarray] | np.ndarray, n: list[int] | np.ndarray, t_res: float,
          cpu_res: float, n_final: int, folder: Path | None = None) -> Path:
-    """Write a reference (see :class:`Reference`) and return its path (written whole, then renamed)."""
+    """Write a reference (see :class:`Reference`) and return its path
+    (:func:`granrom.core.fileio.atomic_path`: a reader sees the old file or the whole new one)."""
     path = _path(name, key, folder)
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = {"key": key, "t_res": float(t_res), "cpu_res": float(cpu_res), "n_final": int(n_final),
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    tmp = path.with_name(path.name + ".part.npz")
-    np.savez_compressed(tmp, h=np.asarray(h, dtype=np.float64), n=np.asarray(n, dtype=np.int64),
-                        meta=np.array(json.dumps(meta)))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:  # a file object: savez adds no suffix
+        np.savez_compressed(fh, h=np.asarray(h, dtype=np.float64), n=np.asarray(n, dtype=np.int64),
+                            meta=np.array(json.dumps(meta)))
     return path
 
 

@@ -61,6 +61,7 @@ from granrom.core.dem.state import OUTLET, REDUCED, KinematicBodies, Particles, 
 from granrom.core.grid import GridSpec
 from granrom.core.rom.adaptive import AdaptivePolicy, AdaptiveSplit
 from granrom.core.rom.kernels import interp as K
+from granrom.core.rom.kernels import packing as PK
 from granrom.core.rom.kernels import split as S
 from granrom.core.scene.kernels import advance_flagged
 
@@ -546,12 +547,10 @@ class ReducedSimulation:
     def relax_packing(self, mask: np.ndarray) -> None:
         """The packing correction (``packing="relax"``): move the rows with ``mask == 1``
         ((cap,) uint8) out of their overlaps with each other; counters in ``stats``."""
-        from granrom.core.rom.kernels.packing import relax_overlaps
-
         p = self.particles
         w = self.walls
         t0 = time.perf_counter()
-        moved, worst = relax_overlaps(p.x, p.radius, mask, mask, p.n, self.packing_overlap, self.packing_sweeps,
+        moved, worst = PK.relax_overlaps(p.x, p.radius, mask, mask, p.n, self.packing_overlap, self.packing_sweeps,
                                       self.packing_max_move, self._x0, np.ascontiguousarray(w.point),
                                       self.wall_velocity(), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v,
                                       w.one_sided)

@@ -22,9 +22,14 @@ from granrom.core.fileio import atomic_path
 from granrom.core.scene.spec import spec_to_dict
 
 
+def cache_root() -> Path:
+    """granrom's cache folder: ``$GRANROM_CACHE_DIR``, default ``~/.cache/granrom`` (not created)."""
+    return Path(os.environ.get("GRANROM_CACHE_DIR", Path.home() / ".cache" / "granrom"))
+
+
 def cache_dir() -> Path:
-    """Directory of cached initial states (created on demand)."""
-    d = Path(os.environ.get("GRANROM_CACHE_DIR", Path.home() / ".cache" / "granrom")) / "states"
+    """Directory of cached initial states, ``cache_root() / "states"`` (created on demand)."""
+    d = cache_root() / "states"
     d.mkdir(parents=True, exist_ok=True)
     return d
 
