@@ -47,6 +47,11 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--blade-time", type=float, default=None, help="blade duration, s (default: the trajectory)")
     p.add_argument("--outlet-velocity", type=float, default=0.5, help="discharge outlet velocity, m/s")
     p.add_argument("--dt-red", type=float, default=0.17, help="reduced step for the pile, s")
+    p.add_argument("--surface-depth", type=float, default=None, metavar="D",
+                   help="pile-fill, pile-fill-paper: depth d_s below the tracked surface that stays resolved, m "
+                        "(default 0.25 m, the paper's 0.5 m at scale 1 halved with the hopper)")
+    p.add_argument("--eps", type=float, default=0.01,
+                   help="pile-fill, pile-fill-paper: relative speed threshold eps of the adaptive split (paper: 0.01)")
     p.add_argument("--field-correction", default="auto",
                    choices=("auto", "none", "divergence-free", "divergence-free-walls", "divergence-free-outlet"),
                    help="pile-fill, pile-fill-paper, heldout-pile: the reduced runs' field correction "
@@ -81,6 +86,10 @@ def _handler(args: argparse.Namespace) -> int:
     from granrom.core.experiments import heldout as H
     from granrom.core.scene.spec import load_scene_spec
 
+    if not args.eps > 0:
+        raise ValueError(f"--eps must be > 0, got {args.eps}")
+    if args.surface_depth is not None and not args.surface_depth >= 0:
+        raise ValueError(f"--surface-depth must be >= 0 m, got {args.surface_depth}")
     set_num_threads(args.threads)
     out = Path(args.json)
     can_plot = _plots_available()
@@ -127,7 +136,9 @@ def _handler(args: argparse.Namespace) -> int:
         elif name == "pile-fill":
             results.append(X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time,
                                        dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
-                                       field_correction=args.field_correction))
+                                       field_correction=args.field_correction, eps=args.eps,
+                                       **({} if args.surface_depth is None else
+                                          {"surface_depth": args.surface_depth})))
         elif name == "blade":
             results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed))
         elif name == "heldout-pile":
@@ -141,7 +152,8 @@ def _handler(args: argparse.Namespace) -> int:
         elif name == "pile-fill-paper":
             results.append(X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
                                              dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
-                                             field_correction=args.field_correction))
+                                             field_correction=args.field_correction, eps=args.eps,
+                                             surface_depth=args.surface_depth))
         elif name == "blade-paper":
             beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
             results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time))

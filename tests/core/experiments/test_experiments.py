@@ -182,3 +182,35 @@ def test_reduced_runs_are_warmed_once_per_process_and_leave_the_predictor_as_it_
     assert pred.extrapolation == {"predictions": 3, "extrapolating": 1} and pred.resets == 1
     warm_once(pred, Scene, {"outlet_velocity": 0.2}, 0.17, key)
     assert len(steps) == 2 and pred.resets == 1
+
+
+def test_pile_fill_paper_and_the_cli_pass_the_adaptive_thresholds(monkeypatch, tmp_path, capsys):
+    """``bench rom --surface-depth D --eps E`` reach the adaptive split of pile-fill-paper (the
+    paper's 120 s schedule otherwise unchanged), and bad values are refused before any run."""
+    import importlib
+
+    from granrom.core.cli import main
+
+    PF = importlib.import_module("granrom.core.experiments.pile_fill")
+    seen = []
+
+    def fake_pile_fill(model_path, **kw):
+        seen.append(kw)
+        return X.ExperimentResult(name=kw["name"], mode="adaptive", t_real=kw["duration"], t_res=10.0, t_red=1.0,
+                                  reduction=0.1, error=0.1, error_measure="E_h", n_particles=10)
+
+    monkeypatch.setattr(PF, "pile_fill", fake_pile_fill)
+    X.pile_fill_paper("m.h5")
+    X.pile_fill_paper("m.h5", surface_depth=0.4, eps=0.02)
+    assert seen[0]["surface_depth"] == 0.25 and seen[0]["eps"] == 0.01 and seen[0]["duration"] == 120.0
+    assert seen[1]["surface_depth"] == 0.4 and seen[1]["eps"] == 0.02 and seen[1]["scale"] == 0.5
+    model = tmp_path / "m.h5"
+    train_synthetic_model(model, "pile", load_scene_spec("pile", scale=0.5).grid(), seed=0, n_runs=3)
+    rc = main(["bench", "rom", "--json", str(tmp_path / "r.json"), "--experiments", "pile-fill-paper",
+               "--pile-model", str(model), "--surface-depth", "0.35", "--eps", "0.02", "--threads", "1"])
+    assert rc == 0 and seen[2]["surface_depth"] == 0.35 and seen[2]["eps"] == 0.02
+    for bad in (["--eps", "0"], ["--surface-depth", "-0.1"]):
+        assert main(["bench", "rom", "--json", str(tmp_path / "x.json"), "--experiments", "pile-fill-paper",
+                     "--pile-model", str(model), *bad]) == 2
+        assert "must be" in capsys.readouterr().err
+    assert len(seen) == 3 and not (tmp_path / "x.json").exists()
