@@ -23,6 +23,10 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profiles", type=int, default=5, metavar="K",
                    help="heldout-*: number of generated held-out profiles (default 5)")
     p.add_argument("--heldout-time", type=float, default=20.0, help="heldout-pile: seconds per profile (default 20)")
+    p.add_argument("--noise-floor", type=float, nargs="?", const=1e-6, default=None, metavar="M",
+                   help="heldout-pile: also run a resolved twin of each profile with every initial position moved by "
+                        "about M m (default 1e-6) and report the same errors between the two resolved runs: the "
+                        "flow's own run-to-run scatter (doubles the resolved cost)")
     p.add_argument("--state-seed", type=int, default=0,
                    help="heldout-* and --profile: seed of the initial pile state / blade bed (default 0, the "
                         "built-in experiments' state); --seed seeds the profile generator")
@@ -86,6 +90,8 @@ def _handler(args: argparse.Namespace) -> int:
     from granrom.core.experiments import heldout as H
     from granrom.core.scene.spec import load_scene_spec
 
+    if args.noise_floor is not None and not args.noise_floor > 0:
+        raise ValueError(f"--noise-floor must be a positive length in m, got {args.noise_floor}")
     if not args.eps > 0:
         raise ValueError(f"--eps must be > 0, got {args.eps}")
     if args.surface_depth is not None and not args.surface_depth >= 0:
@@ -145,7 +151,7 @@ def _handler(args: argparse.Namespace) -> int:
             results.append(H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                           duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
                                           state=args.pile_state, progress=True,
-                                          field_correction=args.field_correction))
+                                          field_correction=args.field_correction, noise_floor=args.noise_floor))
         elif name == "heldout-blade":
             results.append(H.heldout_blade(blade_model, k=args.profiles, profile_seed=args.seed,
                                            scale=args.blade_scale, seed=args.state_seed, progress=True))
@@ -355,6 +361,14 @@ def _print_extra(r) -> None:
         keys = ("speedup_cpu", "exit_mad_over_mean_exit", "exit_mad_over_discharge_duration", "E_v", "E_v_weighted",
                 "force_rel_error", "force_rel_error_reduced")
         print("  " + ", ".join(f"{k} {summ[k]:.3g}" for k in keys if summ.get(k) is not None), flush=True)
+        if summ.get("accuracy_floor") is not None:
+            def g(x):
+                return "n/a" if x is None else f"{x:.3g}"
+
+            print(f"  resolved twin (positions moved by {summ['noise_floor_perturbation_m']:g} m): accuracy "
+                  f"{100 * summ['accuracy_floor']:.1f}% (model {100 * r.accuracy:.1f}%), exit MAD / mean exit "
+                  f"{g(summ.get('exit_mad_over_mean_exit_floor'))} (model {g(summ.get('exit_mad_over_mean_exit'))})",
+                  flush=True)
 
 
 def register(tree) -> None:

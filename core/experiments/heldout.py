@@ -163,14 +163,19 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
                  duration: float = 20.0, dt_red: float = 0.17, cfl: float = 0.3, sample_dt: float = 0.5,
                  seed: int = 0, state: str | Path | None = None, beyond: float = 0.2,
                  name: str = "heldout-pile", progress: bool = False,
-                 field_correction: str | None = "auto", packing: str | None = None) -> ProfilesResult:
+                 field_correction: str | None = "auto", packing: str | None = None,
+                 noise_floor: float | None = None) -> ProfilesResult:
     """``heldout-pile`` (see module doc). ``profiles``: a list of
     :class:`~granrom.core.profiles.Profile` (default: ``k`` held-out profiles of generator seed
     ``profile_seed`` over the model's outlet-velocity envelope, ``beyond`` above its top);
     ``duration``: s per profile (default 20; a user's profile: its own duration if longer than 0);
     ``seed``/``state``: the initial state (default the cached filled pile of ``seed``, as
     ``pile-discharge``); ``field_correction``, ``packing``: of the reduced runs (see
-    :class:`~granrom.core.rom.reduced.ReducedSimulation`)."""
+    :class:`~granrom.core.rom.reduced.ReducedSimulation`). ``noise_floor`` (m): also run a resolved
+    twin of each profile from the state with every position moved by about this much
+    (:func:`~granrom.core.experiments.pile_discharge.pile_twin_run`) and report the same measures
+    between the two resolved runs (per profile ``floor``; ``summary["accuracy_floor"]`` = 1 -
+    their median E_h): the run-to-run scatter of the flow itself, beside the model's error."""
     from granrom.core.experiments.pile_discharge import pile_profile_run
     from granrom.core.profiles import check_scene_controls
     from granrom.core.profiles.heldout import heldout_profiles
@@ -201,6 +206,15 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
         used_correction = run["field_correction"]
         m = pile_profile_metrics(run)
         s = m.pop("_series")
+        if noise_floor is not None:
+            from granrom.core.experiments.pile_discharge import pile_twin_run
+
+            twin = pile_twin_run(pred, spec, state, p, dur, amplitude=noise_floor, sample_dt=sample_dt, seed=seed)
+            fm = pile_profile_metrics({**run, "h_red": twin["h"], "red_exit": twin["exit"], "t_red": twin["t_res"],
+                                       "cpu_red": run["cpu_res"]})
+            m["floor"] = {k: fm[k] for k in ("E_h_mean", "E_h_samples", "exit_mad_over_mean_exit",
+                                              "exit_mad_over_discharge_duration", "exit_bias_s")}
+            s["E_h_floor"] = fm["_series"]["E_h"]
         j_lo, j_hi = p.range("outlet_velocity") if "outlet_velocity" in p.names else (0.0, 0.0)
         row = {"profile": p.name, "kind": p.meta.get("kind", "file"), "beyond": p.meta.get("beyond"),
                "duration_s": dur, "j_min": j_lo, "j_max": j_hi,
@@ -209,8 +223,11 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
         series.append({"profile": p.name, **s, "controls_t": p.t.tolist(),
                        "controls": {c: v.tolist() for c, v in p.values.items()}, "interp": p.interp})
         if progress:
+            fl = row.get("floor")
             print(f"  {p.name}: E_h {row['E_h_mean']}, exit MAD/mean {row['exit_mad_over_mean_exit']}, "
-                  f"speed-up {row['speedup']:.3g}", flush=True)
+                  f"speed-up {row['speedup']:.3g}"
+                  + (f"; resolved twin: E_h {fl['E_h_mean']}, exit MAD/mean {fl['exit_mad_over_mean_exit']}"
+                     if fl else ""), flush=True)
     eh = _median(r["E_h_mean"] for r in rows)
     ex = _extrap_total(rows)
     summary = {"speedup": _median(r["speedup"] for r in rows),
@@ -219,6 +236,13 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
                "exit_mad_over_discharge_duration": _median(r["exit_mad_over_discharge_duration"] for r in rows),
                "E_v": _median(r["E_v"] for r in rows), "E_v_weighted": _median(r["E_v_weighted"] for r in rows),
                "E_h_median": eh, "extrapolated_fraction": ex["fraction"]}
+    if noise_floor is not None:
+        fe = _median(r["floor"]["E_h_mean"] for r in rows)
+        summary.update({"noise_floor_perturbation_m": float(noise_floor), "E_h_floor_median": fe,
+                        "accuracy_floor": None if fe is None else 1.0 - fe,
+                        "exit_mad_over_mean_exit_floor": _median(r["floor"]["exit_mad_over_mean_exit"] for r in rows),
+                        "exit_mad_over_discharge_duration_floor": _median(
+                            r["floor"]["exit_mad_over_discharge_duration"] for r in rows)})
     t_real = float(sum(r["duration_s"] for r in rows))
     return ProfilesResult(
         name=name, mode="reduced", t_real=t_real, t_res=float(sum(r["t_res"] for r in rows)),
@@ -322,6 +346,9 @@ def plot_profiles_result(r: ProfilesResult, out_dir: str | Path) -> list[Path]:
         for s in prof:
             t = s["t"][: len(s["E_h"])]
             ln = axes[0].plot(t, [np.nan if e is None else e for e in s["E_h"]], label=s["profile"])[0]
+            if s.get("E_h_floor"):
+                axes[0].plot(t[: len(s["E_h_floor"])], [np.nan if e is None else e for e in s["E_h_floor"]], ":",
+                             color=ln.get_color())
             axes[1].plot(t, [np.nan if v is None else v for v in s["volume_resolved"]], "-", color=ln.get_color())
             axes[1].plot(t, [np.nan if v is None else v for v in s["volume_reduced"]], "--", color=ln.get_color())
             tc, j = s["controls_t"], s["controls"].get("outlet_velocity")
@@ -330,7 +357,8 @@ def plot_profiles_result(r: ProfilesResult, out_dir: str | Path) -> list[Path]:
                              color=ln.get_color())
         axes[0].set_ylim(bottom=0)
         axes[0].set_xlabel("t (s)")
-        axes[0].set_ylabel("E_h (eq. 13, relative)")
+        axes[0].set_ylabel("E_h (eq. 13, relative)" + ("; dotted: resolved twin"
+                                                       if any(x.get("E_h_floor") for x in prof) else ""))
         axes[0].set_title(f"{r.name}: accuracy {100 * r.accuracy:.1f}%")
         axes[0].legend(fontsize=7)
         axes[1].axhline(REMAINING_FRACTION, color="grey", lw=0.8, ls=":")

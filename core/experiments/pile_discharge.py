@@ -152,6 +152,34 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
             "field_correction": red.field_correction}
 
 
+def perturb_positions(p, amplitude: float, seed: int = 0) -> None:
+    """Move every live row of ``p`` by a normal deviate of standard deviation ``amplitude`` (m) per
+    axis, in place (the resolved twin's microscopic change)."""
+    p.x[: p.n] += np.random.default_rng(seed).normal(0.0, float(amplitude), (p.n, 3))
+
+
+def pile_twin_run(pred, spec, state, profile, duration: float, amplitude: float = 1e-6, sample_dt: float = 0.5,
+                  seed: int = 0, control_dt: float = 1 / 60, perturbation_seed: int = 0) -> dict:
+    """A resolved twin of :func:`pile_profile_run`'s resolved run: the same ``state``, profile,
+    sampling and seed, with every initial position moved by a normal deviate of standard deviation
+    ``amplitude`` (m) per axis (a microscopic change that granular flow amplifies to its own
+    run-to-run scatter). Returns its surfaces ``h`` at the same sample times and its exit times
+    (id -> s from the start): what no deterministic reduced model can be expected to beat. (The
+    flow amplifies fast: the outlet's capture every few steps and the removals are discrete
+    events, so even a 1e-12 m move changes which step a particle crosses on within a second.)"""
+    from granrom.core.experiments.pile_fill import hopper_floor
+    from granrom.core.scene.scene import build_scene
+
+    if not (np.isfinite(amplitude) and amplitude > 0):
+        raise ValueError(f"the twin's perturbation must be a positive length in m, got {amplitude}")
+    sc = build_scene(spec, seed=seed, state=state)
+    perturb_positions(sc.sim.particles, amplitude, perturbation_seed)
+    sc.sim.invalidate()
+    out = _pile_discharge_resolved(sc, pred, sc.grid, spec, None, None, 1.0, duration, sample_dt, profile=profile,
+                                   control_dt=control_dt, h0=hopper_floor(spec, sc.grid))
+    return {"t_res": out[0], "exit": out[1], "t": out[2], "h": out[7]["surfaces"]}
+
+
 def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, duration: float = 30.0,
                    dt_red: float = 0.17, cfl: float = 0.3, sample_dt: float = 1.0, seed: int = 0,
                    state: str | Path | None = None, progress: bool = False) -> ExperimentResult:

@@ -40,6 +40,35 @@ def test_heldout_pile_small(pile_model, pile_state, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_heldout_pile_noise_floor_is_the_same_experiment_resolved_twice(pile_model, pile_state, tmp_path,
+                                                                        monkeypatch):
+    """noise_floor runs a resolved twin per profile from the state with the positions moved: with
+    the move switched off the twin is the resolved run itself (floor exactly 0: the same experiment,
+    deterministic); with a move the floor is reported per profile and as the median
+    accuracy_floor, and drawn in the plot."""
+    import importlib
+
+    PD = importlib.import_module("granrom.core.experiments.pile_discharge")  # the module, not the function
+
+    moved = H.heldout_pile(pile_model, k=1, duration=0.4, sample_dt=0.2, state=pile_state, noise_floor=1e-6)
+    fl = moved.per_profile[0]["floor"]
+    assert fl["E_h_samples"] == moved.per_profile[0]["E_h_samples"] == 2
+    assert np.isfinite(fl["E_h_mean"]) and fl["E_h_mean"] >= 0.0
+    assert moved.summary["accuracy_floor"] == pytest.approx(1.0 - fl["E_h_mean"])
+    assert moved.summary["noise_floor_perturbation_m"] == 1e-6
+    assert len(moved.series["profiles"][0]["E_h_floor"]) == 2
+    (png,) = H.plot_profiles_result(moved, tmp_path / "plots")
+    assert png.exists()
+    monkeypatch.setattr(PD, "perturb_positions", lambda p, amplitude, seed=0: None)
+    same = H.heldout_pile(pile_model, k=1, duration=0.4, sample_dt=0.2, state=pile_state, noise_floor=1e-6)
+    assert same.per_profile[0]["floor"]["E_h_mean"] == 0.0 and same.summary["accuracy_floor"] == 1.0
+    assert same.per_profile[0]["floor"]["exit_bias_s"] in (0.0, None)
+    spec = load_scene_spec("pile", scale=SCALE)
+    with pytest.raises(ValueError):
+        PD.pile_twin_run(X.common.load_predictor(pile_model), spec, pile_state,
+                         Profile("c", [0.0], {"outlet_velocity": [0.3]}), 0.2, amplitude=0.0)
+
+
 def test_a_constant_profile_is_the_built_in_discharge(pile_model, pile_state):
     """pile_profile_run under a constant profile exits the particles at the times
     pile-discharge's resolved run does (the same machinery)."""
@@ -120,6 +149,9 @@ def test_bench_rom_refuses_bad_input(tmp_path, capsys):
     assert "does not match the blade model" in capsys.readouterr().err
     assert main(["bench", "rom", "--json", str(tmp_path / "x.json"), "--experiments", "nope"]) == 2
     assert "unknown experiment" in capsys.readouterr().err
+    assert main(["bench", "rom", "--json", str(tmp_path / "x.json"), "--experiments", "heldout-pile",
+                 "--noise-floor", "-1"]) == 2
+    assert "--noise-floor must be" in capsys.readouterr().err
     bad = tmp_path / "bad.csv"
     bad.write_text("t,outlet_velocity,shovel\n0,1,2\n")
     assert main(["bench", "rom", "--json", str(tmp_path / "x.json"), "--profile", str(bad)]) == 2
