@@ -7,6 +7,10 @@ from __future__ import annotations
 import argparse
 
 
+TWIN_SEED_OFFSET = 1000
+"""pile-fill(-paper) --noise-floor: the resolved twin is the run of scene seed --seed + this."""
+
+
 def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", required=True, help="write the results here")
     p.add_argument("--experiments", nargs="+", default=None, metavar="NAME",
@@ -25,8 +29,9 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--heldout-time", type=float, default=20.0, help="heldout-pile: seconds per profile (default 20)")
     p.add_argument("--noise-floor", type=float, nargs="?", const=1e-6, default=None, metavar="M",
                    help="heldout-pile: also run a resolved twin of each profile with every initial position moved by "
-                        "about M m (default 1e-6) and report the same errors between the two resolved runs: the "
-                        "flow's own run-to-run scatter (doubles the resolved cost)")
+                        "about M m (default 1e-6); pile-fill, pile-fill-paper: the resolved run of scene seed "
+                        f"--seed + {TWIN_SEED_OFFSET} (another emitter stream; a saved one is reused). Reports the "
+                        "same errors between the two resolved runs: the flow's own run-to-run scatter")
     p.add_argument("--state-seed", type=int, default=0,
                    help="heldout-* and --profile: seed of the initial pile state / blade bed (default 0, the "
                         "built-in experiments' state); --seed seeds the profile generator")
@@ -134,6 +139,7 @@ def _handler(args: argparse.Namespace) -> int:
         print(f"pile model {pile_model} (scale {args.pile_scale:g})", flush=True)
     if needs_blade:
         print(f"blade model {blade_model} (scale {args.blade_scale:g})", flush=True)
+    twin_seed = None if args.noise_floor is None else args.seed + TWIN_SEED_OFFSET
     results = []
     for name in exps:
         if name == "pile-discharge":
@@ -142,7 +148,7 @@ def _handler(args: argparse.Namespace) -> int:
         elif name == "pile-fill":
             results.append(X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time,
                                        dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
-                                       field_correction=args.field_correction, eps=args.eps,
+                                       field_correction=args.field_correction, eps=args.eps, twin_seed=twin_seed,
                                        **({} if args.surface_depth is None else
                                           {"surface_depth": args.surface_depth})))
         elif name == "blade":
@@ -159,7 +165,7 @@ def _handler(args: argparse.Namespace) -> int:
             results.append(X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
                                              dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
                                              field_correction=args.field_correction, eps=args.eps,
-                                             surface_depth=args.surface_depth))
+                                             surface_depth=args.surface_depth, twin_seed=twin_seed))
         elif name == "blade-paper":
             beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
             results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time))
@@ -352,6 +358,10 @@ def _scale_for(scene: str, model, given: float | None, fallback: float) -> float
 
 def _print_extra(r) -> None:
     ex = r.extrapolation or {}
+    fl = (r.extra or {}).get("accuracy_floor") if isinstance(getattr(r, "extra", None), dict) else None
+    if fl is not None:
+        print(f"  resolved twin (scene seed {r.extra['floor']['twin_seed']}): accuracy {100 * fl:.1f}% "
+              f"(model {100 * r.accuracy:.1f}%)", flush=True)
     if ex.get("predictions"):
         print(f"  {r.name}: {ex.get('extrapolating', 0)} of {ex['predictions']} predictions extrapolated "
               f"({100 * (ex.get('fraction') or 0):.0f}%; controls outside the envelope: {ex.get('outside_controls', 0)}, "

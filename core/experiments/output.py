@@ -50,12 +50,13 @@ def plot(results: list[ExperimentResult], out_dir: str | Path) -> list[Path]:
             continue
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
         s = r.series
-        for key in ("E_v", "E_v_weighted", "E_T", "E_h"):
+        for key in ("E_v", "E_v_weighted", "E_T", "E_h", "E_h_floor"):
             if s.get(key):
-                axes[0].plot(s["t"][: len(s[key])], s[key], label=key)
+                axes[0].plot(s["t"][: len(s[key])], s[key], ":" if key == "E_h_floor" else "-",
+                             label="E_h, resolved twin" if key == "E_h_floor" else key)
         axes[0].set_xlabel("t (s)")
         axes[0].set_ylabel("error")
-        pos = [v for key in ("E_v", "E_v_weighted", "E_T", "E_h") for v in (s.get(key) or [])
+        pos = [v for key in ("E_v", "E_v_weighted", "E_T", "E_h", "E_h_floor") for v in (s.get(key) or [])
                if v is not None and np.isfinite(v) and v > 0]
         if pos and max(pos) > 100 * min(pos):
             axes[0].set_yscale("log")  # a relative error that diverges as the hopper empties

@@ -36,7 +36,8 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
               eps: float = 0.01, surface_depth: float = 0.25, sample_dt: float = 1.0, seed: int = 0,
               progress: bool = False, rate_fraction: float = 0.6, name: str = "pile-fill",
               policy: dict | None = None, reuse_resolved: bool = False,
-              reference_dir: str | Path | None = None, field_correction: str | None = "auto") -> ExperimentResult:
+              reference_dir: str | Path | None = None, field_correction: str | None = "auto",
+              twin_seed: int | None = None) -> ExperimentResult:
     """Paper Fig. 8/9 (see module doc). ``surface_depth`` d_s, m: the paper's 0.5 m is for its
     scale-1 hopper (8.4 m deep); the scale-0.25 hopper is 2.1 m deep with the same particles, and
     0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md).
@@ -48,7 +49,9 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     ``reference_dir``, default the cache); with ``reuse_resolved`` a saved reference of the same
     scene, schedule, seed and engine code is used instead of running it again
     (``settings["resolved_reference"]["reused"]``; the speed-up then compares with that run's
-    timing)."""
+    timing). ``twin_seed``: also take (or run and save) the resolved run of another scene seed,
+    the same schedule with another emitter stream, and report the same E_h between the two resolved
+    runs (``extra["floor"]``, ``extra["accuracy_floor"]``): the flow's own run-to-run scatter."""
     from granrom.core.rom.adaptive import AdaptivePolicy
     from granrom.core.rom.scene import ReducedScene
     from granrom.core.rom.scene_setup import empty_state
@@ -72,35 +75,43 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
 
     from granrom.core.experiments import reference as R
 
-    sim = res_scene.sim
-    key = R.reference_key(spec, duration=duration, dt_red=dt_red, sample_dt=sample_dt, seed=seed,
-                          rate_fraction=rate_fraction, dt=sim.dt, experiment="pile-fill")
-    ref = R.load(name, key, reference_dir) if reuse_resolved else None
-    if ref is not None:
-        h_res, n_samples = list(ref.h), [int(k) for k in ref.n]
-        t_res, cpu_res, n_res = ref.t_res, ref.cpu_res, ref.n_final
-        ref_info = {"reused": True, "file": str(ref.path), "created": ref.created}
-        print(f"{name}: resolved run taken from {ref.path} (saved {ref.created}; its timing, not this run's)",
-              flush=True)
-    else:
+    def resolved(scene, seed_r: int, reuse: bool):
+        """The resolved run of scene seed ``seed_r`` (taken from a saved reference when ``reuse``
+        and one matches; else run and saved): (surfaces, N per sample, wall s, CPU s, final N, info)."""
+        sim = scene.sim
+        key = R.reference_key(spec, duration=duration, dt_red=dt_red, sample_dt=sample_dt, seed=seed_r,
+                              rate_fraction=rate_fraction, dt=sim.dt, experiment="pile-fill")
+        ref = R.load(name, key, reference_dir) if reuse else None
+        if ref is not None:
+            print(f"{name}: resolved run (seed {seed_r}) taken from {ref.path} (saved {ref.created}; its timing, "
+                  "not this run's)", flush=True)
+            return (list(ref.h), [int(k) for k in ref.n], ref.t_res, ref.cpu_res, ref.n_final,
+                    {"reused": True, "file": str(ref.path), "created": ref.created})
         timer = Timer()
-        h_res, n_samples = [], []
+        h, ns = [], []
         t0 = sim.t
         while sim.t - t0 < duration - 1e-9:
             tt = sim.t - t0
-            res_scene.set_controls(sched(np.floor(tt / sample_dt + 1e-9) * sample_dt))
+            scene.set_controls(sched(np.floor(tt / sample_dt + 1e-9) * sample_dt))
             timer(sim.step, max(1, int(math.ceil(dt_red / sim.dt - 1e-9))))
-            while sim.t - t0 >= (len(h_res) + 1) * sample_dt - 1e-9:
-                h_res.append(_fill_surface(sim.particles, grid, h0))
-                n_samples.append(int(sim.particles.n))
-        t_res, cpu_res = timer.total, timer.cpu
-        n_res = sim.particles.n
+            while sim.t - t0 >= (len(h) + 1) * sample_dt - 1e-9:
+                h.append(_fill_surface(sim.particles, grid, h0))
+                ns.append(int(sim.particles.n))
         try:
-            ref_info = {"reused": False, "file": str(R.save(name, key, h_res, n_samples, t_res, cpu_res, n_res,
-                                                           reference_dir))}
+            info = {"reused": False, "file": str(R.save(name, key, h, ns, timer.total, timer.cpu, sim.particles.n,
+                                                       reference_dir))}
         except OSError as e:  # a full or read-only cache must not cost the run
             print(f"{name}: could not save the resolved reference ({e})", flush=True)
-            ref_info = {"reused": False, "file": None, "error": str(e)}
+            info = {"reused": False, "file": None, "error": str(e)}
+        return h, ns, timer.total, timer.cpu, sim.particles.n, info
+
+    h_res, n_samples, t_res, cpu_res, n_res, ref_info = resolved(res_scene, seed, reuse_resolved)
+    twin = None
+    if twin_seed is not None:
+        if int(twin_seed) == int(seed):
+            raise ValueError(f"the resolved twin needs another seed than the run's ({seed})")
+        # always reused when saved: the twin is a reference, not the run being timed
+        twin = resolved(build_scene(spec, seed=int(twin_seed)), int(twin_seed), True)
     # adaptive, from the empty hopper (the service's adaptive scene)
     pol = AdaptivePolicy(**{"eps": eps, "v0": 1.0, "surface_depth": surface_depth, **(policy or {})})
 
@@ -137,6 +148,14 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     keep = (vol >= 0.2 * vol.max()) if vol.size and vol.max() > 0 else np.zeros(len(eh), bool)
     finite = [e for e, k in zip(eh, keep) if k and np.isfinite(e)]
     err = float(np.mean(finite)) if finite else 1.0
+    floor = None
+    if twin is not None:
+        m = min(len(h_res), len(twin[0]))
+        eh_twin = [M.surface_height_error(h_res[i], twin[0][i], cell, h0=h0) for i in range(m)]
+        used = [e for e, k in zip(eh_twin, keep[:m]) if k and np.isfinite(e)]
+        floor = {"twin_seed": int(twin_seed), "E_h_mean": float(np.mean(used)) if used else None,
+                 "E_h_median": float(np.median(used)) if used else None, "samples_used": len(used),
+                 "reference": twin[5], "E_h": [float(e) for e in eh_twin]}
     return ExperimentResult(
         name=name, mode="adaptive", t_real=duration, t_res=t_res, t_red=t_red,
         reduction=rs.reduction_factor(), error=err,
@@ -156,10 +175,14 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
                "reduced_steps": rs.stats.steps, "engine_steps": int(sim2.step_count),
                "reduction_particle_weighted": (float(np.sum(rs.stats.n_resolved_samples))
                                                / max(float(np.sum(rs.stats.n_total_samples)), 1.0)),
-               "parking": rs.split.parking_stats(), "release": rs.split.release_stats()},
+               "parking": rs.split.parking_stats(), "release": rs.split.release_stats(),
+               **({} if floor is None else {"floor": {k: v for k, v in floor.items() if k != "E_h"},
+                                           "accuracy_floor": (None if floor["E_h_mean"] is None
+                                                              else 1.0 - floor["E_h_mean"])})},
         extrapolation=extrap,
         series={"t": ts, "E_h": eh, "N_resolved": n_samples, "N_A": list(map(int, rs.stats.n_resolved_samples)),
-                "N": list(map(int, rs.stats.n_total_samples))})
+                "N": list(map(int, rs.stats.n_total_samples)),
+                **({} if floor is None else {"E_h_floor": floor["E_h"][: len(eh)]})})
 
 
 def _fill_surface(p, grid, h0: np.ndarray) -> np.ndarray:

@@ -69,6 +69,15 @@ def test_pile_fill_saves_its_resolved_run_and_reuses_only_the_same_one(pile_mode
     blocked.write_text("a file where the folder would be")
     r = X.pile_fill(pile_model, **{**kw, "reference_dir": blocked})
     assert r.settings["resolved_reference"]["file"] is None and "error" in r.settings["resolved_reference"]
+    # a resolved twin of another seed: taken from its saved reference (seed 1 above), E_h between
+    # the two resolved runs reported as the floor; the same seed is refused
+    tw = X.pile_fill(pile_model, reuse_resolved=True, twin_seed=1, **kw)
+    fl = tw.extra["floor"]
+    assert fl["twin_seed"] == 1 and fl["reference"]["reused"] is True and fl["samples_used"] >= 1
+    assert len(tw.series["E_h_floor"]) == len(tw.series["E_h"]) and tw.extra["accuracy_floor"] <= 1.0
+    assert len(list(tmp_path.glob("pile-fill-*.npz"))) == 2
+    with pytest.raises(ValueError):
+        X.pile_fill(pile_model, reuse_resolved=True, twin_seed=0, **kw)
     # a key that differs in anything (here the engine code) finds nothing
     key = R.reference_key(load_scene_spec("pile", scale=SCALE), x=1)
     assert R.load("pile-fill", {**key, "engine_code": "0" * 16}, tmp_path) is None
@@ -209,6 +218,11 @@ def test_pile_fill_paper_and_the_cli_pass_the_adaptive_thresholds(monkeypatch, t
     rc = main(["bench", "rom", "--json", str(tmp_path / "r.json"), "--experiments", "pile-fill-paper",
                "--pile-model", str(model), "--surface-depth", "0.35", "--eps", "0.02", "--threads", "1"])
     assert rc == 0 and seen[2]["surface_depth"] == 0.35 and seen[2]["eps"] == 0.02
+    assert seen[2]["twin_seed"] is None
+    assert main(["bench", "rom", "--json", str(tmp_path / "r.json"), "--experiments", "pile-fill-paper",
+                 "--pile-model", str(model), "--noise-floor", "--seed", "3", "--threads", "1"]) == 0
+    assert seen[3]["twin_seed"] == 1003 and seen[3]["seed"] == 3
+    seen.pop()
     for bad in (["--eps", "0"], ["--surface-depth", "-0.1"]):
         assert main(["bench", "rom", "--json", str(tmp_path / "x.json"), "--experiments", "pile-fill-paper",
                      "--pile-model", str(model), *bad]) == 2
