@@ -7,8 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from granrom.core.experiments.common import (ExperimentResult, Timer, check_grid, coarse_grain_particles,
-                                             extrapolation_since, load_predictor)
+from granrom.core.experiments.common import (ExperimentResult, Timer, check_grid, check_twin_amplitude,
+                                             coarse_grain_particles, extrapolation_since, load_predictor,
+                                             perturb_positions)
 from granrom.core.rom import metrics as M
 
 
@@ -74,7 +75,7 @@ def push_window(profile) -> tuple[float, float]:
 def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = None, dt_red: float = 1 / 60,
           cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0, progress: bool = False,
           overrides: dict[str, Any] | None = None, name: str = "blade", trajectory=None,
-          pred=None) -> ExperimentResult:
+          pred=None, twin: float | None = None) -> ExperimentResult:
     """Paper Fig. 12-14 (see module doc).
 
     ``trajectory``: the blade's prescribed motion, ``"standard"`` (default) or a control profile
@@ -89,7 +90,10 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     without the inertial term (weight and contact forces: what the model is trained on). The
     push-phase errors of fx (:func:`push_force_errors`) are in ``extra["force"]``: of the model
     on the resolved occupancy, and of the reduced run's force averaged over the same windows.
-    ``overrides``: scene spec fields (e.g. ``{"bed_front_margin": 2.5}``)."""
+    ``overrides``: scene spec fields (e.g. ``{"bed_front_margin": 2.5}``). ``twin`` (m): also run
+    a resolved twin from the bed with every particle moved by about this much
+    (:func:`~granrom.core.experiments.common.perturb_positions`) and report the final-surface E_h
+    and the push-phase fx error between the two resolved runs (``extra["floor"]``)."""
     from granrom.core.cg.fields import particle_surface_height
     from granrom.core.grid import GridSpec
     from granrom.core.rom.scene import ReducedScene
@@ -97,6 +101,8 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     from granrom.core.scene.scene import build_scene
     from granrom.core.scene.spec import load_scene_spec
 
+    if twin is not None:
+        check_twin_amplitude(twin)
     spec = load_scene_spec("blade", scale=scale, **(overrides or {}))
     traj = "standard" if trajectory is None else trajectory
     custom = not isinstance(traj, str)
@@ -110,36 +116,43 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     if duration is None:
         duration = float(sum(ph[0] for ph in spec.trajectory_phases())) if hasattr(spec, "trajectory_phases") else 9.0
     v0 = float(getattr(pred.model, "v0", 0.0) or 1.0)
-    sim = res_scene.sim
-    b = res_scene.body
-    weight = float(sim.bodies.mass[b]) * (-np.asarray(sim.gravity, dtype=np.float64))
-    # resolved: E_v of the model on the resolved state, measured force
-    timer = Timer()
-    ts, ev, f_res, f_qs, f_pred = [], [], [], [], []
-    t0 = sim.t
-    while sim.t - t0 < duration - 1e-9:
-        nsteps = max(1, int(round(sample_dt / sim.dt)))
-        acc = np.zeros(3)
-        acc_qs = np.zeros(3)
-        for _ in range(nsteps):  # force time-averaged over the sample (paper: 1/6 s)
-            timer(sim.step, 1)
-            acc += sim.bodies.reaction[b]
-            acc_qs += weight - sim.bodies.contact_force[b]
-        f_res.append((acc / nsteps).tolist())
-        f_qs.append((acc_qs / nsteps).tolist())
-        org = grid.world_origin(sim.bodies.position[b])
-        f = coarse_grain_particles(sim.particles, grid, origin=org)
-        c = _blade_controls(names, sim.bodies.velocity[b])
-        out = pred.predict(f.occupancy, [c[n] for n in names])
-        ts.append(sim.t - t0)
-        ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=f.mass_density > 0))
-        f_pred.append(None if out.force is None else np.asarray(out.force, float).tolist())
-    t_res, cpu_res = timer.total, timer.cpu
-    # the final surfaces on a world grid over the bed
     L, W = spec.bed_length, spec.bed_width_eff
     bed_grid = GridSpec((0.0, -0.5 * W, -0.5), (L, W, 3.0), (max(1, int(L / 0.1)), max(1, int(W / 0.1)), 1))
+
+    def resolved(scene):
+        """One resolved run: E_v of the model on the resolved state, measured force, final surface."""
+        sim = scene.sim
+        b = scene.body
+        weight = float(sim.bodies.mass[b]) * (-np.asarray(sim.gravity, dtype=np.float64))
+        timer = Timer()
+        ts, ev, f_res, f_qs, f_pred = [], [], [], [], []
+        t0 = sim.t
+        while sim.t - t0 < duration - 1e-9:
+            nsteps = max(1, int(round(sample_dt / sim.dt)))
+            acc = np.zeros(3)
+            acc_qs = np.zeros(3)
+            for _ in range(nsteps):  # force time-averaged over the sample (paper: 1/6 s)
+                timer(sim.step, 1)
+                acc += sim.bodies.reaction[b]
+                acc_qs += weight - sim.bodies.contact_force[b]
+            f_res.append((acc / nsteps).tolist())
+            f_qs.append((acc_qs / nsteps).tolist())
+            org = grid.world_origin(sim.bodies.position[b])
+            f = coarse_grain_particles(sim.particles, grid, origin=org)
+            c = _blade_controls(names, sim.bodies.velocity[b])
+            out = pred.predict(f.occupancy, [c[n] for n in names])
+            ts.append(sim.t - t0)
+            ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=f.mass_density > 0))
+            f_pred.append(None if out.force is None else np.asarray(out.force, float).tolist())
+        # the final surface on a world grid over the bed
+        p = sim.particles
+        h = particle_surface_height(p.x[: p.n], p.radius[: p.n], bed_grid)
+        return timer, ts, ev, f_res, f_qs, f_pred, h
+
+    sim = res_scene.sim
     p = sim.particles
-    h_res = particle_surface_height(p.x[: p.n], p.radius[: p.n], bed_grid)
+    timer, ts, ev, f_res, f_qs, f_pred, h_res = resolved(res_scene)
+    t_res, cpu_res = timer.total, timer.cpu
     # reduced (engine resolves particles outside the co-moving grid until at rest), on the same
     # settled bed with the same trajectory (the service's reduced scene, with the engine)
     red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed), grid=grid, engine=True,
@@ -176,6 +189,17 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
             m = (tr > te - sample_dt + 1e-9) & (tr <= te + 1e-9)
             red_avg.append(fr[m].mean(axis=0).tolist() if m.any() else [np.nan] * 3)
         force_err["reduced"] = push_force_errors(ts, f_qs, red_avg, t_push, sample_dt)
+    floor = None
+    if twin is not None:
+        tw_scene = build_scene(spec, seed=seed, trajectory=traj)
+        perturb_positions(tw_scene.sim.particles, twin)
+        tw_scene.sim.invalidate()
+        _, ts_tw, _, _, fqs_tw, _, h_tw = resolved(tw_scene)
+        e_tw = M.surface_height_error(h_res, h_tw, float(bed_grid.voxel_size[0] * bed_grid.voxel_size[1]), h0=-0.0)
+        floor = {"perturbation_m": float(twin), "E_h_final": float(e_tw) if np.isfinite(e_tw) else None}
+        if t_push is not None:
+            fe = push_force_errors(ts, f_qs, fqs_tw[: len(ts)], t_push, sample_dt)
+            floor["force_rel_error"] = fe.get("fx_mean_relative_error")
     return ExperimentResult(
         name=name, mode="reduced", t_real=duration, t_res=t_res, t_red=t_red, reduction=rs.reduction_factor(),
         error=float(e_h if np.isfinite(e_h) else 1.0), error_measure="final-surface relative E_h (eq. 13)",
@@ -184,7 +208,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
                   "controls": names, "dt": float(sim.dt), "overrides": dict(overrides or {}),
                   "trajectory": traj.name if custom else traj, "t_push": list(t_push) if t_push else None},
         extra={"E_v_mean": float(np.mean(ev)) if ev else None, "force": force_err,
-               "cpu_res_s": cpu_res, "cpu_red_s": cpu_red},
+               "cpu_res_s": cpu_res, "cpu_red_s": cpu_red, **({} if floor is None else {"floor": floor})},
         extrapolation=extrap,
         series={"t": ts, "E_v": ev, "force_resolved": f_res, "force_resolved_quasi_static": f_qs,
                 "force_model_on_resolved": f_pred, "force_reduced": f_red})

@@ -28,8 +28,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
                    help="heldout-*: number of generated held-out profiles (default 5)")
     p.add_argument("--heldout-time", type=float, default=20.0, help="heldout-pile: seconds per profile (default 20)")
     p.add_argument("--noise-floor", type=float, nargs="?", const=1e-6, default=None, metavar="M",
-                   help="heldout-pile: also run a resolved twin of each profile with every initial position moved by "
-                        "about M m (default 1e-6); pile-fill, pile-fill-paper: the resolved run of scene seed "
+                   help="heldout-pile, heldout-blade: also run a resolved twin of each profile with every initial "
+                        "position moved by about M m (default 1e-6); pile-fill, pile-fill-paper: the resolved run of scene seed "
                         f"--seed + {TWIN_SEED_OFFSET} (another emitter stream; a saved one is reused). Reports the "
                         "same errors between the two resolved runs: the flow's own run-to-run scatter")
     p.add_argument("--state-seed", type=int, default=0,
@@ -160,7 +160,8 @@ def _handler(args: argparse.Namespace) -> int:
                                           field_correction=args.field_correction, noise_floor=args.noise_floor))
         elif name == "heldout-blade":
             results.append(H.heldout_blade(blade_model, k=args.profiles, profile_seed=args.seed,
-                                           scale=args.blade_scale, seed=args.state_seed, progress=True))
+                                           scale=args.blade_scale, seed=args.state_seed, progress=True,
+                                           noise_floor=args.noise_floor))
         elif name == "pile-fill-paper":
             results.append(X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
                                              dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
@@ -375,10 +376,12 @@ def _print_extra(r) -> None:
             def g(x):
                 return "n/a" if x is None else f"{x:.3g}"
 
+            other = (f"fx error {g(summ.get('force_rel_error_floor'))} (model {g(summ.get('force_rel_error'))})"
+                     if "force_rel_error_floor" in summ else
+                     f"exit MAD / mean exit {g(summ.get('exit_mad_over_mean_exit_floor'))} "
+                     f"(model {g(summ.get('exit_mad_over_mean_exit'))})")
             print(f"  resolved twin (positions moved by {summ['noise_floor_perturbation_m']:g} m): accuracy "
-                  f"{100 * summ['accuracy_floor']:.1f}% (model {100 * r.accuracy:.1f}%), exit MAD / mean exit "
-                  f"{g(summ.get('exit_mad_over_mean_exit_floor'))} (model {g(summ.get('exit_mad_over_mean_exit'))})",
-                  flush=True)
+                  f"{100 * summ['accuracy_floor']:.1f}% (model {100 * r.accuracy:.1f}%), {other}", flush=True)
 
 
 def register(tree) -> None:

@@ -143,3 +143,16 @@ def warm_once(pred, make_scene, controls: dict[str, float], dt_red: float, key: 
     for k, v in counts.items():
         pred.extrapolation[k] = v
     _WARMED.add(key)
+
+
+def check_twin_amplitude(amplitude: float) -> None:
+    """A resolved twin's perturbation must be a positive, finite length (m)."""
+    if not (np.isfinite(amplitude) and amplitude > 0):
+        raise ValueError(f"the twin's perturbation must be a positive length in m, got {amplitude}")
+
+
+def perturb_positions(p, amplitude: float, seed: int = 0) -> None:
+    """Move every live row of ``p`` (:class:`~granrom.core.dem.state.Particles`) by a normal
+    deviate of standard deviation ``amplitude`` (m) per axis, in place: the resolved twin's
+    microscopic change (see ``--noise-floor`` in docs/profiles.md)."""
+    p.x[: p.n] += np.random.default_rng(seed).normal(0.0, float(amplitude), (p.n, 3))

@@ -260,9 +260,14 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
 # -- blade -----------------------------------------------------------------------------------
 def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_seed: int = 0, scale: float = 0.25,
                   dt_red: float = 1 / 60, cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0,
-                  beyond: float = 0.2, name: str = "heldout-blade", progress: bool = False) -> ProfilesResult:
+                  beyond: float = 0.2, name: str = "heldout-blade", progress: bool = False,
+                  noise_floor: float | None = None) -> ProfilesResult:
     """``heldout-blade`` (see module doc): ``profiles`` (blade trajectory profiles; default ``k``
-    held-out ones of generator seed ``profile_seed``) on the settled bed of ``seed``."""
+    held-out ones of generator seed ``profile_seed``) on the settled bed of ``seed``.
+    ``noise_floor`` (m): a resolved twin per profile from the bed with the particles moved by
+    about this much; the final-surface E_h and the push fx error between the two resolved runs
+    per profile (``floor``) and their medians (``summary["accuracy_floor"]``,
+    ``summary["force_rel_error_floor"]``)."""
     from granrom.core.experiments.blade import blade
     from granrom.core.profiles import check_scene_controls
     from granrom.core.profiles.heldout import heldout_profiles
@@ -278,7 +283,7 @@ def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_see
     rows, series = [], []
     for p in profiles:
         r = blade(model_path, scale=scale, dt_red=dt_red, cfl=cfl, sample_dt=sample_dt, seed=seed, trajectory=p,
-                  pred=pred, name=name)
+                  pred=pred, name=name, twin=noise_floor)
         fm = (r.extra.get("force") or {}).get("model_on_resolved") or {}
         fr = (r.extra.get("force") or {}).get("reduced") or {}
         vx_lo, vx_hi = p.range("blade_velocity") if "blade_velocity" in p.names else (0.0, 0.0)
@@ -294,13 +299,17 @@ def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_see
                "force_rms_rel_error": _num(fm.get("fx_rms_relative_error")),
                "force_rel_error_reduced": _num(fr.get("fx_mean_relative_error")),
                "n_particles": r.n_particles, "reduction": r.reduction,
-               "extrapolated_fraction": r.extrapolated_fraction, "extrapolation": r.extrapolation}
+               "extrapolated_fraction": r.extrapolated_fraction, "extrapolation": r.extrapolation,
+               **({"floor": r.extra["floor"]} if "floor" in r.extra else {})}
         rows.append(row)
         series.append({"profile": p.name, **r.series, "controls_t": p.t.tolist(),
                        "controls": {c: v.tolist() for c, v in p.values.items()}})
         if progress:
+            fl = row.get("floor")
             print(f"  {p.name}: final E_h {row['E_h_final']:.3f}, fx error {row['force_rel_error']}, "
-                  f"speed-up {row['speedup']:.3g}", flush=True)
+                  f"speed-up {row['speedup']:.3g}"
+                  + (f"; resolved twin: final E_h {fl['E_h_final']}, fx error {fl.get('force_rel_error')}"
+                     if fl else ""), flush=True)
     eh = _median(r["E_h_final"] for r in rows)
     ex = _extrap_total(rows)
     summary = {"speedup": _median(r["speedup"] for r in rows),
@@ -310,6 +319,14 @@ def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_see
                                                if r["force_rel_error"] is not None), default=None),
                "force_rel_error_reduced": _median(r["force_rel_error_reduced"] for r in rows),
                "E_v": _median(r["E_v"] for r in rows), "E_h_median": eh, "extrapolated_fraction": ex["fraction"]}
+    if noise_floor is not None:
+        fe = _median(r["floor"]["E_h_final"] for r in rows)
+        summary.update({"noise_floor_perturbation_m": float(noise_floor), "E_h_floor_median": fe,
+                        "accuracy_floor": None if fe is None else 1.0 - fe,
+                        "force_rel_error_floor": _median(r["floor"].get("force_rel_error") for r in rows),
+                        "force_rel_error_floor_abs_max": max(
+                            (abs(r["floor"]["force_rel_error"]) for r in rows
+                             if r["floor"].get("force_rel_error") is not None), default=None)})
     return ProfilesResult(
         name=name, mode="reduced", t_real=float(sum(r["duration_s"] for r in rows)),
         t_res=float(sum(r["t_res"] for r in rows)), t_red=float(sum(r["t_red"] for r in rows)),

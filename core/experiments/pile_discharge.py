@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from granrom.core.experiments.common import (ExperimentResult, Timer, check_grid, coarse_grain_particles,
-                                             extrapolation_since, load_predictor, warm_once)
+                                             check_twin_amplitude, extrapolation_since, load_predictor, perturb_positions,
+                                             warm_once)
 from granrom.core.rom import metrics as M
 
 
@@ -152,12 +153,6 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
             "field_correction": red.field_correction}
 
 
-def perturb_positions(p, amplitude: float, seed: int = 0) -> None:
-    """Move every live row of ``p`` by a normal deviate of standard deviation ``amplitude`` (m) per
-    axis, in place (the resolved twin's microscopic change)."""
-    p.x[: p.n] += np.random.default_rng(seed).normal(0.0, float(amplitude), (p.n, 3))
-
-
 def pile_twin_run(pred, spec, state, profile, duration: float, amplitude: float = 1e-6, sample_dt: float = 0.5,
                   seed: int = 0, control_dt: float = 1 / 60, perturbation_seed: int = 0) -> dict:
     """A resolved twin of :func:`pile_profile_run`'s resolved run: the same ``state``, profile,
@@ -170,8 +165,7 @@ def pile_twin_run(pred, spec, state, profile, duration: float, amplitude: float 
     from granrom.core.experiments.pile_fill import hopper_floor
     from granrom.core.scene.scene import build_scene
 
-    if not (np.isfinite(amplitude) and amplitude > 0):
-        raise ValueError(f"the twin's perturbation must be a positive length in m, got {amplitude}")
+    check_twin_amplitude(amplitude)
     sc = build_scene(spec, seed=seed, state=state)
     perturb_positions(sc.sim.particles, amplitude, perturbation_seed)
     sc.sim.invalidate()

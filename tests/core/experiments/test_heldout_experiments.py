@@ -95,8 +95,37 @@ def test_heldout_blade_small(tmp_path):
     p = row["per_profile"][0]
     assert p["t_push"] == [pytest.approx(0.2), pytest.approx(0.4)] and p["duration_s"] == pytest.approx(0.5)
     assert p["extrapolation"]["predictions"] >= 2
+    assert "floor" not in p and "accuracy_floor" not in r.summary
     (png,) = H.plot_profiles_result(r, tmp_path / "plots")
     assert png.exists()
+
+
+def test_heldout_blade_noise_floor(tmp_path, monkeypatch):
+    """The blade's resolved twin is the same bed and trajectory resolved again: with its move of
+    the particles switched off it is the resolved run itself (final-surface E_h and push fx error
+    exactly 0); the move itself is a seeded normal deviate of the given size."""
+    import importlib
+
+    from granrom.core.dem.state import Particles
+    from granrom.core.experiments.common import perturb_positions
+
+    B = importlib.import_module("granrom.core.experiments.blade")  # the module, not the function
+    grid = load_scene_spec("blade", scale=SCALE).grid()
+    model = train_synthetic_model(tmp_path / "blade.h5", scene="blade", grid=grid, seed=0)
+    profs = [phases_profile([(0.2, 1.0, -0.5), (0.5, 1.0, 0.0), (0.1, 0.0, 0.5)], "p1")]  # 2 push samples
+    monkeypatch.setattr(B, "perturb_positions", lambda p, amplitude, seed=0: None)
+    same = H.heldout_blade(model, profiles=profs, noise_floor=1e-6)
+    fl = same.per_profile[0]["floor"]
+    assert fl["perturbation_m"] == 1e-6 and fl["E_h_final"] == 0.0 and fl["force_rel_error"] == 0.0
+    assert same.summary["accuracy_floor"] == 1.0 and same.summary["force_rel_error_floor"] == 0.0
+    p = Particles.from_arrays(np.zeros((2000, 3)), np.full(2000, 0.05), 2500.0)
+    perturb_positions(p, 1e-6, seed=3)
+    assert np.std(p.x[: p.n]) == pytest.approx(1e-6, rel=0.05)
+    q = Particles.from_arrays(np.zeros((2000, 3)), np.full(2000, 0.05), 2500.0)
+    perturb_positions(q, 1e-6, seed=3)
+    assert np.array_equal(p.x[: p.n], q.x[: q.n])
+    with pytest.raises(ValueError):
+        B.blade(model, scale=SCALE, trajectory=profs[0], twin=-1.0)
 
 
 def test_bench_rom_without_matplotlib_writes_the_json_and_skips_the_plots(pile_model, pile_state, tmp_path,
