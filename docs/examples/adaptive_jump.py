@@ -5,6 +5,10 @@ largest overlap of a resolved particle with a wall, in radii, both sampled every
 
     python docs/examples/adaptive_jump.py --mode resolved
     python docs/examples/adaptive_jump.py --mode adaptive --cap 1     # 0: no cap
+    python docs/examples/adaptive_jump.py --mode resolved --perturb 1e-6 --perturb-seed 2   # a twin
+
+``--perturb M`` moves every particle of the state by a normal deviate of M m per axis first
+(``--perturb-seed``): the run-to-run scatter of the two extremes measured here.
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ import numpy as np
 
 from granrom.core.dem.operations import Callback, EveryTime
 from granrom.core.dem.stability import wall_contacts
+from granrom.core.experiments.common import perturb_positions
 from granrom.core.rom.adaptive import AdaptivePolicy
 from granrom.core.rom.modelfile import load_model
 from granrom.core.rom.predictor import Predictor
@@ -26,7 +31,8 @@ from granrom.core.scene.spec import load_scene_spec
 from granrom.server.shipped import shipped_model, shipped_state
 
 
-def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.17) -> dict:
+def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.17, perturb: float = 0.0,
+         perturb_seed: int = 0) -> dict:
     spec = load_scene_spec("pile", scale=0.25)
     model = shipped_model("pile", scale=0.25)
     state = shipped_state(model)
@@ -44,6 +50,9 @@ def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.
                            predict_period=dt_red, v0=float(pred.model.v0))
         sim = red.scene.sim
     p = sim.particles
+    if perturb > 0:
+        perturb_positions(p, perturb, perturb_seed)
+        sim.invalidate()
     top0 = float(np.max(p.x[:p.n, 2] + p.radius[:p.n]))
     seen = {"top": top0, "wall": 0.0}
 
@@ -66,7 +75,8 @@ def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.
         else:
             red.step(dt_red, controls(t))
             t += dt_red
-    return {"mode": mode, "jump": jump, "cap": cap if mode == "adaptive" else None, "rise_m": seen["top"] - top0,
+    return {"mode": mode, "jump": jump, "cap": cap if mode == "adaptive" else None, "perturb_m": perturb,
+            "perturb_seed": perturb_seed if perturb > 0 else None, "rise_m": seen["top"] - top0,
             "wall_overlap_over_r": seen["wall"], "wall_s": time.perf_counter() - t0}
 
 
@@ -76,5 +86,7 @@ if __name__ == "__main__":
     ap.add_argument("--jump", type=float, default=0.9, help="outflow after 2 s, m/s")
     ap.add_argument("--cap", type=float, default=1.0, help="kinematic_overlap_speed, m/s (0: no cap)")
     ap.add_argument("--duration", type=float, default=4.0, help="simulated s")
+    ap.add_argument("--perturb", type=float, default=0.0, help="move every particle by about this much first, m")
+    ap.add_argument("--perturb-seed", type=int, default=0, help="seed of --perturb")
     a = ap.parse_args()
-    print(json.dumps(main(a.mode, a.jump, a.cap, a.duration)))
+    print(json.dumps(main(a.mode, a.jump, a.cap, a.duration, perturb=a.perturb, perturb_seed=a.perturb_seed)))
