@@ -372,8 +372,16 @@ def plot_profiles_result(r: ProfilesResult, out_dir: str | Path) -> list[Path]:
             if j is not None:
                 axes[2].plot(tc, j, drawstyle="steps-post" if s.get("interp") == "previous" else "default",
                              color=ln.get_color())
-        axes[0].set_ylim(bottom=0)
-        axes[0].set_xlabel("t (s)")
+        # E_h is relative to the remaining volume and diverges as the hopper empties: scale the
+        # axis to the samples the accuracy uses (resolved volume >= REMAINING_FRACTION)
+        used = [e for s in prof for key in ("E_h", "E_h_floor")
+                for e, v in zip(s.get(key) or [], s["volume_resolved"])
+                if e is not None and v is not None and v >= REMAINING_FRACTION and np.isfinite(e)]
+        if used:
+            axes[0].set_ylim(0, 1.25 * max(used))
+        else:
+            axes[0].set_ylim(bottom=0)
+        axes[0].set_xlabel(f"t (s)  (axis: samples with >= {100 * REMAINING_FRACTION:.0f}% of the volume)")
         axes[0].set_ylabel("E_h (eq. 13, relative)" + ("; dotted: resolved twin"
                                                        if any(x.get("E_h_floor") for x in prof) else ""))
         axes[0].set_title(f"{r.name}: accuracy {100 * r.accuracy:.1f}%")
