@@ -52,6 +52,8 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     timing). ``twin_seed``: also take (or run and save) the resolved run of another scene seed,
     the same schedule with another emitter stream, and report the same E_h between the two resolved
     runs (``extra["floor"]``, ``extra["accuracy_floor"]``): the flow's own run-to-run scatter."""
+    if twin_seed is not None and int(twin_seed) == int(seed):
+        raise ValueError(f"the resolved twin needs another seed than the run's ({seed})")
     from granrom.core.rom.adaptive import AdaptivePolicy
     from granrom.core.rom.scene import ReducedScene
     from granrom.core.rom.scene_setup import empty_state
@@ -108,8 +110,6 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     h_res, n_samples, t_res, cpu_res, n_res, ref_info = resolved(res_scene, seed, reuse_resolved)
     twin = None
     if twin_seed is not None:
-        if int(twin_seed) == int(seed):
-            raise ValueError(f"the resolved twin needs another seed than the run's ({seed})")
         # always reused when saved: the twin is a reference, not the run being timed
         twin = resolved(build_scene(spec, seed=int(twin_seed)), int(twin_seed), True)
     # adaptive, from the empty hopper (the service's adaptive scene)
