@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from granrom.core.experiments.common import ExperimentResult, load_predictor
+from granrom.core.experiments.common import ExperimentResult, check_twin_amplitude, load_predictor
 from granrom.core.rom import metrics as M
 
 HELDOUT_EXPERIMENTS = ("heldout-pile", "heldout-blade")
@@ -178,6 +178,9 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
     their median E_h): the run-to-run scatter of the flow itself, beside the model's error."""
     from granrom.core.experiments.pile_discharge import pile_profile_run
     from granrom.core.profiles import check_scene_controls
+
+    if noise_floor is not None:
+        check_twin_amplitude(noise_floor)
     from granrom.core.profiles.heldout import heldout_profiles
     from granrom.core.scene.pile_state import pile_state
     from granrom.core.scene.spec import load_scene_spec
@@ -270,6 +273,9 @@ def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_see
     ``summary["force_rel_error_floor"]``)."""
     from granrom.core.experiments.blade import blade
     from granrom.core.profiles import check_scene_controls
+
+    if noise_floor is not None:
+        check_twin_amplitude(noise_floor)
     from granrom.core.profiles.heldout import heldout_profiles
     from granrom.core.scene.spec import load_scene_spec
 

@@ -63,6 +63,8 @@ def test_heldout_pile_noise_floor_is_the_same_experiment_resolved_twice(pile_mod
     same = H.heldout_pile(pile_model, k=1, duration=0.4, sample_dt=0.2, state=pile_state, noise_floor=1e-6)
     assert same.per_profile[0]["floor"]["E_h_mean"] == 0.0 and same.summary["accuracy_floor"] == 1.0
     assert same.per_profile[0]["floor"]["exit_bias_s"] in (0.0, None)
+    with pytest.raises(ValueError):  # refused before any run
+        H.heldout_pile(pile_model, k=1, duration=0.4, sample_dt=0.2, state=pile_state, noise_floor=0.0)
     spec = load_scene_spec("pile", scale=SCALE)
     with pytest.raises(ValueError):
         PD.pile_twin_run(X.common.load_predictor(pile_model), spec, pile_state,
@@ -126,6 +128,8 @@ def test_heldout_blade_noise_floor(tmp_path, monkeypatch):
     assert np.array_equal(p.x[: p.n], q.x[: q.n])
     with pytest.raises(ValueError):
         B.blade(model, scale=SCALE, trajectory=profs[0], twin=-1.0)
+    with pytest.raises(ValueError):
+        H.heldout_blade(model, profiles=profs, noise_floor=float("nan"))
 
 
 def test_bench_rom_without_matplotlib_writes_the_json_and_skips_the_plots(pile_model, pile_state, tmp_path,
