@@ -9,6 +9,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from granrom.core.dem.kernels.neighbours import bin_particles
 from granrom.core.jitflags import JIT
 
 
@@ -21,7 +22,8 @@ def cell_list(x: np.ndarray, n: int, cell: float, sel: np.ndarray):
     (``m`` rows selected). Returns ``(lo, cell, d0, d1, d2, cof, cstart, rows)``: the box's lower
     corner (3,) m and the side used (m), the cell counts per axis, ``cof`` (n,) each selected
     row's flat cell ``c = i + d0 (j + d1 k)`` (-1 for the others), and the rows of cell ``c`` as
-    ``rows[cstart[c]:cstart[c + 1]]`` (``cstart`` (d0 d1 d2 + 1,), ``rows`` (n,), int64).
+    ``rows[cstart[c]:cstart[c + 1]]`` (``cstart`` (d0 d1 d2 + 1,), ``rows`` (m,), int64; within a
+    cell in row order). The binning is :func:`~granrom.core.dem.kernels.neighbours.bin_particles`.
     """
     lo0 = np.inf
     lo1 = np.inf
@@ -47,26 +49,23 @@ def cell_list(x: np.ndarray, n: int, cell: float, sel: np.ndarray):
         if d0 * d1 * d2 <= 8 * m + 64:
             break
         cell *= 1.26
-    nc = d0 * d1 * d2
-    cstart = np.zeros(nc + 1, dtype=np.int64)
-    cof = np.full(n, -1, dtype=np.int64)
+    # the selected rows, compacted in row order, binned by the engine's counting sort
+    idx = np.empty(m, dtype=np.int64)
+    k = 0
     for a in range(n):
-        if sel[a] == 0:
-            continue
-        c = (min(int((x[a, 0] - lo0) / cell), d0 - 1)
-             + d0 * (min(int((x[a, 1] - lo1) / cell), d1 - 1) + d1 * min(int((x[a, 2] - lo2) / cell), d2 - 1)))
-        cof[a] = c
-        cstart[c + 1] += 1
-    for c in range(nc):
-        cstart[c + 1] += cstart[c]
-    fill = cstart[:-1].copy()
-    rows = np.empty(n, dtype=np.int64)
-    for a in range(n):
-        if cof[a] >= 0:
-            rows[fill[cof[a]]] = a
-            fill[cof[a]] += 1
+        if sel[a] != 0:
+            idx[k] = a
+            k += 1
     lo = np.empty(3)
     lo[0] = lo0
     lo[1] = lo1
     lo[2] = lo2
+    dims = np.empty(3, dtype=np.int64)
+    dims[0] = d0
+    dims[1] = d1
+    dims[2] = d2
+    cell_of, cstart, local = bin_particles(x[idx], m, lo, dims, cell, np.arange(3))
+    cof = np.full(n, -1, dtype=np.int64)
+    cof[idx] = cell_of
+    rows = idx[local]
     return lo, cell, d0, d1, d2, cof, cstart, rows
