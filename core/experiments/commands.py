@@ -359,7 +359,7 @@ def _scale_for(scene: str, model, given: float | None, fallback: float) -> float
 
 def _print_extra(r) -> None:
     ex = r.extrapolation or {}
-    fl = (r.extra or {}).get("accuracy_floor") if isinstance(getattr(r, "extra", None), dict) else None
+    fl = r.extra.get("accuracy_floor")
     if fl is not None:
         print(f"  resolved twin (scene seed {r.extra['floor']['twin_seed']}): accuracy {100 * fl:.1f}% "
               f"(model {100 * r.accuracy:.1f}%)", flush=True)

@@ -73,7 +73,6 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     # at the same instants (the first chunk end at or after each sample time) with the same
     # control values: the surfaces change fast while filling (the stream), so surfaces a
     # fraction of a step apart differ by more than the model error
-    import math
 
     from granrom.core.experiments import reference as R
 
