@@ -108,6 +108,7 @@ class Simulation:
         self.step_count = 0
         self._user_dt = dt
         self._r_min = float(min_radius) if min_radius else np.inf
+        self._limits_key: tuple | None = None  # what the step was last checked for
         self._skin = skin
         self.dt = float(dt) if dt is not None else np.nan
         self.nlist: NeighbourList | None = None
@@ -154,10 +155,18 @@ class Simulation:
                        self.coordination)
 
     def _update_radius_limits(self) -> None:
+        """Track the smallest radius seen and check or set the step for it. The limits depend only
+        on that radius, the material and the contact settings, so they are evaluated again only
+        when one of those changed (an eigenvalue problem each: about 0.1 ms, and this runs at every
+        change of the particle set -- an outlet removal, an emitter insertion)."""
         p = self.particles
         if p.n:
             self._r_min = min(self._r_min, float(p.radius[: p.n].min()))
         if not np.isfinite(self._r_min):
+            return
+        key = (self._r_min, id(self.material), id(self.params), self.impact_velocity, self.dt_safety,
+               self.coordination, self._user_dt, self.dt)
+        if key == self._limits_key:
             return
         if self._skin is None:
             self._skin = 0.4 * self._r_min
@@ -171,6 +180,8 @@ class Simulation:
                     f"dt = {self._user_dt:.3g} s is above the stable limit {limit:.3g} s for radius "
                     f"{self._r_min:.3g} m (Rayleigh, Hertz and the damped rotational modes at "
                     f"{self.impact_velocity} m/s); use dt <= {limit:.3g} s (automatic: {self.auto_dt():.3g} s)")
+        self._limits_key = (self._r_min, id(self.material), id(self.params), self.impact_velocity, self.dt_safety,
+                            self.coordination, self._user_dt, self.dt)
 
     def set_kinematic_overlap_cap(self, speed: float | None) -> float:
         """Bound the overlap that a pair with a kinematic row (reduced particles, outlet pistons,
@@ -340,10 +351,12 @@ class Simulation:
         self._finish_step(m_step, m_build, m_over)
 
     def _ready(self) -> bool:
-        """Neighbour lists and forces are fresh for the current rows."""
+        """Neighbour lists and forces are fresh for the current rows (an empty set always is: an
+        emptied hopper used to be prepared again at every step, 0.1-0.2 ms each)."""
         p = self.particles
-        return self._forces_ok and not ((self.nlist is not None and self.nlist.version != p.version) or (
-            self.nlist is None and p.n))
+        if not p.n:
+            return self._forces_ok
+        return self._forces_ok and self.nlist is not None and self.nlist.version == p.version
 
     def _finish_step(self, m_step: float, m_build: float, m_over: float) -> None:
         """The rest of a step after the kick-drift (its squared displacements m_step, m_build and
