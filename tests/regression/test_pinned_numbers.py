@@ -12,7 +12,17 @@ durations. Models are synthetic ones trained in the test on each scene's grid.
 
 Regenerate (only when a change is *meant* to change the numbers, and say so in the commit)::
 
-    python tests/regression/test_pinned_numbers.py --write
+    python tests/regression/test_pinned_numbers.py --write              # pinned.npz
+    python tests/regression/test_pinned_numbers.py --write --platform   # pinned_platforms/<this platform>.npz
+
+Platforms. numba compiles for the host CPU with its own LLVM, so another CPU or numba release
+rounds some sums differently. Most cases stay within round-off anyway; the flows in
+:data:`CHAOTIC` amplify it (a pile discharging through its outlet, the adaptive split switching
+particles): there the same code gives other trajectories on another platform (on an AMD Zen 5
+with numba 0.68.1, ``E_T_mean`` 0.578 against 0.525 and N_A counts off by one). So: a fixture for
+this platform (``pinned_platforms/<cpu>-numba<version>-llvmlite<version>.npz``) is used for every
+case when there is one; else ``pinned.npz``, whose chaotic cases are compared only on the
+platform it was written on (its ``_platform`` entry) and skipped, saying so, elsewhere.
 """
 from __future__ import annotations
 
@@ -24,6 +34,7 @@ import numpy as np
 import pytest
 
 FIXTURE = Path(__file__).with_name("pinned.npz")
+PLATFORM_DIR = Path(__file__).with_name("pinned_platforms")
 RTOL, ATOL = 1e-7, 1e-9
 PILE_SCALE, BLADE_SCALE = 0.25, 0.5
 
@@ -198,13 +209,39 @@ def case_experiment_blade(tmp: Path) -> dict[str, np.ndarray]:
 
 CASES = {name[5:]: fn for name, fn in sorted(globals().items()) if name.startswith("case_")}
 SLOW = {"experiment_pile_fill", "experiment_blade", "runtime_adaptive_pile"}
+CHAOTIC = {"experiment_pile_discharge", "runtime_adaptive_pile"}
+"""Cases whose numbers another platform's rounding changes beyond round-off (module doc)."""
+
+
+def platform_signature() -> str:
+    """``<host cpu>-numba<version>-llvmlite<version>``: what decides numba's generated code."""
+    import llvmlite
+    import llvmlite.binding as ll
+    import numba
+
+    return f"{ll.get_host_cpu_name()}-numba{numba.__version__}-llvmlite{llvmlite.__version__}"
+
+
+def _fixture() -> tuple[Path, bool]:
+    """The fixture to compare with and whether it was written on this platform."""
+    own = PLATFORM_DIR / f"{platform_signature()}.npz"
+    if own.exists():
+        return own, True
+    if not FIXTURE.exists():
+        pytest.fail(f"{FIXTURE} is missing: run python {Path(__file__).name} --write")
+    with np.load(FIXTURE) as f:
+        written_on = str(f["_platform"]) if "_platform" in f.files else None
+    return FIXTURE, written_on == platform_signature()
 
 
 # ------------------------------------------------------------------------------ the tests
 def _expected(case: str) -> dict[str, np.ndarray]:
-    if not FIXTURE.exists():
-        pytest.fail(f"{FIXTURE} is missing: run python {Path(__file__).name} --write")
-    with np.load(FIXTURE) as f:
+    path, same_platform = _fixture()
+    if case in CHAOTIC and not same_platform:
+        pytest.skip(f"{case} is pinned for another platform than {platform_signature()} (a chaotic flow: "
+                    f"other rounding, other trajectory); write {PLATFORM_DIR.name}/<platform>.npz with "
+                    f"python {Path(__file__).name} --write --platform")
+    with np.load(path) as f:
         return {k.split("/", 1)[1]: f[k] for k in f.files if k.split("/", 1)[0] == case}
 
 
@@ -224,21 +261,25 @@ def test_pinned_numbers(case, tmp_path):
     _compare(case, CASES[case](tmp_path), _expected(case))
 
 
-def _write() -> None:
+def _write(platform: bool = False) -> None:
+    """Every case into ``pinned.npz`` (with this platform's signature) or, with ``platform``,
+    into this platform's own fixture."""
     import tempfile
 
-    arrays = {}
+    path = PLATFORM_DIR / f"{platform_signature()}.npz" if platform else FIXTURE
+    path.parent.mkdir(exist_ok=True)
+    arrays = {"_platform": np.asarray(platform_signature())}
     for case, fn in CASES.items():
         with tempfile.TemporaryDirectory() as d:
             for k, v in fn(Path(d)).items():
                 arrays[f"{case}/{k}"] = np.asarray(v)
         print(f"{case}: {sum(1 for k in arrays if k.startswith(case + '/'))} arrays", flush=True)
-    np.savez_compressed(FIXTURE, **arrays)
-    print(f"wrote {FIXTURE} ({FIXTURE.stat().st_size / 1024:.0f} KiB)")
+    np.savez_compressed(path, **arrays)
+    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)")
 
 
 if __name__ == "__main__":
     if "--write" in sys.argv:
-        _write()
+        _write(platform="--platform" in sys.argv)
     else:
         sys.exit(pytest.main([__file__, "-q"]))
