@@ -9,7 +9,7 @@ import numpy as np
 
 from granrom.core.experiments.common import (ExperimentResult, Timer, check_grid, check_twin_amplitude,
                                              coarse_grain_particles, extrapolation_since, load_predictor,
-                                             perturb_positions)
+                                             perturb_positions, sim_progress)
 from granrom.core.rom import metrics as M
 
 
@@ -93,7 +93,8 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     ``overrides``: scene spec fields (e.g. ``{"bed_front_margin": 2.5}``). ``twin`` (m): also run
     a resolved twin from the bed with every particle moved by about this much
     (:func:`~granrom.core.experiments.common.perturb_positions`) and report the final-surface E_h
-    and the push-phase fx error between the two resolved runs (``extra["floor"]``)."""
+    and the push-phase fx error between the two resolved runs (``extra["floor"]``). ``progress``: a bar
+    over simulated time for each run (stderr)."""
     from granrom.core.cg.fields import particle_surface_height
     from granrom.core.grid import GridSpec
     from granrom.core.rom.scene import ReducedScene
@@ -119,7 +120,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     L, W = spec.bed_length, spec.bed_width_eff
     bed_grid = GridSpec((0.0, -0.5 * W, -0.5), (L, W, 3.0), (max(1, int(L / 0.1)), max(1, int(W / 0.1)), 1))
 
-    def resolved(scene):
+    def resolved(scene, label: str = "resolved"):
         """One resolved run: E_v of the model on the resolved state, measured force, final surface."""
         sim = scene.sim
         b = scene.body
@@ -127,6 +128,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
         timer = Timer()
         ts, ev, f_res, f_qs, f_pred = [], [], [], [], []
         t0 = sim.t
+        bar = sim_progress(f"{name} {label} (bed {seed})", duration, progress)
         while sim.t - t0 < duration - 1e-9:
             nsteps = max(1, int(round(sample_dt / sim.dt)))
             acc = np.zeros(3)
@@ -144,6 +146,8 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
             ts.append(sim.t - t0)
             ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=f.mass_density > 0))
             f_pred.append(None if out.force is None else np.asarray(out.force, float).tolist())
+            bar.update(sim.t - t0 - bar.n)
+        bar.close()
         # the final surface on a world grid over the bed
         p = sim.particles
         h = particle_surface_height(p.x[: p.n], p.radius[: p.n], bed_grid)
@@ -162,11 +166,13 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     timer = Timer()
     t1 = sim2.t
     f_red, t_red_series = [], []
-    while sim2.t - t1 < duration - 1e-9:
-        c = _blade_controls(names, sim2.bodies.velocity[red.scene.body])
-        fl = timer(red.step, dt_red, c)
-        f_red.append(None if fl.force is None else np.asarray(fl.force, float).tolist())
-        t_red_series.append(sim2.t - t1)
+    with sim_progress(f"{name} reduced (bed {seed})", duration, progress) as bar:
+        while sim2.t - t1 < duration - 1e-9:
+            c = _blade_controls(names, sim2.bodies.velocity[red.scene.body])
+            fl = timer(red.step, dt_red, c)
+            f_red.append(None if fl.force is None else np.asarray(fl.force, float).tolist())
+            t_red_series.append(sim2.t - t1)
+            bar.update(sim2.t - t1 - bar.n)
     t_red, cpu_red = timer.total, timer.cpu
     extrap = extrapolation_since(pred, ex0)
     p2 = sim2.particles
@@ -194,7 +200,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
         tw_scene = build_scene(spec, seed=seed, trajectory=traj)
         perturb_positions(tw_scene.sim.particles, twin)
         tw_scene.sim.invalidate()
-        _, ts_tw, _, _, fqs_tw, _, h_tw = resolved(tw_scene)
+        _, ts_tw, _, _, fqs_tw, _, h_tw = resolved(tw_scene, "resolved twin")
         e_tw = M.surface_height_error(h_res, h_tw, float(bed_grid.voxel_size[0] * bed_grid.voxel_size[1]), h0=-0.0)
         floor = {"perturbation_m": float(twin), "E_h_final": float(e_tw) if np.isfinite(e_tw) else None}
         if t_push is not None:

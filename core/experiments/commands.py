@@ -149,10 +149,11 @@ def _handler(args: argparse.Namespace) -> int:
             results.append(X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time,
                                        dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
                                        field_correction=args.field_correction, eps=args.eps, twin_seed=twin_seed,
-                                       **({} if args.surface_depth is None else
+                                       progress=True, **({} if args.surface_depth is None else
                                           {"surface_depth": args.surface_depth})))
         elif name == "blade":
-            results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed))
+            results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed,
+                                   progress=True))
         elif name == "heldout-pile":
             results.append(H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                           duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
@@ -166,10 +167,10 @@ def _handler(args: argparse.Namespace) -> int:
             results.append(X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
                                              dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
                                              field_correction=args.field_correction, eps=args.eps,
-                                             surface_depth=args.surface_depth, twin_seed=twin_seed))
+                                             surface_depth=args.surface_depth, twin_seed=twin_seed, progress=True))
         elif name == "blade-paper":
             beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
-            results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time))
+            results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time, progress=True))
         else:
             raise ValueError(f"unknown experiment {name!r}; known: {', '.join(X.EXPERIMENTS)}")
         print(X.table(results[-1:]), flush=True)

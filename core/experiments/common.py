@@ -47,6 +47,17 @@ class ExperimentResult:
         return self.t_res / self.t_red if self.t_red > 0 else float("inf")
 
     @property
+    def speedup_cpu(self) -> float | None:
+        """t_res / t_red in process CPU time (``extra["speedup_cpu"]``, else from
+        ``extra["cpu_res_s"]`` / ``extra["cpu_red_s"]``); None when the run did not record it. It
+        is the fairer figure on a shared machine, and the one to read when the resolved run was a
+        saved reference timed under another load."""
+        if self.extra.get("speedup_cpu") is not None:
+            return float(self.extra["speedup_cpu"])
+        cr, cd = self.extra.get("cpu_res_s"), self.extra.get("cpu_red_s")
+        return float(cr) / float(cd) if cr is not None and cd else None
+
+    @property
     def accuracy(self) -> float:
         return 1.0 - self.error
 
@@ -54,6 +65,7 @@ class ExperimentResult:
         """The JSON entry of ``granrom bench rom``."""
         return {"name": self.name, "mode": self.mode, "t_res_over_t_real": self.t_res / self.t_real,
                 "t_red_over_t_real": self.t_red / self.t_real, "speedup": self.speedup,
+                "speedup_cpu": self.speedup_cpu,
                 "reduction": self.reduction, "accuracy": self.accuracy, "error_measure": self.error_measure,
                 "error": self.error, "t_real": self.t_real, "t_res": self.t_res, "t_red": self.t_red,
                 "n_particles": self.n_particles,
@@ -61,6 +73,17 @@ class ExperimentResult:
                 "peak_particles": int(self.n_particles if self.peak_particles is None else self.peak_particles),
                 "extrapolated_fraction": self.extrapolated_fraction, "extrapolation": self.extrapolation,
                 "settings": self.settings, "extra": self.extra}
+
+
+def sim_progress(desc: str, total: float, enabled: bool = True):
+    """A tqdm bar over simulated time (``total`` s; advance it with ``bar.update(dt)``), on
+    stderr; a disabled one when ``enabled`` is false. For the long runs of ``bench rom`` (a
+    resolved pile-fill-paper run takes about an hour)."""
+    from tqdm.auto import tqdm
+
+    return tqdm(total=float(total), desc=desc, unit="s", unit_scale=False, disable=not enabled,
+                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s simulated [{elapsed}<{remaining}]",
+                mininterval=2.0, leave=False)
 
 
 class Timer:

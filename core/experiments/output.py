@@ -9,14 +9,21 @@ import numpy as np
 from granrom.core.experiments.common import ExperimentResult
 
 
+def _cpu(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3g}"
+
+
 def table(results: list[ExperimentResult]) -> str:
-    """Paper-Table-1-style text table."""
+    """Paper-Table-1-style text table; the speed-up in wall time and, beside it, in process CPU
+    time (where the run recorded it: the fairer one on a shared machine or with a reused
+    resolved run)."""
     head = f"{'experiment':16s} {'mode':9s} {'N':>7s} {'t_res/t_real':>12s} {'t_red/t_real':>12s} " \
-           f"{'speed-up':>9s} {'reduction':>9s} {'accuracy':>9s}  error measure"
+           f"{'speed-up':>9s} {'(CPU)':>7s} {'reduction':>9s} {'accuracy':>9s}  error measure"
     lines = [head, "-" * len(head)]
     for r in results:
         lines.append(f"{r.name:16s} {r.mode:9s} {r.n_particles:7d} {r.t_res / r.t_real:12.3g} "
-                     f"{r.t_red / r.t_real:12.3g} {r.speedup:9.3g} {r.reduction:9.3g} {100 * r.accuracy:8.1f}%  "
+                     f"{r.t_red / r.t_real:12.3g} {r.speedup:9.3g} {_cpu(r.speedup_cpu):>7s} {r.reduction:9.3g} "
+                     f"{100 * r.accuracy:8.1f}%  "
                      f"{r.error_measure}")
     return "\n".join(lines)
 

@@ -32,7 +32,7 @@ PILE_FILL_PAPER = {"scale": 0.5, "duration": 120.0, "rate_fraction": 0.75, "surf
 def pile_fill_paper(model_path: str | Path, duration: float | None = None, dt_red: float = 0.17,
                     eps: float = 0.01, seed: int = 0, reuse_resolved: bool = False,
                     field_correction: str | None = "auto", surface_depth: float | None = None,
-                    twin_seed: int | None = None) -> ExperimentResult:
+                    twin_seed: int | None = None, progress: bool = False) -> ExperimentResult:
     """``pile-fill-paper`` (module doc); ``duration`` default 120 s; ``surface_depth`` d_s, m
     (default 0.25 m); ``eps``, ``reuse_resolved``, ``field_correction``, ``twin_seed``: see
     :func:`~granrom.core.experiments.pile_fill.pile_fill` (the saved resolved run does not depend
@@ -47,7 +47,12 @@ def pile_fill_paper(model_path: str | Path, duration: float | None = None, dt_re
     return pile_fill(model_path, scale=cfg["scale"], duration=cfg["duration"], dt_red=dt_red, eps=eps,
                      surface_depth=cfg["surface_depth"], seed=seed, rate_fraction=cfg["rate_fraction"],
                      name="pile-fill-paper", reuse_resolved=reuse_resolved, field_correction=field_correction,
-                     twin_seed=twin_seed)
+                     twin_seed=twin_seed, progress=progress)
+
+
+def _sum(values: Sequence[float | None]) -> float | None:
+    """The sum, or None when any value is missing."""
+    return None if any(v is None for v in values) else float(sum(values))
 
 
 def _mean(values: Sequence[float | None]) -> float | None:
@@ -56,15 +61,17 @@ def _mean(values: Sequence[float | None]) -> float | None:
 
 
 def blade_paper(model_path: str | Path, beds: Sequence[int] = (0, 1, 2), duration: float | None = None,
-                scale: float = 1.0, overrides: dict[str, Any] | None = None) -> ExperimentResult:
-    """``blade-paper`` (module doc) over the bed seeds ``beds`` (at least one)."""
+                scale: float = 1.0, overrides: dict[str, Any] | None = None,
+                progress: bool = False) -> ExperimentResult:
+    """``blade-paper`` (module doc) over the bed seeds ``beds`` (at least one); ``progress``: a
+    bar over simulated time for each run (stderr)."""
     from granrom.core.experiments.blade import blade
 
     if not beds:
         raise ValueError("blade-paper needs at least one bed seed")
     ov = dict(BLADE_PAPER_OVERRIDES if overrides is None else overrides)
-    runs = [blade(model_path, scale=scale, duration=duration, seed=int(s), overrides=ov, name="blade-paper")
-            for s in beds]
+    runs = [blade(model_path, scale=scale, duration=duration, seed=int(s), overrides=ov, name="blade-paper",
+                  progress=progress) for s in beds]
     per_bed = []
     for s, r in zip(beds, runs):
         f = r.extra.get("force", {})
@@ -88,6 +95,8 @@ def blade_paper(model_path: str | Path, beds: Sequence[int] = (0, 1, 2), duratio
         settings={"scale": scale, "beds": [int(s) for s in beds], "overrides": ov, "model": str(model_path),
                   "dt": runs[0].settings.get("dt"), "duration_per_bed": runs[0].t_real},
         extra={"force_rel_error": fre,
+               "cpu_res_s": _sum([r.extra.get("cpu_res_s") for r in runs]),
+               "cpu_red_s": _sum([r.extra.get("cpu_red_s") for r in runs]),
                "force_rel_error_abs_mean": _mean([abs(b["force_rel_error"]) for b in per_bed
                                                   if b["force_rel_error"] is not None]),
                "force_rel_error_model_on_resolved": _mean([b["force_rel_error_model_on_resolved"] for b in per_bed]),

@@ -11,7 +11,7 @@ from typing import Callable
 import numpy as np
 
 from granrom.core.experiments.common import (ExperimentResult, Timer, check_grid, extrapolation_since, load_predictor,
-                                             warm_once)
+                                             sim_progress, warm_once)
 from granrom.core.rom import metrics as M
 
 
@@ -44,6 +44,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     ``policy``: further :class:`~granrom.core.rom.adaptive.AdaptivePolicy` fields (e.g.
     ``{"kinematic_overlap_speed": None}``); the policy used is in ``settings["policy"]``.
     ``field_correction``: of the adaptive run's field (:class:`~granrom.core.rom.reduced.ReducedSimulation`).
+    ``progress``: a bar over simulated time for each run (stderr).
 
     The resolved run is saved as a reference (:mod:`granrom.core.experiments.reference`, in
     ``reference_dir``, default the cache); with ``reuse_resolved`` a saved reference of the same
@@ -91,13 +92,16 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         timer = Timer()
         h, ns = [], []
         t0 = sim.t
-        while sim.t - t0 < duration - 1e-9:
-            tt = sim.t - t0
-            scene.set_controls(sched(np.floor(tt / sample_dt + 1e-9) * sample_dt))
-            timer(sim.step, max(1, int(math.ceil(dt_red / sim.dt - 1e-9))))
-            while sim.t - t0 >= (len(h) + 1) * sample_dt - 1e-9:
-                h.append(_fill_surface(sim.particles, grid, h0))
-                ns.append(int(sim.particles.n))
+        with sim_progress(f"{name} resolved (seed {seed_r})", duration, progress) as bar:
+            while sim.t - t0 < duration - 1e-9:
+                tt = sim.t - t0
+                scene.set_controls(sched(np.floor(tt / sample_dt + 1e-9) * sample_dt))
+                timer(sim.step, max(1, int(math.ceil(dt_red / sim.dt - 1e-9))))
+                bar.update(sim.t - t0 - bar.n)
+                while sim.t - t0 >= (len(h) + 1) * sample_dt - 1e-9:
+                    h.append(_fill_surface(sim.particles, grid, h0))
+                    ns.append(int(sim.particles.n))
+                    bar.set_postfix(N=ns[-1], refresh=False)
         try:
             info = {"reused": False, "file": str(R.save(name, key, h, ns, timer.total, timer.cpu, sim.particles.n,
                                                        reference_dir))}
@@ -129,15 +133,18 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     eh, ts = [], []
     k = 0
     t0 = sim2.t
-    while sim2.t - t0 < duration - 1e-9:
-        tt = sim2.t - t0
-        names = pred.control_names
-        c = sched(np.floor(tt / sample_dt + 1e-9) * sample_dt)  # the resolved run's control values
-        timer(red.step, dt_red, {**c, **{n: c.get(n, 0.0) for n in names}})
-        while k < len(h_res) and sim2.t - t0 >= (k + 1) * sample_dt - 1e-9:
-            eh.append(M.surface_height_error(h_res[k], _fill_surface(sim2.particles, grid, h0), cell, h0=h0))
-            ts.append((k + 1) * sample_dt)
-            k += 1
+    with sim_progress(f"{name} adaptive", duration, progress) as bar:
+        while sim2.t - t0 < duration - 1e-9:
+            tt = sim2.t - t0
+            names = pred.control_names
+            c = sched(np.floor(tt / sample_dt + 1e-9) * sample_dt)  # the resolved run's control values
+            timer(red.step, dt_red, {**c, **{n: c.get(n, 0.0) for n in names}})
+            bar.update(sim2.t - t0 - bar.n)
+            while k < len(h_res) and sim2.t - t0 >= (k + 1) * sample_dt - 1e-9:
+                eh.append(M.surface_height_error(h_res[k], _fill_surface(sim2.particles, grid, h0), cell, h0=h0))
+                ts.append((k + 1) * sample_dt)
+                k += 1
+                bar.set_postfix(E_h=f"{eh[-1]:.3f}", refresh=False)
     t_red, cpu_red = timer.total, timer.cpu
     extrap = extrapolation_since(pred, ex0)
     # E_h is relative to the material volume: it diverges as the hopper empties (paper: "increases

@@ -102,6 +102,35 @@ def test_table_json_and_plots(pile_model, pile_state, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_cpu_speedup_in_row_and_table():
+    """The CPU-time speed-up sits beside the wall-time one: from ``extra`` where the run recorded
+    its CPU times, "-" (None in the JSON) where it did not."""
+    from granrom.core.experiments.common import ExperimentResult
+
+    kw = dict(mode="adaptive", t_real=10.0, t_res=40.0, t_red=4.0, reduction=0.1, error=0.2, error_measure="E_h")
+    timed = ExperimentResult(name="timed", extra={"cpu_res_s": 30.0, "cpu_red_s": 5.0}, **kw)
+    given = ExperimentResult(name="given", extra={"speedup_cpu": 7.5, "cpu_res_s": 1.0, "cpu_red_s": 1.0}, **kw)
+    bare = ExperimentResult(name="bare", **kw)
+    assert timed.speedup == pytest.approx(10.0) and timed.speedup_cpu == pytest.approx(6.0)
+    assert given.speedup_cpu == pytest.approx(7.5) and bare.speedup_cpu is None
+    assert timed.row()["speedup_cpu"] == pytest.approx(6.0) and bare.row()["speedup_cpu"] is None
+    lines = X.table([timed, bare]).splitlines()
+    assert "(CPU)" in lines[0]
+    assert " 10 " in lines[2] and " 6 " in lines[2]
+    assert lines[3].split()[6] == "-"  # experiment mode N t_res t_red speed-up (CPU)
+
+
+def test_sim_progress_counts_simulated_seconds(capsys):
+    from granrom.core.experiments.common import sim_progress
+
+    with sim_progress("run", 2.0, enabled=True) as bar:
+        bar.update(1.5)
+        assert bar.n == pytest.approx(1.5) and bar.total == pytest.approx(2.0)
+    with sim_progress("quiet", 2.0, enabled=False) as bar:
+        bar.update(2.0)
+    assert "quiet" not in capsys.readouterr().err
+
+
 def test_step_throughput_small(tmp_path):
     model = train_synthetic_model(tmp_path / "pile-full-box.h5", scene="pile", seed=0)  # the scale-1 box
     (row,) = X.step_throughput(model, counts=(2_000,), steps=2)
@@ -138,13 +167,14 @@ def test_blade_paper_aggregates_the_beds(monkeypatch):
 
     calls = []
 
-    def fake_blade(model_path, scale, duration, seed, overrides, name):
-        calls.append((scale, seed, dict(overrides), name))
+    def fake_blade(model_path, scale, duration, seed, overrides, name, progress=False):
+        calls.append((scale, seed, dict(overrides), name, progress))
         fx_res = 1000.0 * (1 + seed)
         return X.ExperimentResult(
             name=name, mode="reduced", t_real=9.0, t_res=90.0 * (1 + seed), t_red=1.0, reduction=0.0,
             error=0.1 * (1 + seed), error_measure="final-surface relative E_h (eq. 13)", n_particles=12000 + seed,
-            settings={"dt": 6.7e-5}, extra={"E_v_mean": 0.2, "force": {
+            settings={"dt": 6.7e-5}, extra={"E_v_mean": 0.2, "cpu_res_s": 80.0 * (1 + seed), "cpu_red_s": 2.0,
+                                            "force": {
                 "reduced": {"fx_mean_resolved": fx_res, "fx_mean_model": 0.9 * fx_res, "fx_mean_relative_error": -0.1},
                 "model_on_resolved": {"fx_mean_relative_error": 0.05 * (seed - 1)}}})
 
@@ -153,7 +183,7 @@ def test_blade_paper_aggregates_the_beds(monkeypatch):
     assert [c[1] for c in calls] == [0, 1, 2]
     assert all(c[0] == 1.0 and c[2] == {"bed_front_margin": 2.5} and c[3] == "blade-paper" for c in calls)
     assert r.t_res == pytest.approx(90 + 180 + 270) and r.t_red == pytest.approx(3.0) and r.t_real == 27.0
-    assert r.speedup == pytest.approx(180.0)
+    assert r.speedup == pytest.approx(180.0) and r.speedup_cpu == pytest.approx(80.0)
     assert r.error == pytest.approx(0.2) and r.extra["force_rel_error"] == pytest.approx(-0.1)
     assert r.extra["force_rel_error_model_on_resolved"] == pytest.approx(0.0)
     row = r.row()
