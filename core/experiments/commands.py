@@ -71,6 +71,10 @@ def _configure(p: argparse.ArgumentParser) -> None:
                         "the same scene, schedule, seed and engine code instead of running it again (every "
                         "resolved run is saved there); for comparing models: the speed-up then uses that run's "
                         "timing, and the JSON says so (settings.resolved_reference)")
+    p.add_argument("--sequential", action="store_true",
+                   help="pile-fill, pile-fill-paper: run the resolved half to the end before the adaptive one "
+                        "(default: the two advance in turns, a sample at a time, so both are timed under the "
+                        "same machine conditions; the same trajectories either way)")
     p.add_argument("--sweep", action="store_true",
                    help="also vary the levers and report speed-up against error, one point per setting, "
                         "with a plot (sweep.png): with heldout-pile the reduced step and CFL number on the "
@@ -149,7 +153,7 @@ def _handler(args: argparse.Namespace) -> int:
             results.append(X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time,
                                        dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
                                        field_correction=args.field_correction, eps=args.eps, twin_seed=twin_seed,
-                                       progress=True, **({} if args.surface_depth is None else
+                                       progress=True, interleave=not args.sequential, **({} if args.surface_depth is None else
                                           {"surface_depth": args.surface_depth})))
         elif name == "blade":
             results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed,
@@ -167,7 +171,8 @@ def _handler(args: argparse.Namespace) -> int:
             results.append(X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
                                              dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
                                              field_correction=args.field_correction, eps=args.eps,
-                                             surface_depth=args.surface_depth, twin_seed=twin_seed, progress=True))
+                                             surface_depth=args.surface_depth, twin_seed=twin_seed, progress=True,
+                                             interleave=not args.sequential))
         elif name == "blade-paper":
             beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
             results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time, progress=True))

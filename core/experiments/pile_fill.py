@@ -37,7 +37,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
               progress: bool = False, rate_fraction: float = 0.6, name: str = "pile-fill",
               policy: dict | None = None, reuse_resolved: bool = False,
               reference_dir: str | Path | None = None, field_correction: str | None = "auto",
-              twin_seed: int | None = None) -> ExperimentResult:
+              twin_seed: int | None = None, interleave: bool = True) -> ExperimentResult:
     """Paper Fig. 8/9 (see module doc). ``surface_depth`` d_s, m: the paper's 0.5 m is for its
     scale-1 hopper (8.4 m deep); the scale-0.25 hopper is 2.1 m deep with the same particles, and
     0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md).
@@ -45,6 +45,10 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     ``{"kinematic_overlap_speed": None}``); the policy used is in ``settings["policy"]``.
     ``field_correction``: of the adaptive run's field (:class:`~granrom.core.rom.reduced.ReducedSimulation`).
     ``progress``: a bar over simulated time for each run (stderr).
+    ``interleave`` (default): the resolved and the adaptive run advance in turns, a sample (1 s)
+    at a time, so both are timed under the same machine conditions (on a shared virtual machine
+    the same adaptive run took 104 and 148 CPU-s an hour apart); their trajectories are the same
+    as run one after the other (``settings["interleaved"]``). Not with a reused resolved run.
 
     The resolved run is saved as a reference (:mod:`granrom.core.experiments.reference`, in
     ``reference_dir``, default the cache); with ``reuse_resolved`` a saved reference of the same
@@ -77,44 +81,64 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
 
     from granrom.core.experiments import reference as R
 
-    def resolved(scene, seed_r: int, reuse: bool):
-        """The resolved run of scene seed ``seed_r`` (taken from a saved reference when ``reuse``
-        and one matches; else run and saved): (surfaces, N per sample, wall s, CPU s, final N, info)."""
-        sim = scene.sim
-        key = R.reference_key(spec, duration=duration, dt_red=dt_red, sample_dt=sample_dt, seed=seed_r,
-                              rate_fraction=rate_fraction, dt=sim.dt, experiment="pile-fill")
-        ref = R.load(name, key, reference_dir) if reuse else None
-        if ref is not None:
-            print(f"{name}: resolved run (seed {seed_r}) taken from {ref.path} (saved {ref.created}; its timing, "
-                  "not this run's)", flush=True)
-            return (list(ref.h), [int(k) for k in ref.n], ref.t_res, ref.cpu_res, ref.n_final,
-                    {"reused": True, "file": str(ref.path), "created": ref.created})
-        timer = Timer()
-        h, ns = [], []
-        t0 = sim.t
-        with sim_progress(f"{name} resolved (seed {seed_r})", duration, progress) as bar:
-            while sim.t - t0 < duration - 1e-9:
-                tt = sim.t - t0
-                scene.set_controls(sched(np.floor(tt / sample_dt + 1e-9) * sample_dt))
-                timer(sim.step, max(1, int(math.ceil(dt_red / sim.dt - 1e-9))))
-                bar.update(sim.t - t0 - bar.n)
-                while sim.t - t0 >= (len(h) + 1) * sample_dt - 1e-9:
-                    h.append(_fill_surface(sim.particles, grid, h0))
-                    ns.append(int(sim.particles.n))
-                    bar.set_postfix(N=ns[-1], refresh=False)
-        try:
-            info = {"reused": False, "file": str(R.save(name, key, h, ns, timer.total, timer.cpu, sim.particles.n,
-                                                       reference_dir))}
-        except OSError as e:  # a full or read-only cache must not cost the run
-            print(f"{name}: could not save the resolved reference ({e})", flush=True)
-            info = {"reused": False, "file": None, "error": str(e)}
-        return h, ns, timer.total, timer.cpu, sim.particles.n, info
+    class Resolved:
+        """The resolved run of scene seed ``seed_r``, stepped on demand: :meth:`advance` to a
+        sample count (so it can run interleaved with the adaptive one), :meth:`result` runs it to
+        the end and saves it as a reference. ``reuse``: taken from a saved reference instead when
+        one matches (then it is complete from the start)."""
 
-    h_res, n_samples, t_res, cpu_res, n_res, ref_info = resolved(res_scene, seed, reuse_resolved)
-    twin = None
-    if twin_seed is not None:
-        # always reused when saved: the twin is a reference, not the run being timed
-        twin = resolved(build_scene(spec, seed=int(twin_seed)), int(twin_seed), True)
+        def __init__(self, scene, seed_r: int, reuse: bool, label: str) -> None:
+            self.scene, self.sim, self.seed = scene, scene.sim, seed_r
+            self.key = R.reference_key(spec, duration=duration, dt_red=dt_red, sample_dt=sample_dt, seed=seed_r,
+                                       rate_fraction=rate_fraction, dt=self.sim.dt, experiment="pile-fill")
+            self.timer, self.h, self.ns = Timer(), [], []
+            self.t0 = self.sim.t
+            self.ref = R.load(name, self.key, reference_dir) if reuse else None
+            self.bar = None
+            if self.ref is not None:
+                print(f"{name}: resolved run (seed {seed_r}) taken from {self.ref.path} (saved {self.ref.created}; "
+                      "its timing, not this run's)", flush=True)
+                self.h, self.ns = list(self.ref.h), [int(k) for k in self.ref.n]
+            else:
+                self.bar = sim_progress(f"{name} {label} (seed {seed_r})", duration, progress)
+
+        @property
+        def done(self) -> bool:
+            return self.ref is not None or self.sim.t - self.t0 >= duration - 1e-9
+
+        def advance(self, samples: float = np.inf) -> None:
+            """Step until ``samples`` surfaces are taken or the run is over."""
+            sim, scene = self.sim, self.scene
+            while not self.done and len(self.h) < samples:
+                tt = sim.t - self.t0
+                scene.set_controls(sched(np.floor(tt / sample_dt + 1e-9) * sample_dt))
+                self.timer(sim.step, max(1, int(math.ceil(dt_red / sim.dt - 1e-9))))
+                self.bar.update(sim.t - self.t0 - self.bar.n)
+                while sim.t - self.t0 >= (len(self.h) + 1) * sample_dt - 1e-9:
+                    self.h.append(_fill_surface(sim.particles, grid, h0))
+                    self.ns.append(int(sim.particles.n))
+                    self.bar.set_postfix(N=self.ns[-1], refresh=False)
+
+        def result(self):
+            """(surfaces, N per sample, wall s, CPU s, final N, info) of the whole run."""
+            ref = self.ref
+            if ref is not None:
+                return (self.h, self.ns, ref.t_res, ref.cpu_res, ref.n_final,
+                        {"reused": True, "file": str(ref.path), "created": ref.created})
+            self.advance()
+            self.bar.close()
+            t, cpu, n = self.timer.total, self.timer.cpu, self.sim.particles.n
+            try:
+                info = {"reused": False, "file": str(R.save(name, self.key, self.h, self.ns, t, cpu, n, reference_dir))}
+            except OSError as e:  # a full or read-only cache must not cost the run
+                print(f"{name}: could not save the resolved reference ({e})", flush=True)
+                info = {"reused": False, "file": None, "error": str(e)}
+            return self.h, self.ns, t, cpu, n, info
+
+    res = Resolved(res_scene, seed, reuse_resolved, "resolved")
+    if not interleave:
+        res.advance()
+    h_res = res.h
     # adaptive, from the empty hopper (the service's adaptive scene)
     pol = AdaptivePolicy(**{"eps": eps, "v0": 1.0, "surface_depth": surface_depth, **(policy or {})})
 
@@ -140,6 +164,8 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
             c = sched(np.floor(tt / sample_dt + 1e-9) * sample_dt)  # the resolved run's control values
             timer(red.step, dt_red, {**c, **{n: c.get(n, 0.0) for n in names}})
             bar.update(sim2.t - t0 - bar.n)
+            if sim2.t - t0 >= (k + 1) * sample_dt - 1e-9:
+                res.advance(k + 1)  # interleaved: the resolved run up to this sample
             while k < len(h_res) and sim2.t - t0 >= (k + 1) * sample_dt - 1e-9:
                 eh.append(M.surface_height_error(h_res[k], _fill_surface(sim2.particles, grid, h0), cell, h0=h0))
                 ts.append((k + 1) * sample_dt)
@@ -147,6 +173,11 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
                 bar.set_postfix(E_h=f"{eh[-1]:.3f}", refresh=False)
     t_red, cpu_red = timer.total, timer.cpu
     extrap = extrapolation_since(pred, ex0)
+    h_res, n_samples, t_res, cpu_res, n_res, ref_info = res.result()
+    twin = None
+    if twin_seed is not None:
+        # always reused when saved: the twin is a reference, not the run being timed
+        twin = Resolved(build_scene(spec, seed=int(twin_seed)), int(twin_seed), True, "resolved twin").result()
     # E_h is relative to the material volume: it diverges as the hopper empties (paper: "increases
     # towards the end when there is less remaining material"); the accuracy uses the samples with
     # at least 20 % of the largest resolved volume
@@ -171,7 +202,8 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         settings={"scale": scale, "dt_red": dt_red, "eps": eps, "surface_depth": surface_depth, "seed": seed,
                   "field_correction": red.field_correction,
                   "model": str(model_path), "rate_fraction": rate_fraction, "duration": duration,
-                  "policy": dataclasses.asdict(pol), "resolved_reference": ref_info},
+                  "policy": dataclasses.asdict(pol), "resolved_reference": ref_info,
+                  "interleaved": bool(interleave and not ref_info.get("reused"))},
         extra={"E_h_median": float(np.median(finite)) if finite else None,
                "E_h_fraction_below_10pct": float(np.mean(np.asarray(finite) < 0.1)) if finite else None,
                "samples_used": int(np.count_nonzero(keep)),

@@ -42,6 +42,20 @@ def test_pile_fill_small(pile_model):
     assert r.series["t"] == [0.2, 0.4] and len(r.series["N_A"]) == len(r.series["N"]) == r.extra["reduced_steps"]
     assert set(r.extra["parking"]) == {"epochs", "parked_steps", "parked_row_steps"}
     assert set(r.extra["release"]) == {"moved", "kept_reduced", "max_move"}
+    assert r.settings["interleaved"] is True
+
+
+@pytest.mark.slow
+def test_pile_fill_interleaved_and_sequential_runs_are_the_same_runs(pile_model, tmp_path):
+    """The resolved and adaptive halves advancing in turns (the default) give the trajectories
+    of the two run one after the other: the same surfaces, counts and errors."""
+    kw = dict(scale=SCALE, duration=0.6, sample_dt=0.2, reference_dir=tmp_path)
+    a = X.pile_fill(pile_model, **kw)
+    b = X.pile_fill(pile_model, interleave=False, **kw)
+    assert a.settings["interleaved"] is True and b.settings["interleaved"] is False
+    assert a.series["E_h"] == b.series["E_h"] and a.series["N_resolved"] == b.series["N_resolved"]
+    assert a.series["N_A"] == b.series["N_A"] and a.error == b.error and a.n_particles == b.n_particles
+    assert a.t_res > 0 and a.t_red > 0
 
 
 
@@ -248,10 +262,14 @@ def test_pile_fill_paper_and_the_cli_pass_the_adaptive_thresholds(monkeypatch, t
     rc = main(["bench", "rom", "--json", str(tmp_path / "r.json"), "--experiments", "pile-fill-paper",
                "--pile-model", str(model), "--surface-depth", "0.35", "--eps", "0.02", "--threads", "1"])
     assert rc == 0 and seen[2]["surface_depth"] == 0.35 and seen[2]["eps"] == 0.02
-    assert seen[2]["twin_seed"] is None
+    assert seen[2]["twin_seed"] is None and seen[2]["interleave"] is True
     assert main(["bench", "rom", "--json", str(tmp_path / "r.json"), "--experiments", "pile-fill-paper",
                  "--pile-model", str(model), "--noise-floor", "--seed", "3", "--threads", "1"]) == 0
     assert seen[3]["twin_seed"] == 1003 and seen[3]["seed"] == 3
+    assert main(["bench", "rom", "--json", str(tmp_path / "r.json"), "--experiments", "pile-fill-paper",
+                 "--pile-model", str(model), "--sequential", "--threads", "1"]) == 0
+    assert seen[4]["interleave"] is False
+    del seen[4]
     seen.pop()
     for bad in (["--eps", "0"], ["--surface-depth", "-0.1"]):
         assert main(["bench", "rom", "--json", str(tmp_path / "x.json"), "--experiments", "pile-fill-paper",
