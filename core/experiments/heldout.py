@@ -65,6 +65,11 @@ class ProfilesResult(ExperimentResult):
         s = self.summary.get("speedup")
         return float(s) if s is not None else super().speedup
 
+    @property
+    def speedup_cpu(self) -> float | None:
+        s = self.summary.get("speedup_cpu")
+        return float(s) if s is not None else super().speedup_cpu
+
     def row(self) -> dict[str, Any]:
         r = super().row()
         r["speedup"] = self.speedup

@@ -128,6 +128,11 @@ def test_cpu_speedup_in_row_and_table():
     assert timed.speedup == pytest.approx(10.0) and timed.speedup_cpu == pytest.approx(6.0)
     assert given.speedup_cpu == pytest.approx(7.5) and bare.speedup_cpu is None
     assert timed.row()["speedup_cpu"] == pytest.approx(6.0) and bare.row()["speedup_cpu"] is None
+    from granrom.core.experiments.heldout import ProfilesResult
+
+    over = ProfilesResult(name="over", summary={"speedup": 400.0, "speedup_cpu": 380.0}, **kw)
+    assert over.speedup_cpu == pytest.approx(380.0) and over.row()["speedup_cpu"] == pytest.approx(380.0)
+    assert " 380 " in X.table([over]).splitlines()[2]
     lines = X.table([timed, bare]).splitlines()
     assert "(CPU)" in lines[0]
     assert " 10 " in lines[2] and " 6 " in lines[2]
