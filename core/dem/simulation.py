@@ -164,9 +164,7 @@ class Simulation:
             self._r_min = min(self._r_min, float(p.radius[: p.n].min()))
         if not np.isfinite(self._r_min):
             return
-        key = (self._r_min, id(self.material), id(self.params), self.impact_velocity, self.dt_safety,
-               self.coordination, self._user_dt, self.dt)
-        if key == self._limits_key:
+        if self._limits_state() == self._limits_key:
             return
         if self._skin is None:
             self._skin = 0.4 * self._r_min
@@ -180,8 +178,12 @@ class Simulation:
                     f"dt = {self._user_dt:.3g} s is above the stable limit {limit:.3g} s for radius "
                     f"{self._r_min:.3g} m (Rayleigh, Hertz and the damped rotational modes at "
                     f"{self.impact_velocity} m/s); use dt <= {limit:.3g} s (automatic: {self.auto_dt():.3g} s)")
-        self._limits_key = (self._r_min, id(self.material), id(self.params), self.impact_velocity, self.dt_safety,
-                            self.coordination, self._user_dt, self.dt)
+        self._limits_key = self._limits_state()
+
+    def _limits_state(self) -> tuple:
+        """What the step limits depend on (and the step they set)."""
+        return (self._r_min, id(self.material), id(self.params), self.impact_velocity, self.dt_safety,
+                self.coordination, self._user_dt, self.dt)
 
     def set_kinematic_overlap_cap(self, speed: float | None) -> float:
         """Bound the overlap that a pair with a kinematic row (reduced particles, outlet pistons,

@@ -128,26 +128,25 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
         timer = Timer()
         ts, ev, f_res, f_qs, f_pred = [], [], [], [], []
         t0 = sim.t
-        bar = sim_progress(f"{name} {label} (bed {seed})", duration, progress)
-        while sim.t - t0 < duration - 1e-9:
-            nsteps = max(1, int(round(sample_dt / sim.dt)))
-            acc = np.zeros(3)
-            acc_qs = np.zeros(3)
-            for _ in range(nsteps):  # force time-averaged over the sample (paper: 1/6 s)
-                timer(sim.step, 1)
-                acc += sim.bodies.reaction[b]
-                acc_qs += weight - sim.bodies.contact_force[b]
-            f_res.append((acc / nsteps).tolist())
-            f_qs.append((acc_qs / nsteps).tolist())
-            org = grid.world_origin(sim.bodies.position[b])
-            f = coarse_grain_particles(sim.particles, grid, origin=org)
-            c = _blade_controls(names, sim.bodies.velocity[b])
-            out = pred.predict(f.occupancy, [c[n] for n in names])
-            ts.append(sim.t - t0)
-            ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=f.mass_density > 0))
-            f_pred.append(None if out.force is None else np.asarray(out.force, float).tolist())
-            bar.update(sim.t - t0 - bar.n)
-        bar.close()
+        with sim_progress(f"{name} {label} (bed {seed})", duration, progress) as bar:
+            while sim.t - t0 < duration - 1e-9:
+                nsteps = max(1, int(round(sample_dt / sim.dt)))
+                acc = np.zeros(3)
+                acc_qs = np.zeros(3)
+                for _ in range(nsteps):  # force time-averaged over the sample (paper: 1/6 s)
+                    timer(sim.step, 1)
+                    acc += sim.bodies.reaction[b]
+                    acc_qs += weight - sim.bodies.contact_force[b]
+                f_res.append((acc / nsteps).tolist())
+                f_qs.append((acc_qs / nsteps).tolist())
+                org = grid.world_origin(sim.bodies.position[b])
+                f = coarse_grain_particles(sim.particles, grid, origin=org)
+                c = _blade_controls(names, sim.bodies.velocity[b])
+                out = pred.predict(f.occupancy, [c[n] for n in names])
+                ts.append(sim.t - t0)
+                ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=f.mass_density > 0))
+                f_pred.append(None if out.force is None else np.asarray(out.force, float).tolist())
+                bar.update(sim.t - t0 - bar.n)
         # the final surface on a world grid over the bed
         p = sim.particles
         h = particle_surface_height(p.x[: p.n], p.radius[: p.n], bed_grid)

@@ -153,8 +153,8 @@ def _handler(args: argparse.Namespace) -> int:
             results.append(X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time,
                                        dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
                                        field_correction=args.field_correction, eps=args.eps, twin_seed=twin_seed,
-                                       progress=True, interleave=not args.sequential, **({} if args.surface_depth is None else
-                                          {"surface_depth": args.surface_depth})))
+                                       progress=True, interleave=not args.sequential,
+                                       **({} if args.surface_depth is None else {"surface_depth": args.surface_depth})))
         elif name == "blade":
             results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed,
                                    progress=True))

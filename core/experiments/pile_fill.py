@@ -88,7 +88,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         one matches (then it is complete from the start)."""
 
         def __init__(self, scene, seed_r: int, reuse: bool, label: str) -> None:
-            self.scene, self.sim, self.seed = scene, scene.sim, seed_r
+            self.scene, self.sim = scene, scene.sim
             self.key = R.reference_key(spec, duration=duration, dt_red=dt_red, sample_dt=sample_dt, seed=seed_r,
                                        rate_fraction=rate_fraction, dt=self.sim.dt, experiment="pile-fill")
             self.timer, self.h, self.ns = Timer(), [], []
@@ -164,8 +164,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
             c = sched(np.floor(tt / sample_dt + 1e-9) * sample_dt)  # the resolved run's control values
             timer(red.step, dt_red, {**c, **{n: c.get(n, 0.0) for n in names}})
             bar.update(sim2.t - t0 - bar.n)
-            if sim2.t - t0 >= (k + 1) * sample_dt - 1e-9:
-                res.advance(k + 1)  # interleaved: the resolved run up to this sample
+            res.advance(int(np.floor((sim2.t - t0) / sample_dt + 1e-9)))  # interleaved: up to the samples reached
             while k < len(h_res) and sim2.t - t0 >= (k + 1) * sample_dt - 1e-9:
                 eh.append(M.surface_height_error(h_res[k], _fill_surface(sim2.particles, grid, h0), cell, h0=h0))
                 ts.append((k + 1) * sample_dt)
