@@ -66,6 +66,9 @@ def _configure(p: argparse.ArgumentParser) -> None:
                    help="pile-fill, pile-fill-paper, heldout-pile: the reduced runs' field correction "
                         "(docs/reduced.md, 'Divergence-free field'); auto (default): divergence-free-walls "
                         "for the fully reduced pile, none for the adaptive one")
+    p.add_argument("--outlet-boundary", default="auto", choices=("auto", "on", "off"),
+                   help="pile experiments: the reduced field's boundary value over the outlet opening is the "
+                        "outlet's piston (docs/reduced.md, 'The outlet's boundary value'); auto (default): on")
     p.add_argument("--reuse-resolved", action="store_true",
                    help="pile-fill, pile-fill-paper: take the resolved run from the cache of an earlier run with "
                         "the same scene, schedule, seed and engine code instead of running it again (every "
@@ -144,16 +147,18 @@ def _handler(args: argparse.Namespace) -> int:
     if needs_blade:
         print(f"blade model {blade_model} (scale {args.blade_scale:g})", flush=True)
     twin_seed = None if args.noise_floor is None else args.seed + TWIN_SEED_OFFSET
+    ob = {"auto": None, "on": True, "off": False}[args.outlet_boundary]
     results = []
     for name in exps:
         if name == "pile-discharge":
             results.append(X.pile_discharge(pile_model, scale=args.pile_scale, j=args.outlet_velocity,
-                                            duration=args.discharge_time, dt_red=args.dt_red, seed=args.seed))
+                                            duration=args.discharge_time, dt_red=args.dt_red, seed=args.seed,
+                                            outlet_boundary=ob))
         elif name == "pile-fill":
             results.append(X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time,
                                        dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
                                        field_correction=args.field_correction, eps=args.eps, twin_seed=twin_seed,
-                                       progress=True, interleave=not args.sequential,
+                                       progress=True, interleave=not args.sequential, outlet_boundary=ob,
                                        **({} if args.surface_depth is None else {"surface_depth": args.surface_depth})))
         elif name == "blade":
             results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed,
@@ -162,7 +167,8 @@ def _handler(args: argparse.Namespace) -> int:
             results.append(H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                           duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
                                           state=args.pile_state, progress=True,
-                                          field_correction=args.field_correction, noise_floor=args.noise_floor))
+                                          field_correction=args.field_correction, noise_floor=args.noise_floor,
+                                          outlet_boundary=ob))
         elif name == "heldout-blade":
             results.append(H.heldout_blade(blade_model, k=args.profiles, profile_seed=args.seed,
                                            scale=args.blade_scale, seed=args.state_seed, progress=True,
@@ -172,7 +178,7 @@ def _handler(args: argparse.Namespace) -> int:
                                              dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
                                              field_correction=args.field_correction, eps=args.eps,
                                              surface_depth=args.surface_depth, twin_seed=twin_seed, progress=True,
-                                             interleave=not args.sequential))
+                                             interleave=not args.sequential, outlet_boundary=ob))
         elif name == "blade-paper":
             beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
             results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time, progress=True))
@@ -187,7 +193,7 @@ def _handler(args: argparse.Namespace) -> int:
         if scene == "pile":
             r = H.heldout_pile(pile_model, profiles=profs, scale=args.pile_scale, duration=args.heldout_time,
                                dt_red=args.dt_red, seed=args.state_seed, state=args.pile_state, name="profile-pile",
-                               progress=True)
+                               progress=True, outlet_boundary=ob)
         else:
             r = H.heldout_blade(blade_model, profiles=profs, scale=args.blade_scale, seed=args.state_seed,
                                 name="profile-blade", progress=True)
@@ -214,7 +220,7 @@ def _handler(args: argparse.Namespace) -> int:
         for dt, cfl in ((0.05, 0.3), (0.17, 0.3), (0.5, 0.3), (1.0, 0.3), (0.17, 1.0)):
             r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                duration=args.heldout_time, dt_red=dt, cfl=cfl, seed=args.state_seed,
-                               state=args.pile_state)
+                               state=args.pile_state, outlet_boundary=ob)
             sweep.append({"setting": f"heldout-pile dt_red={dt} cfl={cfl}", **r.row()})
         # the packing lever: the field made divergence-free over the occupied voxels; the same with
         # the walls closed; and with the outflow through the bottom set by the outlet's piston
@@ -223,17 +229,24 @@ def _handler(args: argparse.Namespace) -> int:
                           ("divergence-free-outlet", "divergence-free field, walls closed, piston outflow")):
             r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
-                               state=args.pile_state, field_correction=fc)
+                               state=args.pile_state, field_correction=fc, outlet_boundary=ob)
             sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} {label}", **r.row()})
         # the other packing lever: reduced particles kept apart after each advection
         r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                            duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
-                           state=args.pile_state, packing="relax")
+                           state=args.pile_state, packing="relax", outlet_boundary=ob)
         sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} packing relax", **r.row()})
+        # the outlet's boundary value: the other setting than this run's
+        other = not (True if ob is None else ob)
+        r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+                           duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
+                           state=args.pile_state, outlet_boundary=other)
+        sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} outlet boundary {'on' if other else 'off'}",
+                      **r.row()})
         for m in args.sweep_models:
             r = H.heldout_pile(m, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
-                               state=args.pile_state)
+                               state=args.pile_state, outlet_boundary=ob)
             sweep.append({"setting": f"heldout-pile model={m}", **r.row()})
     thr = X.step_throughput(pile_model) if args.throughput else []
     print()

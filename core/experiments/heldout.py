@@ -169,13 +169,13 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
                  seed: int = 0, state: str | Path | None = None, beyond: float = 0.2,
                  name: str = "heldout-pile", progress: bool = False,
                  field_correction: str | None = "auto", packing: str | None = None,
-                 noise_floor: float | None = None) -> ProfilesResult:
+                 noise_floor: float | None = None, outlet_boundary: bool | None = None) -> ProfilesResult:
     """``heldout-pile`` (see module doc). ``profiles``: a list of
     :class:`~granrom.core.profiles.Profile` (default: ``k`` held-out profiles of generator seed
     ``profile_seed`` over the model's outlet-velocity envelope, ``beyond`` above its top);
     ``duration``: s per profile (default 20; a user's profile: its own duration if longer than 0);
     ``seed``/``state``: the initial state (default the cached filled pile of ``seed``, as
-    ``pile-discharge``); ``field_correction``, ``packing``: of the reduced runs (see
+    ``pile-discharge``); ``field_correction``, ``packing``, ``outlet_boundary``: of the reduced runs (see
     :class:`~granrom.core.rom.reduced.ReducedSimulation`). ``noise_floor`` (m): also run a resolved
     twin of each profile from the state with every position moved by about this much
     (:func:`~granrom.core.experiments.pile_discharge.pile_twin_run`) and report the same measures
@@ -206,12 +206,12 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
         check_scene_controls(p, spec)
     state = state or pile_state(spec, seed=seed, progress=progress)
     rows, series = [], []
-    used_correction = None
+    used_correction = used_boundary = None
     for p in profiles:
         dur = duration if generated else float(p.duration if p.duration > 0 else duration)
         run = pile_profile_run(pred, spec, state, p, dur, dt_red=dt_red, cfl=cfl, sample_dt=sample_dt, seed=seed,
-                               field_correction=field_correction, packing=packing)
-        used_correction = run["field_correction"]
+                               field_correction=field_correction, packing=packing, outlet_boundary=outlet_boundary)
+        used_correction, used_boundary = run["field_correction"], run["outlet_boundary"]
         m = pile_profile_metrics(run)
         s = m.pop("_series")
         if noise_floor is not None:
@@ -258,8 +258,8 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
         error_measure=f"median over profiles of the time-mean relative E_h (eq. 13) while >= "
                       f"{100 * REMAINING_FRACTION:.0f}% of the initial volume remains",
         n_particles=int(rows[0]["n_particles"]) if rows else 0,
-        settings={"field_correction": used_correction, "packing": packing, "scale": scale, "dt_red": dt_red,
-                  "cfl": cfl, "sample_dt": sample_dt, "seed": seed,
+        settings={"field_correction": used_correction, "packing": packing, "outlet_boundary": used_boundary,
+                  "scale": scale, "dt_red": dt_red, "cfl": cfl, "sample_dt": sample_dt, "seed": seed,
                   "state": str(state), "model": str(model_path), "profile_seed": profile_seed if generated else None,
                   "duration": duration, "beyond": beyond, "j_range": j_range, "generated": generated},
         extrapolation=ex, summary=summary, per_profile=rows, series={"profiles": series})

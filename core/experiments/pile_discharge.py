@@ -88,14 +88,15 @@ def _profile_key(pred, spec, state, profile, *rest) -> tuple:
 def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float = 0.17, cfl: float = 0.3,
                      sample_dt: float = 0.5, seed: int = 0, v0: float | None = None, surfaces: bool = True,
                      control_dt: float = 1 / 60, field_correction: str | None = "auto",
-                     packing: str | None = None) -> dict:
+                     packing: str | None = None, outlet_boundary: bool | None = None) -> dict:
     """Resolved and fully reduced from the same ``state`` under a control ``profile``
     (:class:`~granrom.core.profiles.Profile` of the pile's controls, time from the start), for
     ``duration`` s. The resolved run sets the controls every ``control_dt`` s; each reduced step
     (``dt_red``, cut to end on the sample times) gets the profile's mean over the step. Returns
     the raw numbers (wall times, exit times, E_v/E_T series of the model on the resolved
     occupancy, the surfaces h of both runs at every ``sample_dt`` with the hopper floor h0, the
-    predictor's extrapolation counts of both runs, the reduced scene's field correction)."""
+    predictor's extrapolation counts of both runs, the reduced scene's field correction).
+    ``outlet_boundary``: of the reduced scene (:class:`~granrom.core.rom.scene.ReducedScene`)."""
     from granrom.core.experiments.pile_fill import _fill_surface, hopper_floor
     from granrom.core.rom.scene import ReducedScene
     from granrom.core.rom.scene_setup import settled_state
@@ -121,10 +122,10 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
     def make_scene():
         return ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
                             cfl=cfl, predict_period=dt_red, v0=v0, seed=seed, field_correction=field_correction,
-                            packing=packing)
+                            packing=packing, outlet_boundary=outlet_boundary)
 
     warm_once(pred, make_scene, {**{k: 0.0 for k in pred.control_names}, **profile.at(0.0)}, dt_red,
-              ("profile", spec.scale, grid.shape, field_correction, packing, str(state)))
+              ("profile", spec.scale, grid.shape, field_correction, packing, str(state), outlet_boundary))
     red = make_scene()
     rs = red.sim
     zero = {k: 0.0 for k in red.control_names}
@@ -150,7 +151,7 @@ def pile_profile_run(pred, spec, state, profile, duration: float, dt_red: float 
             "h_res": rx["surfaces"], "h_red": h_red, "h0": h0, "h_init": h_init,
             "cell_area": float(grid.voxel_size[0] * grid.voxel_size[1]), "predictions": rs.stats.predictions,
             "extrapolation_resolved": rx["extrapolation"], "extrapolation": extrapolation_since(pred, ex0),
-            "field_correction": red.field_correction}
+            "field_correction": red.field_correction, "outlet_boundary": bool(red.outlet_boundary)}
 
 
 def pile_twin_run(pred, spec, state, profile, duration: float, amplitude: float = 1e-6, sample_dt: float = 0.5,
@@ -176,8 +177,10 @@ def pile_twin_run(pred, spec, state, profile, duration: float, amplitude: float 
 
 def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, duration: float = 30.0,
                    dt_red: float = 0.17, cfl: float = 0.3, sample_dt: float = 1.0, seed: int = 0,
-                   state: str | Path | None = None, progress: bool = False) -> ExperimentResult:
-    """Paper Fig. 6/7 (see module doc); ``j`` outlet velocity, m/s; ``duration`` s simulated."""
+                   state: str | Path | None = None, progress: bool = False,
+                   outlet_boundary: bool | None = None) -> ExperimentResult:
+    """Paper Fig. 6/7 (see module doc); ``j`` outlet velocity, m/s; ``duration`` s simulated;
+    ``outlet_boundary``: of the reduced scene (:class:`~granrom.core.rom.scene.ReducedScene`)."""
     from granrom.core.rom.scene import ReducedScene
     from granrom.core.rom.scene_setup import settled_state
     from granrom.core.scene.pile_state import pile_state
@@ -208,9 +211,9 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
     # reduced, same controls, from the same state (the service's reduced scene)
     def make_scene():
         return ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed, state=state), grid=grid,
-                            cfl=cfl, predict_period=dt_red, v0=v0, seed=seed)
+                            cfl=cfl, predict_period=dt_red, v0=v0, seed=seed, outlet_boundary=outlet_boundary)
 
-    warm_once(pred, make_scene, controls, dt_red, ("discharge", spec.scale, grid.shape, str(state)))
+    warm_once(pred, make_scene, controls, dt_red, ("discharge", spec.scale, grid.shape, str(state), outlet_boundary))
     red = make_scene()
     rs = red.sim
     ex0 = dict(getattr(pred, "extrapolation", {}) or {})
@@ -229,7 +232,7 @@ def pile_discharge(model_path: str | Path, scale: float = 0.25, j: float = 0.5, 
         error=float(err), error_measure="exit-time MAD / discharge duration", n_particles=n0,
         mean_particles=float(np.mean(np.r_[n0, n_t])), peak_particles=int(n0),
         settings={"scale": scale, "j": j, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path),
-                  "field_correction": red.field_correction},
+                  "field_correction": red.field_correction, "outlet_boundary": red.outlet_boundary},
         extra={"exit": {k: v for k, v in cmp_.summary().items() if k not in ("bins", "rate_resolved", "rate_reduced")},
                "E_v_mean": live_mean(ev), "E_v_weighted_mean": live_mean(ev_w), "E_T_mean": live_mean(et),
                "error_means_over": "samples with material in the grid", "samples_with_material": int(live.sum()),

@@ -37,7 +37,8 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
               progress: bool = False, rate_fraction: float = 0.6, name: str = "pile-fill",
               policy: dict | None = None, reuse_resolved: bool = False,
               reference_dir: str | Path | None = None, field_correction: str | None = "auto",
-              twin_seed: int | None = None, interleave: bool = True) -> ExperimentResult:
+              twin_seed: int | None = None, interleave: bool = True,
+              outlet_boundary: bool | None = None) -> ExperimentResult:
     """Paper Fig. 8/9 (see module doc). ``surface_depth`` d_s, m: the paper's 0.5 m is for its
     scale-1 hopper (8.4 m deep); the scale-0.25 hopper is 2.1 m deep with the same particles, and
     0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md).
@@ -49,6 +50,8 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     at a time, so both are timed under the same machine conditions (on a shared virtual machine
     the same adaptive run took 104 and 148 CPU-s an hour apart); their trajectories are the same
     as run one after the other (``settings["interleaved"]``). Not with a reused resolved run.
+    ``outlet_boundary``: the adaptive run's field takes the outlet's piston as its boundary value
+    over the opening (:class:`~granrom.core.rom.scene.ReducedScene`; None: its default, on).
 
     The resolved run is saved as a reference (:mod:`granrom.core.experiments.reference`, in
     ``reference_dir``, default the cache); with ``reuse_resolved`` a saved reference of the same
@@ -145,11 +148,11 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     def make_scene():
         return ReducedScene(spec, pred, "adaptive", initial=empty_state(), grid=grid, policy=pol,
                             predict_period=dt_red, v0=v0, record_counts=True, seed=seed,
-                            field_correction=field_correction)
+                            field_correction=field_correction, outlet_boundary=outlet_boundary)
 
     c0 = sched(0.0)
     warm_once(pred, make_scene, {**c0, **{n: c0.get(n, 0.0) for n in pred.control_names}}, dt_red,
-              ("fill", spec.scale, grid.shape, field_correction))
+              ("fill", spec.scale, grid.shape, field_correction, outlet_boundary))
     red = make_scene()
     rs, sim2 = red.sim, red.scene.sim
     ex0 = dict(getattr(pred, "extrapolation", {}) or {})
@@ -199,7 +202,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         n_particles=n_res, mean_particles=float(np.mean(n_samples)) if n_samples else float(n_res),
         peak_particles=int(max(n_samples)) if n_samples else int(n_res),
         settings={"scale": scale, "dt_red": dt_red, "eps": eps, "surface_depth": surface_depth, "seed": seed,
-                  "field_correction": red.field_correction,
+                  "field_correction": red.field_correction, "outlet_boundary": bool(red.outlet_boundary),
                   "model": str(model_path), "rate_fraction": rate_fraction, "duration": duration,
                   "policy": dataclasses.asdict(pol), "resolved_reference": ref_info,
                   "interleaved": bool(interleave and not ref_info.get("reused"))},

@@ -207,6 +207,15 @@ class ReducedSimulation:
             radius per step; only overlaps among reduced rows count: the outlet's pistons and
             resolved rows neither move nor push); None (default) lets them overlap as the field
             takes them. Fully reduced steps only (no engine).
+        outlet_boundary: an outlet (``z_outlet``, ``x_centre``, ``width``; the scene's
+            :class:`~granrom.core.scene.outlet.Outlet`, with or without an engine) whose plane is
+            the grid's bottom face: the field's boundary value over the opening is the outlet's
+            piston, ``(0, 0, -j)`` (``j`` the ``outlet_control``), and particles in the half voxel
+            above the bottom face are interpolated linearly between it and the bottom centres
+            (:func:`granrom.core.rom.kernels.interp.bottom_face_values`) instead of taking the
+            centres' value. Without it a particle entering the opening moves at the bottom
+            centre's speed (0.22 m/s where the piston moves at 0.3), so the reduced hopper drains
+            slower than the outlet does. None (default): the centres' value.
 
     ``height_map`` given to :meth:`step` is used at the predictions (the predictor period).
     """
@@ -219,7 +228,8 @@ class ReducedSimulation:
                  control_tolerance: float = 1e-9, policy=None, t0: float | None = None,
                  static_at_zero_control: bool = True, record_counts: bool = False,
                  field_correction: str | None = None, packing: str | None = None,
-                 packing_overlap: float = 0.02, packing_sweeps: int = 4, packing_max_move: float = 0.5) -> None:
+                 packing_overlap: float = 0.02, packing_sweeps: int = 4, packing_max_move: float = 0.5,
+                 outlet_boundary=None) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode == "adaptive" and engine is None:
@@ -280,6 +290,15 @@ class ReducedSimulation:
             self._projector = DivergenceFree(grid.voxel_size, solid=solid)
             if field_correction == "divergence-free-outlet" and outlet is not None and grid.body is None:
                 self._outlet_open = _outlet_fraction(grid, outlet)
+        self._boundary_open = None  # (nx, ny) opened fraction of the bottom faces (outlet_boundary)
+        if outlet_boundary is not None:
+            if grid.body is not None:
+                raise ValueError("outlet_boundary needs a world grid (the pile's)")
+            self._boundary_open = _outlet_fraction(grid, outlet_boundary)
+            if not self._boundary_open.any():
+                raise ValueError("outlet_boundary: the outlet's plane is not the grid's bottom face, or its "
+                                 "opening misses the grid")
+        self._bottom = np.zeros(0)  # flat bottom-face values for the interpolation (empty: none)
         self.skip_engine_when_all_reduced = True
         self.record_counts = bool(record_counts)
         self.t = float(t0 if t0 is not None else (engine.t if engine is not None else 0.0))
@@ -437,12 +456,19 @@ class ReducedSimulation:
                     bottom = self._outlet_bottom_flux()
                 self._projector(self._field, self._occ.reshape(self._field.shape[:3]), out=self._field,
                                 bottom_flux=bottom)
+        if self._boundary_open is not None:
+            j = 0.0
+            if self.outlet_control is not None:
+                j = max(0.0, float(self._J[self.control_names.index(self.outlet_control)]))
+            self._bottom = K.bottom_face_values(self._field, self._boundary_open, np.array([0.0, 0.0, -j]))
         self._force = None if out.force is None else np.asarray(out.force, dtype=np.float64).copy()
         self._extrapolating = bool(out.extrapolating)
         self._t_pred = self.t
         self._J_pred[:] = self._J
         g = self.grid_velocity()
         self._umax = max(K.max_speed(self._field), K.max_speed(self._field - g))
+        if self._bottom.shape[0]:
+            self._umax = max(self._umax, K.max_speed(self._bottom))
         self.stats.predictions += 1
 
     def _outlet_bottom_flux(self) -> np.ndarray:
@@ -519,7 +545,7 @@ class ReducedSimulation:
         (whether the row lies in the grid); views of internal buffers."""
         p = self.particles
         K.interpolate(p.x, p.n, self.grid_origin(), self._h, self._shape, self._field_lin, self.outside == "zero",
-                      self._u, self._inside)
+                      self._u, self._inside, self._bottom)
         return self._u, self._inside
 
     def advect(self, mask: np.ndarray, dt: float, rewind: bool = False) -> None:
@@ -541,7 +567,8 @@ class ReducedSimulation:
         t0 = time.perf_counter()
         K.advect(p.x, p.v, p.radius, mask, p.n, origin, self._h, self._shape, self._field_lin,
                  self.outside == "zero", float(dt), int(n_sub), g,
-                 np.ascontiguousarray(wp), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, wvel)
+                 np.ascontiguousarray(wp), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided, wvel,
+                 self._bottom)
         self.stats.t_advect += time.perf_counter() - t0
 
     def relax_packing(self, mask: np.ndarray) -> None:

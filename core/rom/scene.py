@@ -120,13 +120,17 @@ class ReducedScene:
             (default) is :func:`default_field_correction` of the scene and mode, ``"none"`` or
             None the field as predicted.
         seed: random seed (emitter).
+        outlet_boundary: pile: the field's boundary value over the outlet opening is the
+            outlet's piston (``ReducedSimulation(outlet_boundary=...)``, docs/reduced.md "The
+            outlet's boundary value"); None (default): on for the pile; always off for the blade.
     """
 
     def __init__(self, spec, predictor, mode: str = "reduced", *, initial: InitialState | None = None,
                  grid: GridSpec | None = None, engine: bool | None = None, trajectory: Any = None,
                  policy: AdaptivePolicy | None = None, cfl: float = DEFAULT_CFL,
                  predict_period: float | None = None, v0: float = 1.0, record_counts: bool = False,
-                 seed: int = 0, field_correction: str | None = "auto", packing: str | None = None) -> None:
+                 seed: int = 0, field_correction: str | None = "auto", packing: str | None = None,
+                 outlet_boundary: bool | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.engine = bool(mode == "adaptive" if engine is None else engine)
@@ -147,6 +151,8 @@ class ReducedScene:
         self._sim_kw: dict[str, Any] = dict(policy=policy, cfl=cfl, predict_period=predict_period, v0=v0,
                                             record_counts=record_counts, field_correction=self.field_correction,
                                             packing=packing)
+        self.outlet_boundary = bool((True if outlet_boundary is None else outlet_boundary) and spec.scene == "pile")
+        """Whether the pile's field takes the outlet's piston as its boundary value (resolved default)."""
         self.initial = initial if initial is not None else initial_state(spec, seed=self.seed)
         model_names = tuple(getattr(predictor, "control_names", None) or predictor.model.control_names)
         self.model_control_names = model_names
@@ -195,6 +201,8 @@ class ReducedScene:
                 self.scene.place_blade(float(init.edge[0]), float(init.bed_surface - init.edge[2]))
             self.bodies = self.scene.sim.bodies
         self.scene.sim.t = 0.0
+        if self.outlet_boundary:
+            kw["outlet_boundary"] = self.outlet
         self.sim = ReducedSimulation(self.particles, self._predictor, self.grid, mode=self.mode,
                                      engine=self.scene.sim, **kw)
 
@@ -212,6 +220,8 @@ class ReducedScene:
             self.emitter = Emitter(sp.sizes, sp.material.density, box, centre=(0.0, 0.0, sp.emitter_bottom + 0.5 * box[2]),
                                    rate=0.0, every=sp.emitter_every, speed=0.0, seed=self.seed)
             kw.update(walls=pile_walls(sp), outlet=self.outlet)
+            if self.outlet_boundary:
+                kw["outlet_boundary"] = self.outlet
         else:
             from granrom.core.scene.geometry import blade_bodies_and_walls
 

@@ -57,12 +57,19 @@ def _corners(field, q, dx, dy, dz, w000, w100, w010, w110, w001, w101, w011, w11
 
 @numba.njit(**JIT, inline="always")
 def interp_point(px: float, py: float, pz: float, origin: np.ndarray, h: np.ndarray, shape: np.ndarray,
-                 field: np.ndarray, outside_zero: bool):
+                 field: np.ndarray, outside_zero: bool, bottom: np.ndarray):
     """Trilinear field value at one point: returns ``(ux, uy, uz, inside)`` (m/s, bool).
 
     ``field`` is the flat (nv * 3,) C-order field (``(nx, ny, nz, 3)`` raveled). Branch-free
     in the interior (the eight corner weights are formed once and used for the three
-    components); about 20 ns a point on one core."""
+    components); about 20 ns a point on one core.
+
+    ``bottom``: the field's value on the grid's bottom face, flat (nx * ny * 3,) C-order
+    (``(nx, ny, 3)`` raveled; one value per face, at the face centre), or empty. When given, a
+    point in the half voxel between the bottom face and the bottom layer's centres (and below
+    the face) is interpolated linearly in z between the face (bilinear in x, y) and the
+    centres, instead of taking the centres' value (the pile's outlet: :func:`bottom_face_values`).
+    """
     inside = inside_box(px, py, pz, origin, h, shape)
     if outside_zero and not inside:
         return 0.0, 0.0, 0.0, inside
@@ -90,15 +97,50 @@ def interp_point(px: float, py: float, pz: float, origin: np.ndarray, h: np.ndar
     out0 = _corners(field, b, dx, dy, dz, w000, w100, w010, w110, w001, w101, w011, w111)
     out1 = _corners(field, b + 1, dx, dy, dz, w000, w100, w010, w110, w001, w101, w011, w111)
     out2 = _corners(field, b + 2, dx, dy, dz, w000, w100, w010, w110, w001, w101, w011, w111)
+    if bottom.shape[0] > 0:
+        sz = (pz - origin[2]) / h[2]
+        if sz < 0.5:
+            # the bottom half voxel (k = 0, fz = 0 above): face value at sz = 0, centres at 0.5
+            t = max(2.0 * sz, 0.0)
+            fsx = ny * 3 if nx > 1 else 0
+            fsy = 3 if ny > 1 else 0
+            qb = i * ny * 3 + j * 3
+            a00 = gx * gy
+            a10 = fx * gy
+            a01 = gx * fy
+            a11 = fx * fy
+            s = 1.0 - t
+            out0 = t * out0 + s * (a00 * bottom[qb] + a10 * bottom[qb + fsx] + a01 * bottom[qb + fsy]
+                                   + a11 * bottom[qb + fsx + fsy])
+            out1 = t * out1 + s * (a00 * bottom[qb + 1] + a10 * bottom[qb + fsx + 1] + a01 * bottom[qb + fsy + 1]
+                                   + a11 * bottom[qb + fsx + fsy + 1])
+            out2 = t * out2 + s * (a00 * bottom[qb + 2] + a10 * bottom[qb + fsx + 2] + a01 * bottom[qb + fsy + 2]
+                                   + a11 * bottom[qb + fsx + fsy + 2])
     return out0, out1, out2, inside
+
+
+def bottom_face_values(field: np.ndarray, open_fraction: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """The field's values on the grid's bottom faces with an opening there (the pile's outlet).
+
+    ``field`` (nx, ny, nz, 3) m/s; ``open_fraction`` (nx, ny): the part of each bottom face
+    that lies in the opening (0..1); ``velocity`` (3,) m/s: the material's velocity in the
+    opening (the outlet's piston, (0, 0, -j)). A face's value is ``(1 - f) * centre + f *
+    velocity`` (``centre``: the bottom layer's value above it, so a closed face keeps the
+    clamped value of the interpolation). Returns the flat (nx * ny * 3,) array that
+    :func:`interp_point` takes as ``bottom``."""
+    f = np.clip(np.asarray(open_fraction, dtype=np.float64), 0.0, 1.0)[..., None]
+    face = (1.0 - f) * field[:, :, 0, :] + f * np.asarray(velocity, dtype=np.float64).reshape(1, 1, 3)
+    return np.ascontiguousarray(face, dtype=np.float64).ravel()
 
 
 @numba.njit(**JIT_PARALLEL)
 def interpolate(x: np.ndarray, n: int, origin: np.ndarray, h: np.ndarray, shape: np.ndarray,
-                field: np.ndarray, outside_zero: bool, u_out: np.ndarray, inside_out: np.ndarray) -> None:
-    """Field at particle positions: ``u_out[a]`` (cap, 3) m/s, ``inside_out[a]`` (cap,) uint8."""
+                field: np.ndarray, outside_zero: bool, u_out: np.ndarray, inside_out: np.ndarray,
+                bottom: np.ndarray) -> None:
+    """Field at particle positions: ``u_out[a]`` (cap, 3) m/s, ``inside_out[a]`` (cap,) uint8;
+    ``bottom``: the bottom faces' values or empty (:func:`interp_point`)."""
     for a in numba.prange(n):
-        u0, u1, u2, ins = interp_point(x[a, 0], x[a, 1], x[a, 2], origin, h, shape, field, outside_zero)
+        u0, u1, u2, ins = interp_point(x[a, 0], x[a, 1], x[a, 2], origin, h, shape, field, outside_zero, bottom)
         u_out[a, 0] = u0
         u_out[a, 1] = u1
         u_out[a, 2] = u2
@@ -193,14 +235,15 @@ def advect(x: np.ndarray, v: np.ndarray, radius: np.ndarray, mask: np.ndarray, n
            origin: np.ndarray, h: np.ndarray, shape: np.ndarray, field: np.ndarray, outside_zero: bool,
            dt: float, n_sub: int, grid_velocity: np.ndarray,
            wp: np.ndarray, wn: np.ndarray, wu: np.ndarray, wv: np.ndarray, hu: np.ndarray,
-           hv: np.ndarray, one_sided: np.ndarray, wvel: np.ndarray) -> None:
+           hv: np.ndarray, one_sided: np.ndarray, wvel: np.ndarray, bottom: np.ndarray) -> None:
     """Advance the masked particles ``x`` (cap, 3) through the field for ``dt`` seconds.
 
     Explicit Euler in ``n_sub`` equal sub-steps, re-interpolating the (frozen) field at each
     sub-step and projecting out of the walls after each one. ``grid_velocity`` (3,) m/s moves
     the grid origin during the step (co-moving grid); ``wvel`` (W, 3) m/s moves the walls the
     same way (body plates), so the projection is against their position at each sub-step.
-    ``v`` (cap, 3) receives the mean velocity over the step, m/s.
+    ``v`` (cap, 3) receives the mean velocity over the step, m/s. ``bottom``: the bottom faces'
+    values or empty (:func:`interp_point`).
     """
     hs = dt / n_sub
     for a in numba.prange(n):
@@ -217,7 +260,7 @@ def advect(x: np.ndarray, v: np.ndarray, radius: np.ndarray, mask: np.ndarray, n
             ts = hs * s
             u0, u1, u2, _ins = interp_point(c0 - grid_velocity[0] * ts, c1 - grid_velocity[1] * ts,
                                             c2 - grid_velocity[2] * ts, origin, h, shape, field,
-                                            outside_zero)
+                                            outside_zero, bottom)
             c0, c1, c2 = project_walls_point(c0, c1, c2, c0 + u0 * hs, c1 + u1 * hs, c2 + u2 * hs,
                                              radius[a], wp, wvel, hs * (s + 1), wn, wu, wv, hu, hv,
                                              one_sided)

@@ -31,15 +31,15 @@ def test_trilinear_exact_for_linear_field_and_clamped_outside():
     x = rng.uniform(c.min(0), c.max(0), (200, 3))
     u = np.zeros((200, 3))
     ins = np.zeros(200, np.uint8)
-    K.interpolate(x, 200, np.zeros(3), g.voxel_size, np.array(g.shape), f, False, u, ins)
+    K.interpolate(x, 200, np.zeros(3), g.voxel_size, np.array(g.shape), f, False, u, ins, np.zeros(0))
     np.testing.assert_allclose(u, x @ A.T, atol=1e-12)
     assert ins.all()
     # beyond the outermost centre: the boundary centre's value (clamped); outside the box: zero
     xo = np.array([[-5.0, 0.75, 5.0], [0.1, 0.75, 5.0]])
-    K.interpolate(xo, 2, np.zeros(3), g.voxel_size, np.array(g.shape), f, False, u, ins)
+    K.interpolate(xo, 2, np.zeros(3), g.voxel_size, np.array(g.shape), f, False, u, ins, np.zeros(0))
     np.testing.assert_allclose(u[0], u[1])
     assert ins[0] == 0 and ins[1] == 1
-    K.interpolate(xo, 2, np.zeros(3), g.voxel_size, np.array(g.shape), f, True, u, ins)
+    K.interpolate(xo, 2, np.zeros(3), g.voxel_size, np.array(g.shape), f, True, u, ins, np.zeros(0))
     np.testing.assert_allclose(u[0], 0.0)
 
 
@@ -307,3 +307,35 @@ def test_outlet_fraction_of_the_bottom_faces():
     with pytest.raises(ValueError):
         ReducedSimulation(particles([[1.0, 0.5, 1.0]]), FieldPredictor(G, [uniform(G, (0, 0, 0))]), G,
                           field_correction="smooth")
+
+
+def test_outlet_boundary_blends_the_bottom_half_voxel_to_the_piston():
+    """With ``outlet_boundary`` a particle over the opening moves at the piston's speed at the
+    outlet plane, at the bottom centres' speed from their height up, linearly in between; beside
+    the opening (closed faces) nothing changes."""
+    from granrom.core.scene.outlet import Outlet
+
+    out = Outlet(z_outlet=0.0, z_sink=-1.0, x_centre=5.0, width=2.0, every_steps=1)  # faces x 4-6: open
+    centre = (0.0, 0.0, -0.2)
+    pred = FieldPredictor(G, [uniform(G, centre)])
+    x = [[4.5, 0.5, 0.0], [4.5, 0.5, 0.25], [4.5, 0.5, 0.5], [4.5, 0.5, 2.0], [1.5, 0.5, 0.1]]
+    u = {}
+    for ob in (None, out):
+        p = particles(x)
+        rs = ReducedSimulation(p, pred, G, outlet_boundary=ob, outside="clamp")
+        rs.predict()
+        rs.controls_vector({"outlet_velocity": 0.3})
+        rs.predict(occupancy_fresh=False)  # the field and the face values at j = 0.3 m/s
+        u[ob is not None] = rs.field_at_particles()[0][:5, 2].copy()
+    # J = 0.3 scales the fake field: centre value -0.06 m/s; the piston -0.3 m/s
+    np.testing.assert_allclose(u[False], -0.06, atol=1e-12)
+    np.testing.assert_allclose(u[True], [-0.3, -0.18, -0.06, -0.06, -0.06], atol=1e-12)
+    # the face values: open faces carry the piston, closed ones the bottom centre's value
+    f = K.bottom_face_values(np.tile([1.0, 2.0, 3.0], (10, 1, 5, 1)), np.r_[[0.0] * 4, 1.0, 0.5, [0.0] * 4][:, None],
+                             np.array([0.0, 0.0, -1.0])).reshape(10, 1, 3)
+    np.testing.assert_allclose(f[0, 0], [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(f[4, 0], [0.0, 0.0, -1.0])
+    np.testing.assert_allclose(f[5, 0], [0.5, 1.0, 1.0])
+    # an outlet whose plane is not the grid's bottom face is refused
+    with pytest.raises(ValueError, match="bottom face"):
+        ReducedSimulation(particles(x), pred, G, outlet_boundary=Outlet(0.5, -1.0, 5.0, 2.0))
