@@ -122,7 +122,8 @@ class ReducedScene:
         seed: random seed (emitter).
         outlet_boundary: pile: the field's boundary value over the outlet opening is the
             outlet's piston (``ReducedSimulation(outlet_boundary=...)``, docs/reduced.md "The
-            outlet's boundary value"); None (default): on for the pile; always off for the blade.
+            outlet's boundary value"); None (default): on for the pile when the grid's bottom face
+            is the outlet plane (every scene grid); always off for the blade.
     """
 
     def __init__(self, spec, predictor, mode: str = "reduced", *, initial: InitialState | None = None,
@@ -151,7 +152,10 @@ class ReducedScene:
         self._sim_kw: dict[str, Any] = dict(policy=policy, cfl=cfl, predict_period=predict_period, v0=v0,
                                             record_counts=record_counts, field_correction=self.field_correction,
                                             packing=packing)
-        self.outlet_boundary = bool((True if outlet_boundary is None else outlet_boundary) and spec.scene == "pile")
+        # the default needs the outlet plane (z = 0) to be the grid's bottom face, as on every
+        # scene grid; a grid given otherwise runs without it (asked for explicitly, it is refused)
+        at_outlet = abs(float(self.grid.origin[2])) <= 1e-6
+        self.outlet_boundary = bool((at_outlet if outlet_boundary is None else outlet_boundary) and spec.scene == "pile")
         """Whether the pile's field takes the outlet's piston as its boundary value (resolved default)."""
         self.initial = initial if initial is not None else initial_state(spec, seed=self.seed)
         model_names = tuple(getattr(predictor, "control_names", None) or predictor.model.control_names)

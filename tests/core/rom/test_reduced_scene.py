@@ -118,3 +118,17 @@ def test_shipped_pile_model_runs_adaptive_at_the_engines_own_step():
     red = ReducedScene(spec, Predictor(m), "adaptive", initial=settled_state(spec, state=models / "states" / "pile-1.h5"))
     red.step(0.05, {"outlet_velocity": 0.2, "emitter_rate": 0.0, "emitter_x": 0.0})
     assert red.scene.sim.dt < 1.5e-4 and red.scene.sim.particles.n > 1000
+
+
+def test_outlet_boundary_default_on_for_the_pile_grid_and_off_for_another(packed):
+    from granrom.core.grid import GridSpec
+
+    assert ReducedScene(PILE, _down(PILE.grid()), initial=packed).outlet_boundary
+    assert not ReducedScene(PILE, _down(PILE.grid()), initial=packed, outlet_boundary=False).outlet_boundary
+    g = PILE.grid()
+    lifted = GridSpec(origin=(g.origin[0], g.origin[1], 0.1), extent=g.extent, shape=g.shape)
+    red = ReducedScene(PILE, _down(lifted), initial=packed, grid=lifted)  # the default: off, no error
+    assert not red.outlet_boundary
+    red.step(1 / 60, {"outlet_velocity": 0.5})
+    with pytest.raises(ValueError, match="bottom face"):
+        ReducedScene(PILE, _down(lifted), initial=packed, grid=lifted, outlet_boundary=True)
