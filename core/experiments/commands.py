@@ -236,8 +236,8 @@ def _handler(args: argparse.Namespace) -> int:
                            duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
                            state=args.pile_state, packing="relax", outlet_boundary=ob)
         sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} packing relax", **r.row()})
-        # the outlet's boundary value: the other setting than this run's
-        other = not (True if ob is None else ob)
+        # the outlet's boundary value: the other setting than the one the experiment used
+        other = not next(r for r in results if r.name == "heldout-pile").settings["outlet_boundary"]
         r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                            duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
                            state=args.pile_state, outlet_boundary=other)

@@ -298,7 +298,8 @@ class ReducedSimulation:
             if not self._boundary_open.any():
                 raise ValueError("outlet_boundary: the outlet's plane is not the grid's bottom face, or its "
                                  "opening misses the grid")
-        self._bottom = np.zeros(0)  # flat bottom-face values for the interpolation (empty: none)
+        # flat bottom-face values for the interpolation, rewritten at each prediction (empty: none)
+        self._bottom = np.zeros(0 if self._boundary_open is None else 3 * grid.shape[0] * grid.shape[1])
         self.skip_engine_when_all_reduced = True
         self.record_counts = bool(record_counts)
         self.t = float(t0 if t0 is not None else (engine.t if engine is not None else 0.0))
@@ -460,7 +461,7 @@ class ReducedSimulation:
             j = 0.0
             if self.outlet_control is not None:
                 j = max(0.0, float(self._J[self.control_names.index(self.outlet_control)]))
-            self._bottom = K.bottom_face_values(self._field, self._boundary_open, np.array([0.0, 0.0, -j]))
+            K.bottom_face_values(self._field, self._boundary_open, (0.0, 0.0, -j), out=self._bottom)
         self._force = None if out.force is None else np.asarray(out.force, dtype=np.float64).copy()
         self._extrapolating = bool(out.extrapolating)
         self._t_pred = self.t

@@ -119,7 +119,8 @@ def interp_point(px: float, py: float, pz: float, origin: np.ndarray, h: np.ndar
     return out0, out1, out2, inside
 
 
-def bottom_face_values(field: np.ndarray, open_fraction: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+def bottom_face_values(field: np.ndarray, open_fraction: np.ndarray, velocity: np.ndarray,
+                       out: np.ndarray | None = None) -> np.ndarray:
     """The field's values on the grid's bottom faces with an opening there (the pile's outlet).
 
     ``field`` (nx, ny, nz, 3) m/s; ``open_fraction`` (nx, ny): the part of each bottom face
@@ -127,10 +128,16 @@ def bottom_face_values(field: np.ndarray, open_fraction: np.ndarray, velocity: n
     opening (the outlet's piston, (0, 0, -j)). A face's value is ``(1 - f) * centre + f *
     velocity`` (``centre``: the bottom layer's value above it, so a closed face keeps the
     clamped value of the interpolation). Returns the flat (nx * ny * 3,) array that
-    :func:`interp_point` takes as ``bottom``."""
+    :func:`interp_point` takes as ``bottom`` (written into ``out`` when given: a reused buffer
+    for a prediction at every control change)."""
     f = np.clip(np.asarray(open_fraction, dtype=np.float64), 0.0, 1.0)[..., None]
-    face = (1.0 - f) * field[:, :, 0, :] + f * np.asarray(velocity, dtype=np.float64).reshape(1, 1, 3)
-    return np.ascontiguousarray(face, dtype=np.float64).ravel()
+    nx, ny = f.shape[:2]
+    if out is None:
+        out = np.empty(nx * ny * 3)
+    face = out.reshape(nx, ny, 3)
+    np.multiply(1.0 - f, field[:, :, 0, :], out=face)
+    face += f * np.asarray(velocity, dtype=np.float64).reshape(1, 1, 3)
+    return out
 
 
 @numba.njit(**JIT_PARALLEL)
