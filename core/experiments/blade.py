@@ -75,13 +75,15 @@ def push_window(profile) -> tuple[float, float]:
 def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = None, dt_red: float = 1 / 60,
           cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0, progress: bool = False,
           overrides: dict[str, Any] | None = None, name: str = "blade", trajectory=None,
-          pred=None, twin: float | None = None) -> ExperimentResult:
+          pred=None, twin: float | None = None, packing: str | None = None) -> ExperimentResult:
     """Paper Fig. 12-14 (see module doc).
 
     ``trajectory``: the blade's prescribed motion, ``"standard"`` (default) or a control profile
     of ``blade_velocity`` and ``blade_vertical_velocity`` (:class:`~granrom.core.profiles.Profile`,
     e.g. a held-out one); both runs follow it (default duration: the profile's). ``pred``: a
-    loaded predictor to use instead of loading ``model_path`` again.
+    loaded predictor to use instead of loading ``model_path`` again. ``packing``: the reduced
+    run's packing correction (None, ``"relax"``, ``"settle"``:
+    :class:`~granrom.core.rom.reduced.ReducedSimulation`).
 
     The model's controls come from the blade's velocity (``blade_velocity`` = vx and, for a model
     that has it, ``blade_vertical_velocity`` = vz). Forces: ``force_resolved`` is the resolved
@@ -159,7 +161,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     # reduced (engine resolves particles outside the co-moving grid until at rest), on the same
     # settled bed with the same trajectory (the service's reduced scene, with the engine)
     red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed), grid=grid, engine=True,
-                       trajectory=traj, cfl=cfl, predict_period=1 / 6, v0=v0, seed=seed)
+                       trajectory=traj, cfl=cfl, predict_period=1 / 6, v0=v0, seed=seed, packing=packing)
     rs, sim2 = red.sim, red.scene.sim
     ex0 = dict(getattr(pred, "extrapolation", {}) or {})
     timer = Timer()
@@ -210,6 +212,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
         error=float(e_h if np.isfinite(e_h) else 1.0), error_measure="final-surface relative E_h (eq. 13)",
         n_particles=int(p.n),
         settings={"scale": scale, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path),
+                  "packing": packing,
                   "controls": names, "dt": float(sim.dt), "overrides": dict(overrides or {}),
                   "trajectory": traj.name if custom else traj, "t_push": list(t_push) if t_push else None},
         extra={"E_v_mean": float(np.mean(ev)) if ev else None, "force": force_err,

@@ -69,6 +69,10 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--outlet-boundary", default="auto", choices=("auto", "on", "off"),
                    help="pile experiments: the reduced field's boundary value over the outlet opening is the "
                         "outlet's piston (docs/reduced.md, 'The outlet's boundary value'); auto (default): on")
+    p.add_argument("--packing", default="none", choices=("none", "relax", "settle"),
+                   help="pile-fill, pile-fill-paper, heldout-pile, heldout-blade: the reduced rows' packing correction after "
+                        "each advection (docs/reduced.md, 'Packing corrections'): relax parts overlaps, settle "
+                        "closes the gaps under each reduced particle; none (default): as the field takes them")
     p.add_argument("--reuse-resolved", action="store_true",
                    help="pile-fill, pile-fill-paper: take the resolved run from the cache of an earlier run with "
                         "the same scene, schedule, seed and engine code instead of running it again (every "
@@ -148,6 +152,7 @@ def _handler(args: argparse.Namespace) -> int:
         print(f"blade model {blade_model} (scale {args.blade_scale:g})", flush=True)
     twin_seed = None if args.noise_floor is None else args.seed + TWIN_SEED_OFFSET
     ob = {"auto": None, "on": True, "off": False}[args.outlet_boundary]
+    pk = None if args.packing == "none" else args.packing
     results = []
     for name in exps:
         if name == "pile-discharge":
@@ -159,6 +164,7 @@ def _handler(args: argparse.Namespace) -> int:
                                        dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
                                        field_correction=args.field_correction, eps=args.eps, twin_seed=twin_seed,
                                        progress=True, interleave=not args.sequential, outlet_boundary=ob,
+                                       packing=pk,
                                        **({} if args.surface_depth is None else {"surface_depth": args.surface_depth})))
         elif name == "blade":
             results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed,
@@ -168,17 +174,18 @@ def _handler(args: argparse.Namespace) -> int:
                                           duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
                                           state=args.pile_state, progress=True,
                                           field_correction=args.field_correction, noise_floor=args.noise_floor,
-                                          outlet_boundary=ob))
+                                          outlet_boundary=ob, packing=pk))
         elif name == "heldout-blade":
             results.append(H.heldout_blade(blade_model, k=args.profiles, profile_seed=args.seed,
                                            scale=args.blade_scale, seed=args.state_seed, progress=True,
-                                           noise_floor=args.noise_floor))
+                                           noise_floor=args.noise_floor, packing=pk))
         elif name == "pile-fill-paper":
             results.append(X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
                                              dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
                                              field_correction=args.field_correction, eps=args.eps,
                                              surface_depth=args.surface_depth, twin_seed=twin_seed, progress=True,
-                                             interleave=not args.sequential, outlet_boundary=ob))
+                                             interleave=not args.sequential, outlet_boundary=ob,
+                                             packing=pk))
         elif name == "blade-paper":
             beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
             results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time, progress=True))
@@ -231,11 +238,15 @@ def _handler(args: argparse.Namespace) -> int:
                                duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
                                state=args.pile_state, field_correction=fc, outlet_boundary=ob)
             sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} {label}", **r.row()})
-        # the other packing lever: reduced particles kept apart after each advection
-        r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
-                           duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
-                           state=args.pile_state, packing="relax", outlet_boundary=ob)
-        sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} packing relax", **r.row()})
+        # the other packing levers, after each advection: reduced particles kept apart (relax), the
+        # gaps under them closed (settle); each unless it is the run's own setting
+        for pk_other in ("relax", "settle"):
+            if pk_other == pk:
+                continue
+            r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+                               duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
+                               state=args.pile_state, packing=pk_other, outlet_boundary=ob)
+            sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} packing {pk_other}", **r.row()})
         # the outlet's boundary value: the other setting than the one the experiment used
         other = not next(r for r in results if r.name == "heldout-pile").settings["outlet_boundary"]
         r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,

@@ -269,9 +269,10 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
 def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_seed: int = 0, scale: float = 0.25,
                   dt_red: float = 1 / 60, cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0,
                   beyond: float = 0.2, name: str = "heldout-blade", progress: bool = False,
-                  noise_floor: float | None = None) -> ProfilesResult:
+                  noise_floor: float | None = None, packing: str | None = None) -> ProfilesResult:
     """``heldout-blade`` (see module doc): ``profiles`` (blade trajectory profiles; default ``k``
     held-out ones of generator seed ``profile_seed``) on the settled bed of ``seed``.
+    ``packing``: the reduced runs' packing correction (:func:`~granrom.core.experiments.blade.blade`).
     ``noise_floor`` (m): a resolved twin per profile from the bed with the particles moved by
     about this much; the final-surface E_h and the push fx error between the two resolved runs
     per profile (``floor``) and their medians (``summary["accuracy_floor"]``,
@@ -294,7 +295,7 @@ def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_see
     rows, series = [], []
     for p in profiles:
         r = blade(model_path, scale=scale, dt_red=dt_red, cfl=cfl, sample_dt=sample_dt, seed=seed, trajectory=p,
-                  pred=pred, name=name, twin=noise_floor)
+                  pred=pred, name=name, twin=noise_floor, packing=packing)
         fm = (r.extra.get("force") or {}).get("model_on_resolved") or {}
         fr = (r.extra.get("force") or {}).get("reduced") or {}
         vx_lo, vx_hi = p.range("blade_velocity") if "blade_velocity" in p.names else (0.0, 0.0)
@@ -347,7 +348,7 @@ def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_see
         n_particles=int(rows[0]["n_particles"]) if rows else 0,
         settings={"scale": scale, "dt_red": dt_red, "cfl": cfl, "sample_dt": sample_dt, "seed": seed,
                   "model": str(model_path), "profile_seed": profile_seed if generated else None, "beyond": beyond,
-                  "generated": generated},
+                  "generated": generated, "packing": packing},
         extrapolation=ex, summary=summary, per_profile=rows, series={"profiles": series})
 
 

@@ -33,10 +33,11 @@ def pile_fill_paper(model_path: str | Path, duration: float | None = None, dt_re
                     eps: float = 0.01, seed: int = 0, reuse_resolved: bool = False,
                     field_correction: str | None = "auto", surface_depth: float | None = None,
                     twin_seed: int | None = None, progress: bool = False,
-                    interleave: bool = True, outlet_boundary: bool | None = None) -> ExperimentResult:
+                    interleave: bool = True, outlet_boundary: bool | None = None,
+                    packing: str | None = None) -> ExperimentResult:
     """``pile-fill-paper`` (module doc); ``duration`` default 120 s; ``surface_depth`` d_s, m
     (default 0.25 m); ``eps``, ``reuse_resolved``, ``field_correction``, ``twin_seed``, ``progress``,
-    ``interleave``, ``outlet_boundary``: see
+    ``interleave``, ``outlet_boundary``, ``packing``: see
     :func:`~granrom.core.experiments.pile_fill.pile_fill` (the saved resolved run does not depend
     on ``eps`` or ``surface_depth``, so points of either reuse it)."""
     from granrom.core.experiments.pile_fill import pile_fill
@@ -50,7 +51,7 @@ def pile_fill_paper(model_path: str | Path, duration: float | None = None, dt_re
                      surface_depth=cfg["surface_depth"], seed=seed, rate_fraction=cfg["rate_fraction"],
                      name="pile-fill-paper", reuse_resolved=reuse_resolved, field_correction=field_correction,
                      twin_seed=twin_seed, progress=progress, interleave=interleave,
-                     outlet_boundary=outlet_boundary)
+                     outlet_boundary=outlet_boundary, packing=packing)
 
 
 def _sum(values: Sequence[float | None]) -> float | None:

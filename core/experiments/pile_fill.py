@@ -38,7 +38,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
               policy: dict | None = None, reuse_resolved: bool = False,
               reference_dir: str | Path | None = None, field_correction: str | None = "auto",
               twin_seed: int | None = None, interleave: bool = True,
-              outlet_boundary: bool | None = None) -> ExperimentResult:
+              outlet_boundary: bool | None = None, packing: str | None = None) -> ExperimentResult:
     """Paper Fig. 8/9 (see module doc). ``surface_depth`` d_s, m: the paper's 0.5 m is for its
     scale-1 hopper (8.4 m deep); the scale-0.25 hopper is 2.1 m deep with the same particles, and
     0.25 m kept the accuracy of 0.5 m at a smaller resolved fraction (docs/reduced.md).
@@ -52,6 +52,8 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     as run one after the other (``settings["interleaved"]``). Not with a reused resolved run.
     ``outlet_boundary``: the adaptive run's field takes the outlet's piston as its boundary value
     over the opening (:class:`~granrom.core.rom.scene.ReducedScene`; None: its default, on).
+    ``packing``: the adaptive run's packing correction of its reduced rows (None, ``"relax"``,
+    ``"settle"``: :class:`~granrom.core.rom.reduced.ReducedSimulation`).
 
     The resolved run is saved as a reference (:mod:`granrom.core.experiments.reference`, in
     ``reference_dir``, default the cache); with ``reuse_resolved`` a saved reference of the same
@@ -148,11 +150,11 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
     def make_scene():
         return ReducedScene(spec, pred, "adaptive", initial=empty_state(), grid=grid, policy=pol,
                             predict_period=dt_red, v0=v0, record_counts=True, seed=seed,
-                            field_correction=field_correction, outlet_boundary=outlet_boundary)
+                            field_correction=field_correction, outlet_boundary=outlet_boundary, packing=packing)
 
     c0 = sched(0.0)
     warm_once(pred, make_scene, {**c0, **{n: c0.get(n, 0.0) for n in pred.control_names}}, dt_red,
-              ("fill", spec.scale, grid.shape, field_correction, outlet_boundary))
+              ("fill", spec.scale, grid.shape, field_correction, outlet_boundary, packing))
     red = make_scene()
     rs, sim2 = red.sim, red.scene.sim
     ex0 = dict(getattr(pred, "extrapolation", {}) or {})
@@ -203,7 +205,7 @@ def pile_fill(model_path: str | Path, scale: float = 0.25, duration: float = 40.
         peak_particles=int(max(n_samples)) if n_samples else int(n_res),
         settings={"scale": scale, "dt_red": dt_red, "eps": eps, "surface_depth": surface_depth, "seed": seed,
                   "field_correction": red.field_correction, "outlet_boundary": bool(red.outlet_boundary),
-                  "model": str(model_path), "rate_fraction": rate_fraction, "duration": duration,
+                  "packing": packing, "model": str(model_path), "rate_fraction": rate_fraction, "duration": duration,
                   "policy": dataclasses.asdict(pol), "resolved_reference": ref_info,
                   "interleaved": bool(interleave and not ref_info.get("reused"))},
         extra={"E_h_median": float(np.median(finite)) if finite else None,

@@ -173,6 +173,10 @@ class ReducedHost(Protocol):
         """Move the rows with ``mask == 1`` (cap,) uint8 through the field for ``dt`` s (CFL
         sub-steps, walls projected); ``rewind``: the bodies moved by ``dt`` already."""
 
+    def correct_packing(self, mask: np.ndarray, dt: float) -> None:
+        """The packing correction of the rows with ``mask == 1`` after an advection over ``dt``
+        s (none, relax or settle: ``ReducedSimulation(packing=...)``)."""
+
     def refresh_velocity(self, mask: np.ndarray) -> None:
         """Rows with ``mask == 1`` get the field velocity at their position."""
 
@@ -381,6 +385,7 @@ class AdaptiveSplit:
         # advect B over the engine's elapsed time from the positions at the step start (the grid and
         # the body walls have moved already: move them back for the sub-stepped advection)
         host.advect(st.mask, dt_eff, rewind=True)
+        host.correct_packing(st.mask, dt_eff)
         # B velocity: the field velocity at the new position (contact partner for the next step)
         host.refresh_velocity(st.mask)
 

@@ -135,6 +135,8 @@ def _outlet_fraction(grid: GridSpec, outlet) -> np.ndarray:
 
 FIELD_CORRECTIONS = (None, "divergence-free", "divergence-free-walls", "divergence-free-outlet")
 """Values of ``ReducedSimulation(field_correction=...)``."""
+PACKINGS = (None, "relax", "settle")
+"""Values of ``ReducedSimulation(packing=...)``: the packing corrections of the reduced rows."""
 
 
 @dataclass
@@ -205,8 +207,15 @@ class ReducedSimulation:
             ``packing_overlap`` of the sum of radii removed along the line of centres, at most
             ``packing_sweeps`` Gauss-Seidel sweeps, a row moved at most ``packing_max_move`` of its
             radius per step; only overlaps among reduced rows count: the outlet's pistons and
-            resolved rows neither move nor push); None (default) lets them overlap as the field
-            takes them. Fully reduced steps only (no engine).
+            resolved rows neither move nor push); ``"settle"`` closes the gaps under the reduced
+            particles after each advection (:func:`granrom.core.rom.kernels.packing.settle_gaps`:
+            each drops straight down onto the row or wall under it, bottom-up, never below a
+            world grid's bottom face, by at most the free fall over the step, ``g dt^2 / 2`` with ``settle_gravity``, and at most
+            ``packing_max_move`` of the smallest radius; every live row supports: resolved rows
+            and pistons too): where the field pulls the bulk apart toward the opening, the
+            material closes up as falling grains would instead of thinning; None (default) lets
+            them overlap and part as the field takes them. Both corrections act after every
+            advection of the reduced rows, fully reduced or adaptive.
         outlet_boundary: an outlet (``z_outlet``, ``x_centre``, ``width``; the scene's
             :class:`~granrom.core.scene.outlet.Outlet`, with or without an engine) whose plane is
             the grid's bottom face: the field's boundary value over the opening is the outlet's
@@ -229,7 +238,7 @@ class ReducedSimulation:
                  static_at_zero_control: bool = True, record_counts: bool = False,
                  field_correction: str | None = None, packing: str | None = None,
                  packing_overlap: float = 0.02, packing_sweeps: int = 4, packing_max_move: float = 0.5,
-                 outlet_boundary=None) -> None:
+                 settle_gravity: float = 9.81, outlet_boundary=None) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode == "adaptive" and engine is None:
@@ -270,8 +279,10 @@ class ReducedSimulation:
         if field_correction not in FIELD_CORRECTIONS:
             raise ValueError(f"field_correction must be one of {FIELD_CORRECTIONS}, got {field_correction!r}")
         self.field_correction = field_correction
-        if packing not in (None, "relax"):
-            raise ValueError(f"packing must be None or 'relax', got {packing!r}")
+        if packing not in PACKINGS:
+            raise ValueError(f"packing must be one of {PACKINGS}, got {packing!r}")
+        if not settle_gravity > 0:
+            raise ValueError(f"settle_gravity must be positive (m/s^2), got {settle_gravity}")
         if not (packing_overlap >= 0 and packing_sweeps >= 1 and packing_max_move > 0):
             raise ValueError("packing_overlap must be >= 0, packing_sweeps >= 1 and packing_max_move > 0, got "
                              f"{packing_overlap}, {packing_sweeps}, {packing_max_move}")
@@ -279,6 +290,7 @@ class ReducedSimulation:
         self.packing_overlap = float(packing_overlap)
         self.packing_sweeps = int(packing_sweeps)
         self.packing_max_move = float(packing_max_move)
+        self.settle_gravity = float(settle_gravity)
         self._projector = None
         self._outlet_open = None
         if field_correction is not None:
@@ -572,6 +584,39 @@ class ReducedSimulation:
                  self._bottom)
         self.stats.t_advect += time.perf_counter() - t0
 
+    def correct_packing(self, mask: np.ndarray, dt: float) -> None:
+        """The packing correction of the rows with ``mask == 1`` ((cap,) uint8) after an
+        advection over ``dt`` s: ``"relax"`` moves them out of their overlaps with each other,
+        ``"settle"`` drops them onto what lies under them (see the class doc); none: nothing.
+        Counters in ``stats`` (``packing_moved`` rows moved; ``packing_worst`` the largest
+        remaining overlap (relax) or the largest mean drop of a call in radii (settle))."""
+        if self.packing == "relax":
+            self.relax_packing(mask)
+        elif self.packing == "settle":
+            self.settle_packing(mask, dt)
+
+    def settle_packing(self, mask: np.ndarray, dt: float) -> None:
+        """``packing="settle"``: drop the rows with ``mask == 1`` onto the rows and walls under
+        them, by at most ``min(g dt^2 / 2, packing_max_move * r_min)`` m, on a world grid never
+        below its bottom face (the pile's outlet plane: a row there is the outlet's to capture;
+        dropped below it beside the pistons it fell out of the hopper past the lip)."""
+        p = self.particles
+        n = p.n
+        if n == 0:
+            return
+        w = self.walls
+        t0 = time.perf_counter()
+        rmin = float(p.radius[:n].min())
+        max_drop = min(0.5 * self.settle_gravity * dt * dt, self.packing_max_move * rmin)
+        z_floor = float(self.grid_origin()[2]) if self.grid.body is None else -np.inf
+        moved, total = PK.settle_gaps(p.x, p.radius, mask, n, max_drop, z_floor, np.ascontiguousarray(w.point),
+                                      self.wall_velocity(), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v,
+                                      w.one_sided)
+        self.stats.t_packing += time.perf_counter() - t0
+        self.stats.packing_moved += int(moved)
+        if moved:
+            self.stats.packing_worst = max(self.stats.packing_worst, float(total) / moved / rmin)
+
     def relax_packing(self, mask: np.ndarray) -> None:
         """The packing correction (``packing="relax"``): move the rows with ``mask == 1``
         ((cap,) uint8) out of their overlaps with each other; counters in ``stats``."""
@@ -603,8 +648,7 @@ class ReducedSimulation:
         p = self.particles
         S.mark_reduced(p.flags, p.n, int(OUTLET), int(REDUCED), self._mask)
         self.advect(self._mask, dt)
-        if self.packing is not None:
-            self.relax_packing(self._mask)
+        self.correct_packing(self._mask, dt)
         if self.outlet is not None:
             self._outlet_step(dt)
         if self.bodies is not None and self.bodies.count:

@@ -166,3 +166,131 @@ def relax_overlaps(x: np.ndarray, radius: np.ndarray, movable: np.ndarray, partn
     for a in range(n):
         cnt += moved[a]
     return cnt, worst
+
+
+@numba.njit(**JIT)
+def settle_gaps(x: np.ndarray, radius: np.ndarray, movable: np.ndarray, n: int, max_drop: float, z_floor: float,
+                wp: np.ndarray, wvel: np.ndarray, wn: np.ndarray, wu: np.ndarray, wv: np.ndarray,
+                hu: np.ndarray, hv: np.ndarray, one_sided: np.ndarray):
+    """Close the gaps under the ``movable`` rows: each drops straight down (-z) until it touches a
+    row below or a wall, by at most ``max_drop`` (m), in place.
+
+    The rows are taken bottom-up (ascending z), so a column of rows with gaps between them
+    collapses in one pass, each row onto the one below it after that one has dropped. Every live
+    row is a support (movable rows as dropped, the others -- resolved rows, the outlet's pistons
+    -- where they are). A row ``i`` above a row ``j`` at horizontal distance ``r_h < r_i + r_j``
+    may drop by ``z_i - z_j - sqrt((r_i + r_j)^2 - r_h^2)``: to contact, never into an overlap
+    (a pair that overlaps already blocks the drop: a packing at rest, whose rows all touch the
+    rows under them, is left as it is). The walls cap the drop where the dropped position would
+    have to be moved out of one (the largest such drop, found by bisection to 1e-9 of the
+    candidate drop: the rows move only along z). Drops below 1e-6 of the row's radius are not
+    made (a row in contact to rounding stays put, so a second call on a settled column moves
+    nothing).
+
+    Args:
+        x: (cap, 3) positions, m (movable rows modified). radius: (cap,) m.
+        movable: (cap,) uint8, 1 for the rows that may drop. n: live rows.
+        max_drop: the largest drop of a row in this call, m (> 0).
+        z_floor: no row's centre is dropped below this height, m (the reduced model's domain:
+            the grid's bottom face; a row below it already stays; ``-inf``: no floor).
+        wp, wvel, wn, wu, wv, hu, hv, one_sided: the walls (points m, velocities m/s, normals,
+            in-plane axes, half sizes m, one-sidedness).
+    Returns ``(moved, total)``: how many rows dropped, and the sum of their drops (m).
+    """
+    if n < 1 or max_drop <= 0.0:
+        return 0, 0.0
+    rmax = 0.0
+    nm = 0
+    for a in range(n):
+        rmax = max(rmax, radius[a])
+        if movable[a] != 0:
+            nm += 1
+    if nm == 0:
+        return 0, 0.0
+    # a support of row i starts at most 2 r_max + max_drop from it (it may have dropped since
+    # the binning): all in the 27 cells around i's cell
+    _lo, _cell, d0, d1, d2, cof, cstart, rows = cell_list(x, n, 2.0 * rmax + max_drop, np.ones(n, dtype=np.uint8))
+    idx = np.empty(nm, dtype=np.int64)
+    zs = np.empty(nm)
+    k = 0
+    for a in range(n):
+        if movable[a] != 0:
+            idx[k] = a
+            zs[k] = x[a, 2]
+            k += 1
+    order = np.argsort(zs, kind="mergesort")
+    moved = 0
+    total = 0.0
+    for q0 in range(nm):
+        i = idx[order[q0]]
+        ri = radius[i]
+        drop = min(max_drop, x[i, 2] - z_floor)
+        if drop <= 0.0:
+            continue
+        ci = cof[i]
+        cx = ci % d0
+        cy = (ci // d0) % d1
+        cz = ci // (d0 * d1)
+        for dz in range(-1, 1):  # supports lie in i's cell layer or the one below
+            z = cz + dz
+            if z < 0 or z >= d2:
+                continue
+            for dy in range(-1, 2):
+                y = cy + dy
+                if y < 0 or y >= d1:
+                    continue
+                for dx in range(-1, 2):
+                    xx = cx + dx
+                    if xx < 0 or xx >= d0:
+                        continue
+                    c = xx + d0 * (y + d1 * z)
+                    for q in range(cstart[c], cstart[c + 1]):
+                        j = rows[q]
+                        if j == i:
+                            continue
+                        ez = x[i, 2] - x[j, 2]
+                        if ez <= 0.0:
+                            continue
+                        e0 = x[i, 0] - x[j, 0]
+                        e1 = x[i, 1] - x[j, 1]
+                        rs = ri + radius[j]
+                        h2 = e0 * e0 + e1 * e1
+                        if h2 >= rs * rs:
+                            continue
+                        free = ez - np.sqrt(rs * rs - h2)
+                        if free < drop:
+                            drop = free
+                            if drop <= 0.0:
+                                break
+                    if drop <= 0.0:
+                        break
+                if drop <= 0.0:
+                    break
+            if drop <= 0.0:
+                break
+        if drop <= 0.0:
+            continue
+        ox = x[i, 0]
+        oy = x[i, 1]
+        oz = x[i, 2]
+        p0, p1, p2 = project_walls_point(ox, oy, oz, ox, oy, oz - drop, ri, wp, wvel, 0.0, wn, wu, wv, hu, hv,
+                                         one_sided)
+        if p0 != ox or p1 != oy or p2 != oz - drop:
+            # a wall in the way: the largest drop that needs no wall projection
+            lo_d = 0.0
+            hi_d = drop
+            for _it in range(30):
+                mid = 0.5 * (lo_d + hi_d)
+                p0, p1, p2 = project_walls_point(ox, oy, oz, ox, oy, oz - mid, ri, wp, wvel, 0.0, wn, wu, wv, hu,
+                                                 hv, one_sided)
+                if p0 == ox and p1 == oy and p2 == oz - mid:
+                    lo_d = mid
+                else:
+                    hi_d = mid
+            drop = lo_d
+        if drop <= 1e-6 * ri:
+            continue  # in contact to rounding: a packing at rest stays put
+        x[i, 2] = oz - drop
+        moved += 1
+        total += drop
+    return moved, total

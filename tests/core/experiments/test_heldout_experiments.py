@@ -215,10 +215,11 @@ def test_bench_rom_sweep_places_the_levers_on_the_heldout_profiles(pile_model, p
     assert rc == 0
     doc = json.loads(out.read_text())
     settings = [p["setting"] for p in doc["sweep"]]
-    assert len(settings) == 10 and all(s.startswith("heldout-pile dt_red=") for s in settings)
-    assert settings[-5].endswith("divergence-free field") and settings[-4].endswith("walls closed")
-    assert settings[-3].endswith("piston outflow") and settings[-2].endswith("packing relax")
+    assert len(settings) == 11 and all(s.startswith("heldout-pile dt_red=") for s in settings)
+    assert settings[-6].endswith("divergence-free field") and settings[-5].endswith("walls closed")
+    assert settings[-4].endswith("piston outflow") and settings[-3].endswith("packing relax")
+    assert settings[-2].endswith("packing settle")
     assert settings[-1].endswith("outlet boundary off")  # the default is on: the sweep shows the other
     assert all(np.isfinite(p["speedup"]) and np.isfinite(p["accuracy"]) and p["accuracy"] <= 1.0 for p in doc["sweep"])
-    assert len(calls) == 2  # two profiles, resolved once each for the experiment and all ten sweep points
+    assert len(calls) == 2  # two profiles, resolved once each for the experiment and all eleven sweep points
     assert (tmp_path / "s-plots" / "sweep.png").exists()

@@ -291,6 +291,73 @@ def test_packing_relax_moves_only_reduced_rows_and_rejects_bad_settings():
                           packing="relax", packing_sweeps=0)
 
 
+def test_settle_closes_the_gaps_of_a_column_bottom_up_and_leaves_a_packing_at_rest():
+    """settle_gaps drops each movable row straight down onto the row or wall under it, bottom-up
+    (a column with gaps collapses in one call), never into an overlap, at most ``max_drop``; rows
+    that touch what lies under them (a packing at rest) and fixed rows stay where they are."""
+    from granrom.core.rom.kernels.packing import settle_gaps
+
+    w = Walls()
+    w.add("floor", (0, 0, 0), (1, 0, 0), (0, 1, 0))  # normal +z
+    wa = (w.point, np.zeros((1, 3)), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided)
+    r = np.full(4, 0.1)
+    # a column with gaps of 0.05 m, the top row offset by 0.05 m sideways; a fixed row far off
+    x = np.array([[0.0, 0.0, 0.15], [0.0, 0.0, 0.4], [0.05, 0.0, 0.65], [3.0, 0.0, 2.0]])
+    movable = np.array([1, 1, 1, 0], np.uint8)
+    z0 = x[:, 2].copy()
+    moved, total = settle_gaps(x, r, movable, 4, 1.0, -np.inf, *wa)
+    assert moved == 3
+    assert x[0, 2] == pytest.approx(0.1, abs=1e-3) and x[0, 2] >= 0.1 - 1e-12   # on the floor
+    assert x[1, 2] - x[0, 2] == pytest.approx(0.2, abs=1e-12)                    # in contact
+    assert x[2, 2] - x[1, 2] == pytest.approx(np.sqrt(0.2 ** 2 - 0.05 ** 2), abs=1e-12)
+    np.testing.assert_array_equal(x[3], [3.0, 0.0, 2.0])                         # not movable
+    np.testing.assert_array_equal(x[:, :2], [[0, 0], [0, 0], [0.05, 0], [3, 0]])  # along z only
+    assert total == pytest.approx(float(np.sum(z0 - x[:, 2])), abs=1e-12)
+    # again: everything touches what is under it, nothing moves
+    before = x.copy()
+    assert settle_gaps(x, r, movable, 4, 1.0, -np.inf, *wa)[0] == 0
+    np.testing.assert_array_equal(x, before)
+    # a packing whose rows overlap the rows under them a little (DEM at rest) stays as it is
+    y = np.array([[0.0, 0.0, 0.0999], [0.0, 0.0, 0.2997]])
+    assert settle_gaps(y, r[:2], np.ones(2, np.uint8), 2, 1.0, -np.inf, *wa)[0] == 0
+    # the drop is capped; a fixed row supports
+    z = np.array([[0.0, 0.0, 0.1], [0.0, 0.0, 1.0]])
+    settle_gaps(z, r[:2], np.array([0, 1], np.uint8), 2, 0.25, -np.inf, *wa)
+    assert z[1, 2] == pytest.approx(0.75)
+    settle_gaps(z, r[:2], np.array([0, 1], np.uint8), 2, 10.0, 0.5, *wa)
+    assert z[1, 2] == pytest.approx(0.5)           # not below the floor height
+    settle_gaps(z, r[:2], np.array([0, 1], np.uint8), 2, 10.0, -np.inf, *wa)
+    assert z[1, 2] == pytest.approx(0.3)
+    # a row below the floor height already stays
+    assert settle_gaps(z, r[:2], np.array([0, 1], np.uint8), 2, 10.0, 0.4, *wa)[0] == 0
+
+
+def test_packing_settle_keeps_a_column_pulled_apart_by_the_field_closed():
+    """A field that pulls a column apart (faster the higher up) thins it; with packing="settle"
+    the reduced rows close up again onto the lowest row, a fixed support (an outlet piston's
+    flag: not advected, not dropped), as falling grains would."""
+    f = np.zeros((G.n_voxels, 3))
+    f[:, 2] = 0.02 * G.centres()[:, 2]  # up at 0.01 m/s at the bottom centre, 0.09 at the top
+    xs = [[2.0, 0.5, 1.0 + 0.2 * k] for k in range(8)]  # radius 0.1: in contact
+    spread = {}
+    for packing in (None, "settle"):
+        p = particles(xs)
+        p.flags[0] = OUTLET
+        rs = ReducedSimulation(p, FieldPredictor(G, [f]), G, packing=packing)
+        for _ in range(10):
+            rs.step(0.5, J1)
+        z = np.sort(p.x[:8, 2])
+        spread[packing] = float(z[-1] - z[0])
+        assert np.all(np.diff(z) >= 0.2 - 1e-9)                 # no overlap made
+        assert z[0] == 1.0                                      # the support stays
+    assert spread[None] > 1.4 + 0.2                            # the field stretched the column (1.65)
+    assert spread["settle"] == pytest.approx(1.4, abs=1e-9)    # closed up on the support
+    assert rs.stats.packing_moved > 0
+    with pytest.raises(ValueError):
+        ReducedSimulation(particles([[1.0, 0.5, 1.0]]), FieldPredictor(G, [uniform(G, (0, 0, 0))]), G,
+                          packing="settle", settle_gravity=0.0)
+
+
 def test_outlet_fraction_of_the_bottom_faces():
     """divergence-free-outlet: the opened fraction of each bottom face is the outlet's x range
     over the face (1.2 m opening centred on x = 0 over 0.5 m voxels: 0.2, 1, 1, 0.2)."""
