@@ -182,8 +182,8 @@ def settle_gaps(x: np.ndarray, radius: np.ndarray, movable: np.ndarray, n: int, 
     may drop by ``z_i - z_j - sqrt((r_i + r_j)^2 - r_h^2)``: to contact, never into an overlap
     (a pair that overlaps already blocks the drop: a packing at rest, whose rows all touch the
     rows under them, is left as it is). The walls cap the drop where the dropped position would
-    have to be moved out of one (the largest such drop, found by bisection to 1e-9 of the
-    candidate drop: the rows move only along z). Drops below 1e-6 of the row's radius are not
+    have to be moved out of one (the largest such drop, found by bisection to 1e-4 of the
+    row's radius; a row resting on a wall is found by one test: the rows move only along z). Drops below 1e-6 of the row's radius are not
     made (a row in contact to rounding stays put, so a second call on a settled column moves
     nothing).
 
@@ -207,9 +207,15 @@ def settle_gaps(x: np.ndarray, radius: np.ndarray, movable: np.ndarray, n: int, 
             nm += 1
     if nm == 0:
         return 0, 0.0
-    # a support of row i starts at most 2 r_max + max_drop from it (it may have dropped since
-    # the binning): all in the 27 cells around i's cell
-    _lo, _cell, d0, d1, d2, cof, cstart, rows = cell_list(x, n, 2.0 * rmax + max_drop, np.ones(n, dtype=np.uint8))
+    # Rows lower than 2 r_max under the floor support no row that may drop (those stay above it):
+    # not binned, so the rows on their way to the sink do not stretch the cells. Cells of side
+    # r_max; each row searches the cells its supports can lie in (below)
+    zmin = z_floor - 2.0 * rmax - max_drop
+    sel = np.zeros(n, dtype=np.uint8)
+    for a in range(n):
+        if x[a, 2] >= zmin:
+            sel[a] = 1
+    lo, cs, d0, d1, d2, _cof, cstart, rows = cell_list(x, n, rmax, sel)
     idx = np.empty(nm, dtype=np.int64)
     zs = np.empty(nm)
     k = 0
@@ -227,59 +233,64 @@ def settle_gaps(x: np.ndarray, radius: np.ndarray, movable: np.ndarray, n: int, 
         drop = min(max_drop, x[i, 2] - z_floor)
         if drop <= 0.0:
             continue
-        ci = cof[i]
-        cx = ci % d0
-        cy = (ci // d0) % d1
-        cz = ci // (d0 * d1)
-        for dz in range(-1, 1):  # supports lie in i's cell layer or the one below
-            z = cz + dz
-            if z < 0 or z >= d2:
-                continue
-            for dy in range(-1, 2):
-                y = cy + dy
-                if y < 0 or y >= d1:
-                    continue
-                for dx in range(-1, 2):
-                    xx = cx + dx
-                    if xx < 0 or xx >= d0:
+        # a support j lies within r_i + r_max horizontally (rows move only along z) and, as binned,
+        # between r_i + r_max + drop under i and i's height: the rows taken before i (lower as
+        # binned) may have dropped since (binned higher than they are), the rows after it (as high
+        # or higher) have not moved
+        reach = ri + rmax
+        xi0 = x[i, 0]
+        xi1 = x[i, 1]
+        xi2 = x[i, 2]
+        ax0 = min(max(int((xi0 - reach - lo[0]) / cs), 0), d0 - 1)
+        ax1 = min(max(int((xi0 + reach - lo[0]) / cs), 0), d0 - 1)
+        ay0 = min(max(int((xi1 - reach - lo[1]) / cs), 0), d1 - 1)
+        ay1 = min(max(int((xi1 + reach - lo[1]) / cs), 0), d1 - 1)
+        az0 = min(max(int((xi2 - reach - drop - lo[2]) / cs), 0), d2 - 1)
+        az1 = min(max(int((xi2 - lo[2]) / cs), 0), d2 - 1)
+        for z in range(az0, az1 + 1):
+            for y in range(ay0, ay1 + 1):
+                # cells ax0..ax1 of this (y, z) line are consecutive: one run of rows
+                base = d0 * (y + d1 * z)
+                for q in range(cstart[base + ax0], cstart[base + ax1 + 1]):
+                    j = rows[q]
+                    if j == i:
                         continue
-                    c = xx + d0 * (y + d1 * z)
-                    for q in range(cstart[c], cstart[c + 1]):
-                        j = rows[q]
-                        if j == i:
-                            continue
-                        ez = x[i, 2] - x[j, 2]
-                        if ez <= 0.0:
-                            continue
-                        e0 = x[i, 0] - x[j, 0]
-                        e1 = x[i, 1] - x[j, 1]
-                        rs = ri + radius[j]
-                        h2 = e0 * e0 + e1 * e1
-                        if h2 >= rs * rs:
-                            continue
-                        free = ez - np.sqrt(rs * rs - h2)
-                        if free < drop:
-                            drop = free
-                            if drop <= 0.0:
-                                break
-                    if drop <= 0.0:
-                        break
+                    ez = xi2 - x[j, 2]
+                    if ez <= 0.0:
+                        continue
+                    e0 = xi0 - x[j, 0]
+                    e1 = xi1 - x[j, 1]
+                    rs = ri + radius[j]
+                    h2 = e0 * e0 + e1 * e1
+                    if h2 >= rs * rs:
+                        continue
+                    free = ez - np.sqrt(rs * rs - h2)
+                    if free < drop:
+                        drop = free
+                        if drop <= 0.0:
+                            break
                 if drop <= 0.0:
                     break
             if drop <= 0.0:
                 break
-        if drop <= 0.0:
-            continue
+        tiny = 1e-6 * ri
+        if drop <= tiny:
+            continue  # in contact (to rounding) with the row under it
         ox = x[i, 0]
         oy = x[i, 1]
         oz = x[i, 2]
         p0, p1, p2 = project_walls_point(ox, oy, oz, ox, oy, oz - drop, ri, wp, wvel, 0.0, wn, wu, wv, hu, hv,
                                          one_sided)
         if p0 != ox or p1 != oy or p2 != oz - drop:
-            # a wall in the way: the largest drop that needs no wall projection
-            lo_d = 0.0
+            # a wall in the way. Resting on it (the smallest drop made needs a projection): stays.
+            p0, p1, p2 = project_walls_point(ox, oy, oz, ox, oy, oz - tiny, ri, wp, wvel, 0.0, wn, wu, wv, hu, hv,
+                                             one_sided)
+            if p0 != ox or p1 != oy or p2 != oz - tiny:
+                continue
+            # else the largest drop that needs no wall projection, by bisection to 1e-4 of the radius
+            lo_d = tiny
             hi_d = drop
-            for _it in range(30):
+            while hi_d - lo_d > 1e-4 * ri:
                 mid = 0.5 * (lo_d + hi_d)
                 p0, p1, p2 = project_walls_point(ox, oy, oz, ox, oy, oz - mid, ri, wp, wvel, 0.0, wn, wu, wv, hu,
                                                  hv, one_sided)

@@ -332,6 +332,46 @@ def test_settle_closes_the_gaps_of_a_column_bottom_up_and_leaves_a_packing_at_re
     assert settle_gaps(z, r[:2], np.array([0, 1], np.uint8), 2, 10.0, 0.4, *wa)[0] == 0
 
 
+def _settle_reference(x, r, movable, n, max_drop, z_floor):
+    """settle_gaps without walls, by brute force over every pair (the rule of its docstring)."""
+    x = x.copy()
+    rows = [a for a in range(n) if movable[a]]
+    for i in sorted(rows, key=lambda a: x[a, 2]):  # stable: ties in row order, as the kernel's mergesort
+        drop = min(max_drop, x[i, 2] - z_floor)
+        for j in range(n):
+            ez = x[i, 2] - x[j, 2]
+            rs = r[i] + r[j]
+            h2 = (x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2
+            if j != i and ez > 0 and h2 < rs * rs:
+                drop = min(drop, ez - np.sqrt(rs * rs - h2))
+        if drop > 1e-6 * r[i]:
+            x[i, 2] -= drop
+    return x
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_settle_gaps_matches_a_brute_force_search_over_every_pair(seed):
+    """The kernel's cell search finds the same supports as a search over every pair: a
+    polydisperse cloud (radii 0.05-0.15 m, a third of the rows fixed), drops capped and uncapped,
+    with and without a floor height, rows far below the floor (not binned) included."""
+    from granrom.core.rom.kernels.packing import settle_gaps
+
+    rng = np.random.default_rng(seed)
+    n = 400
+    x = rng.uniform([-1.0, -0.4, -1.0], [1.0, 0.4, 2.0], size=(n, 3))
+    r = rng.uniform(0.05, 0.15, n)
+    movable = (rng.uniform(size=n) < 0.67).astype(np.uint8)
+    w = Walls()
+    wa = (w.point, np.zeros((0, 3)), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided)
+    for max_drop, z_floor in ((0.02, -np.inf), (5.0, -np.inf), (5.0, 0.0), (0.3, 0.5)):
+        got = x.copy()
+        moved, total = settle_gaps(got, r, movable, n, max_drop, z_floor, *wa)
+        ref = _settle_reference(x, r, movable, n, max_drop, z_floor)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+        assert moved == int(np.sum(got[:, 2] != x[:, 2])) > 0
+        assert total == pytest.approx(float(np.sum(x[:, 2] - got[:, 2])))
+
+
 def test_packing_settle_keeps_a_column_pulled_apart_by_the_field_closed():
     """A field that pulls a column apart (faster the higher up) thins it; with packing="settle"
     the reduced rows close up again onto the lowest row, a fixed support (an outlet piston's
