@@ -58,7 +58,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dt-red", type=float, default=0.17, help="reduced step for the pile, s")
     p.add_argument("--surface-depth", type=float, default=None, metavar="D",
                    help="pile-fill, pile-fill-paper: depth d_s below the tracked surface that stays resolved, m "
-                        "(default 0.25 m, the paper's 0.5 m at scale 1 halved with the hopper)")
+                        "(default: pile-fill 0.25 m, the paper's 0.5 m at scale 1 halved with the hopper; pile-fill-paper "
+                        "0.15 m, with its settle packing correction)")
     p.add_argument("--eps", type=float, default=0.01,
                    help="pile-fill, pile-fill-paper: relative speed threshold eps of the adaptive split (paper: 0.01)")
     p.add_argument("--field-correction", default="auto",
@@ -69,10 +70,11 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--outlet-boundary", default="auto", choices=("auto", "on", "off"),
                    help="pile experiments: the reduced field's boundary value over the outlet opening is the "
                         "outlet's piston (docs/reduced.md, 'The outlet's boundary value'); auto (default): on")
-    p.add_argument("--packing", default="none", choices=("none", "relax", "settle"),
+    p.add_argument("--packing", default="auto", choices=("auto", "none", "relax", "settle"),
                    help="pile-fill, pile-fill-paper, heldout-pile, heldout-blade: the reduced rows' packing correction after "
                         "each advection (docs/reduced.md, 'Packing corrections'): relax parts overlaps, settle "
-                        "closes the gaps under each reduced particle; none (default): as the field takes them")
+                        "closes the gaps under each reduced particle, none: as the field takes them; auto (default): "
+                        "settle for pile-fill-paper, none for the others")
     p.add_argument("--reuse-resolved", action="store_true",
                    help="pile-fill, pile-fill-paper: take the resolved run from the cache of an earlier run with "
                         "the same scene, schedule, seed and engine code instead of running it again (every "
@@ -152,7 +154,9 @@ def _handler(args: argparse.Namespace) -> int:
         print(f"blade model {blade_model} (scale {args.blade_scale:g})", flush=True)
     twin_seed = None if args.noise_floor is None else args.seed + TWIN_SEED_OFFSET
     ob = {"auto": None, "on": True, "off": False}[args.outlet_boundary]
-    pk = None if args.packing == "none" else args.packing
+    # "auto": each experiment's own default (pile-fill-paper: settle; the others: none)
+    pk = None if args.packing in ("none", "auto") else args.packing
+    pk_paper = "auto" if args.packing == "auto" else pk
     results = []
     for name in exps:
         if name == "pile-discharge":
@@ -185,7 +189,7 @@ def _handler(args: argparse.Namespace) -> int:
                                              field_correction=args.field_correction, eps=args.eps,
                                              surface_depth=args.surface_depth, twin_seed=twin_seed, progress=True,
                                              interleave=not args.sequential, outlet_boundary=ob,
-                                             packing=pk))
+                                             packing=pk_paper))
         elif name == "blade-paper":
             beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
             results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time, progress=True))

@@ -3,7 +3,9 @@
 ``pile-fill-paper``: the fill-and-discharge schedule (:func:`fill_schedule`) over 120 s in the
 scale-0.5 hopper (9.95 m plateau, 4.9 m deep), adaptive, inflow at 0.75 of the emitter's
 largest rate (so the resolved pile averages more than 3,000 particles over the run; the paper's
-averages 3,600), d_s = 0.25 m (the paper's 0.5 m at scale 1, halved with the hopper).
+averages 3,600), d_s = 0.15 m with the settle packing correction of the reduced rows (session 15:
+the accuracy of d_s = 0.25 m without it at about 11 % more speed; docs/results/README.md, "The
+settle correction").
 
 ``blade-paper``: the standard trajectory with the full-width blade (scale 1: 1.6 m blade, 3.0 m
 wide bed, 2.5 m front margin so the 6 m push's heap stays clear of the end wall, about 12,500
@@ -26,7 +28,8 @@ from granrom.core.experiments.common import ExperimentResult
 #: scene overrides of the full-width blade runs (the paper-exact campaign uses the same)
 BLADE_PAPER_OVERRIDES: dict[str, Any] = {"bed_front_margin": 2.5}
 #: the pile-fill-paper settings
-PILE_FILL_PAPER = {"scale": 0.5, "duration": 120.0, "rate_fraction": 0.75, "surface_depth": 0.25}
+PILE_FILL_PAPER = {"scale": 0.5, "duration": 120.0, "rate_fraction": 0.75, "surface_depth": 0.15,
+                   "packing": "settle"}
 
 
 def pile_fill_paper(model_path: str | Path, duration: float | None = None, dt_red: float = 0.17,
@@ -34,10 +37,11 @@ def pile_fill_paper(model_path: str | Path, duration: float | None = None, dt_re
                     field_correction: str | None = "auto", surface_depth: float | None = None,
                     twin_seed: int | None = None, progress: bool = False,
                     interleave: bool = True, outlet_boundary: bool | None = None,
-                    packing: str | None = None) -> ExperimentResult:
+                    packing: str | None = "auto") -> ExperimentResult:
     """``pile-fill-paper`` (module doc); ``duration`` default 120 s; ``surface_depth`` d_s, m
-    (default 0.25 m); ``eps``, ``reuse_resolved``, ``field_correction``, ``twin_seed``, ``progress``,
-    ``interleave``, ``outlet_boundary``, ``packing``: see
+    (default 0.15 m); ``packing``: ``"auto"`` (default) the experiment's ``"settle"``, or None,
+    ``"relax"``, ``"settle"``; ``eps``, ``reuse_resolved``, ``field_correction``, ``twin_seed``,
+    ``progress``, ``interleave``, ``outlet_boundary``, ``packing``: see
     :func:`~granrom.core.experiments.pile_fill.pile_fill` (the saved resolved run does not depend
     on ``eps`` or ``surface_depth``, so points of either reuse it)."""
     from granrom.core.experiments.pile_fill import pile_fill
@@ -47,11 +51,13 @@ def pile_fill_paper(model_path: str | Path, duration: float | None = None, dt_re
         cfg["duration"] = float(duration)
     if surface_depth is not None:
         cfg["surface_depth"] = float(surface_depth)
+    if packing != "auto":
+        cfg["packing"] = packing
     return pile_fill(model_path, scale=cfg["scale"], duration=cfg["duration"], dt_red=dt_red, eps=eps,
                      surface_depth=cfg["surface_depth"], seed=seed, rate_fraction=cfg["rate_fraction"],
                      name="pile-fill-paper", reuse_resolved=reuse_resolved, field_correction=field_correction,
                      twin_seed=twin_seed, progress=progress, interleave=interleave,
-                     outlet_boundary=outlet_boundary, packing=packing)
+                     outlet_boundary=outlet_boundary, packing=cfg["packing"])
 
 
 def _sum(values: Sequence[float | None]) -> float | None:

@@ -55,6 +55,17 @@ def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, h
     damp = law[2]
     tdamp = law[3]
     a = math.sqrt(r_eff * delta)
+    if a == 0.0:
+        # zero overlap (a distance that rounds to the sum of the radii): no force, the springs
+        # restart (the sliders below would divide by kt = 0)
+        hist[k, 0] = 0.0
+        hist[k, 1] = 0.0
+        hist[k, 2] = 0.0
+        if mu_r > 0.0:
+            hrol[k, 0] = 0.0
+            hrol[k, 1] = 0.0
+            hrol[k, 2] = 0.0
+        return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     vn = vr0 * n0 + vr1 * n1 + vr2 * n2
     gam = damp * math.sqrt(m_eff * a)
     fn = 4.0 / 3.0 * e_star * a * delta - gam * vn
@@ -187,14 +198,18 @@ def _law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hi0, hi1
     gm2 = g0 * g0 + g1 * g1 + g2 * g2
     kt = 8.0 * g_star * a
     gt = tdamp * gam
+    # a contact at zero overlap (a distance that rounds to the sum of the radii) has kt = 0: it
+    # carries no force and its springs restart; the reciprocals take 1 instead (0 * inf was NaN)
+    live = kt > 0.0
+    kts = kt if live else 1.0
     ok = (mag2 != 0.0) & (m2 > _TINY)
     gok = (gmag2 != 0.0) & (gm2 > _TINY)
     m2s = m2 if ok else 1.0
     gm2s = gm2 if gok else 1.0
-    r2 = 1.0 / (m2s * gm2s * kt)
+    r2 = 1.0 / (m2s * gm2s * kts)
     ikt = m2s * gm2s * r2
-    sc = math.sqrt(mag2 * (gm2s * kt * r2))
-    gsc = math.sqrt(gmag2 * (m2s * kt * r2))
+    sc = math.sqrt(mag2 * (gm2s * kts * r2))
+    gsc = math.sqrt(gmag2 * (m2s * kts * r2))
     h0 = h0 * sc if ok else 0.0
     h1 = h1 * sc if ok else 0.0
     h2 = h2 * sc if ok else 0.0
@@ -241,6 +256,12 @@ def _law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hi0, hi1
     g0 = -(fr0 + gr * vl0) * ikr if rsl else g0
     g1 = -(fr1 + gr * vl1) * ikr if rsl else g1
     g2 = -(fr2 + gr * vl2) * ikr if rsl else g2
+    h0 = h0 if live else 0.0
+    h1 = h1 if live else 0.0
+    h2 = h2 if live else 0.0
+    g0 = g0 if live else 0.0
+    g1 = g1 if live else 0.0
+    g2 = g2 if live else 0.0
     roll = mu_r > 0.0
     fr0 = fr0 if roll else 0.0
     fr1 = fr1 if roll else 0.0

@@ -206,3 +206,35 @@ def test_wall_block_matches_scalar_law():
     assert np.all(np.abs(wh - ref_h) <= 1e-11 * np.abs(ref_h).max())
     assert np.all(np.abs(wr - ref_r) <= 1e-11 * np.abs(ref_r).max())
     assert np.abs(ref_bf).max() > 0 and np.allclose(bf[0, 0], ref_bf, rtol=1e-11, atol=0)
+
+
+@pytest.mark.parametrize("mu_r", [0.1, 0.0])
+def test_a_contact_at_zero_overlap_carries_no_force_and_restarts_its_springs(mu_r):
+    """A pair whose distance rounds to the sum of the radii (overlap exactly 0: Hertz gives
+    k_t = 0) with springs stretched and the rows rotating: the blocked law gives no force and zero
+    histories, like the scalar law, instead of NaN (0 * inf in its sliders; an adaptive run's
+    reduced row set down on a resolved one to exact contact went non-finite this way)."""
+    prm = _bed().params
+    law = C.law_tuple(prm.law)
+    B = C.PAIR_BLOCK
+    bb = np.zeros(C.BLOCK_FIELDS * B)
+    vals = {0: 0.0, 1: 0.0, 2: 0.5, 3: 0.25, 4: 0.25, 5: 0.25, 6: 1 / 50.0, 7: 0.0, 10: 0.3, 11: -0.2, 12: 0.1,
+            13: 4.0, 14: -3.0, 15: 1.0, 16: 2.0, 17: 0.0, 18: -1.0, 19: 1e-4, 20: -2e-4, 21: 0.0, 22: 3e-5,
+            23: 1e-5, 24: 0.0}
+    for f, v in vals.items():
+        bb[f * B] = v
+    C._pair_block(1, bb, law, prm.friction, mu_r, 5e-5)
+    out = bb[25 * B:40 * B:B]
+    assert np.all(np.isfinite(out))
+    assert np.all(out[:9] == 0.0)                       # force, both torques
+    assert np.all(out[9:12] == 0.0)                     # tangential history restarts
+    if mu_r > 0:
+        assert np.all(out[12:15] == 0.0)                # rolling history restarts
+    else:
+        np.testing.assert_array_equal(out[12:15], [3e-5, 1e-5, 0.0])  # left as it is
+    hist = np.array([[1e-4, -2e-4, 0.0]])
+    hrol = np.array([[3e-5, 1e-5, 0.0]])
+    res = C.contact_law(0.0, 0.0, 0.0, 1.0, 0.3, -0.2, 0.1, 2.0, -5.0, 1.0, 0.125, 50.0, hist, hrol, 0, prm.law,
+                        prm.friction, mu_r, 5e-5)
+    assert res == (0.0,) * 10 and np.all(hist == 0.0)
+    assert np.all(hrol == 0.0) if mu_r > 0 else np.array_equal(hrol, [[3e-5, 1e-5, 0.0]])

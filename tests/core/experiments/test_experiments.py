@@ -260,7 +260,8 @@ def test_pile_fill_paper_and_the_cli_pass_the_adaptive_thresholds(monkeypatch, t
     monkeypatch.setattr(PF, "pile_fill", fake_pile_fill)
     X.pile_fill_paper("m.h5")
     X.pile_fill_paper("m.h5", surface_depth=0.4, eps=0.02)
-    assert seen[0]["surface_depth"] == 0.25 and seen[0]["eps"] == 0.01 and seen[0]["duration"] == 120.0
+    assert seen[0]["surface_depth"] == 0.15 and seen[0]["eps"] == 0.01 and seen[0]["duration"] == 120.0
+    assert seen[0]["packing"] == "settle" and seen[1]["packing"] == "settle"
     assert seen[1]["surface_depth"] == 0.4 and seen[1]["eps"] == 0.02 and seen[1]["scale"] == 0.5
     model = tmp_path / "m.h5"
     train_synthetic_model(model, "pile", load_scene_spec("pile", scale=0.5).grid(), seed=0, n_runs=3)
@@ -273,9 +274,11 @@ def test_pile_fill_paper_and_the_cli_pass_the_adaptive_thresholds(monkeypatch, t
     assert seen[3]["twin_seed"] == 1003 and seen[3]["seed"] == 3
     assert main(["bench", "rom", "--json", str(tmp_path / "r.json"), "--experiments", "pile-fill-paper",
                  "--pile-model", str(model), "--sequential", "--threads", "1"]) == 0
-    assert seen[4]["interleave"] is False
-    del seen[4]
-    seen.pop()
+    assert seen[4]["interleave"] is False and seen[4]["packing"] == "settle"
+    assert main(["bench", "rom", "--json", str(tmp_path / "r.json"), "--experiments", "pile-fill-paper",
+                 "--pile-model", str(model), "--packing", "none", "--threads", "1"]) == 0
+    assert seen[5]["packing"] is None and seen[5]["surface_depth"] == 0.15
+    del seen[3:]
     for bad in (["--eps", "0"], ["--surface-depth", "-0.1"]):
         assert main(["bench", "rom", "--json", str(tmp_path / "x.json"), "--experiments", "pile-fill-paper",
                      "--pile-model", str(model), *bad]) == 2
