@@ -41,7 +41,7 @@ def pile_fill_paper(model_path: str | Path, duration: float | None = None, dt_re
     """``pile-fill-paper`` (module doc); ``duration`` default 120 s; ``surface_depth`` d_s, m
     (default 0.15 m); ``packing``: ``"auto"`` (default) the experiment's ``"settle"``, or None,
     ``"relax"``, ``"settle"``; ``eps``, ``reuse_resolved``, ``field_correction``, ``twin_seed``,
-    ``progress``, ``interleave``, ``outlet_boundary``, ``packing``: see
+    ``progress``, ``interleave``, ``outlet_boundary``: see
     :func:`~granrom.core.experiments.pile_fill.pile_fill` (the saved resolved run does not depend
     on ``eps`` or ``surface_depth``, so points of either reuse it)."""
     from granrom.core.experiments.pile_fill import pile_fill

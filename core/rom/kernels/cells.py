@@ -1,8 +1,9 @@
 """A cell list of particle rows for the reduced DEM's pair corrections (numba).
 
 Used by the overlap release at B -> A turns (:func:`granrom.core.rom.kernels.split.release_overlaps`)
-and the packing correction (:func:`granrom.core.rom.kernels.packing.relax_overlaps`): one binning
-of the rows at the start of a correction, searched in the 27 cells around a row's cell.
+and the packing corrections (:func:`granrom.core.rom.kernels.packing.relax_overlaps`,
+:func:`~granrom.core.rom.kernels.packing.settle_gaps`): one binning of the rows at the start of a
+correction, searched in the cells around a row's cell.
 """
 from __future__ import annotations
 
@@ -69,3 +70,16 @@ def cell_list(x: np.ndarray, n: int, cell: float, sel: np.ndarray):
     cof[idx] = cell_of
     rows = idx[local]
     return lo, cell, d0, d1, d2, cof, cstart, rows
+
+
+@numba.njit(**JIT)
+def largest_radius_and_count(radius: np.ndarray, sel: np.ndarray, n: int):
+    """``(r_max, m)``: the largest radius of the rows ``a < n`` (m) and how many of them have
+    ``sel[a] != 0`` (the rows a pair correction moves)."""
+    rmax = 0.0
+    m = 0
+    for a in range(n):
+        rmax = max(rmax, radius[a])
+        if sel[a] != 0:
+            m += 1
+    return rmax, m

@@ -14,7 +14,7 @@ import numba
 import numpy as np
 
 from granrom.core.jitflags import JIT
-from granrom.core.rom.kernels.cells import cell_list
+from granrom.core.rom.kernels.cells import cell_list, largest_radius_and_count
 from granrom.core.rom.kernels.interp import project_walls_point
 
 
@@ -71,12 +71,7 @@ def relax_overlaps(x: np.ndarray, radius: np.ndarray, movable: np.ndarray, partn
     """
     if n < 2:
         return 0, 0.0
-    rmax = 0.0
-    nm = 0
-    for a in range(n):
-        rmax = max(rmax, radius[a])
-        if movable[a] != 0:
-            nm += 1
+    rmax, nm = largest_radius_and_count(radius, movable, n)
     if nm == 0:
         return 0, 0.0
     # cells of 2 r_max + the moves of both rows of a pair: every pair that can touch is in the
@@ -199,12 +194,7 @@ def settle_gaps(x: np.ndarray, radius: np.ndarray, movable: np.ndarray, n: int, 
     """
     if n < 1 or max_drop <= 0.0:
         return 0, 0.0
-    rmax = 0.0
-    nm = 0
-    for a in range(n):
-        rmax = max(rmax, radius[a])
-        if movable[a] != 0:
-            nm += 1
+    rmax, nm = largest_radius_and_count(radius, movable, n)
     if nm == 0:
         return 0, 0.0
     # Rows lower than 2 r_max under the floor support no row that may drop (those stay above it):

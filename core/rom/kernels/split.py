@@ -12,7 +12,7 @@ import numpy as np
 
 from granrom.core.dem.kernels.neighbours import neighbour_cell
 from granrom.core.jitflags import JIT, JIT_PARALLEL
-from granrom.core.rom.kernels.cells import cell_list
+from granrom.core.rom.kernels.cells import cell_list, largest_radius_and_count
 from granrom.core.rom.kernels.interp import project_walls_point
 
 
@@ -257,12 +257,7 @@ def release_overlaps(x: np.ndarray, v: np.ndarray, radius: np.ndarray, mass: np.
             accelerated by forces (kinematic partners, m* = m_i).
     Returns ``(n_moved, n_kept_reduced, max_move)`` (max_move in m).
     """
-    nt = 0
-    rmax = 0.0
-    for a in range(n):
-        rmax = max(rmax, radius[a])
-        if turned[a] != 0:
-            nt += 1
+    rmax, nt = largest_radius_and_count(radius, turned, n)
     if nt == 0 or n < 2:
         return 0, 0, 0.0
     # cell list at the start; a turned row moves at most its radius, so two rows touching after
