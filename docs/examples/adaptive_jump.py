@@ -6,6 +6,7 @@ largest overlap of a resolved particle with a wall, in radii, both sampled every
     python docs/examples/adaptive_jump.py --mode resolved
     python docs/examples/adaptive_jump.py --mode adaptive --cap 1     # 0: no cap
     python docs/examples/adaptive_jump.py --mode resolved --perturb 1e-6 --perturb-seed 2   # a twin
+    python docs/examples/adaptive_jump.py --mode adaptive --packing settle   # reduced rows settled
 
 ``--perturb M`` moves every particle of the state by a normal deviate of M m per axis first
 (``--perturb-seed``): the run-to-run scatter of the two extremes measured here.
@@ -32,7 +33,7 @@ from granrom.server.shipped import shipped_model, shipped_state
 
 
 def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.17, perturb: float = 0.0,
-         perturb_seed: int = 0) -> dict:
+         perturb_seed: int = 0, packing: str | None = None) -> dict:
     spec = load_scene_spec("pile", scale=0.25)
     model = shipped_model("pile", scale=0.25)
     state = shipped_state(model)
@@ -47,7 +48,7 @@ def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.
         pred = Predictor(load_model(model))
         pol = AdaptivePolicy(eps=0.01, v0=1.0, surface_depth=0.25, kinematic_overlap_speed=cap if cap > 0 else None)
         red = ReducedScene(spec, pred, "adaptive", initial=settled_state(spec, state=state), policy=pol,
-                           predict_period=dt_red, v0=float(pred.model.v0))
+                           predict_period=dt_red, v0=float(pred.model.v0), packing=packing)
         sim = red.scene.sim
     p = sim.particles
     if perturb > 0:
@@ -75,7 +76,8 @@ def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.
         else:
             red.step(dt_red, controls(t))
             t += dt_red
-    return {"mode": mode, "jump": jump, "cap": cap if mode == "adaptive" else None, "perturb_m": perturb,
+    return {"mode": mode, "jump": jump, "cap": cap if mode == "adaptive" else None,
+            "packing": packing if mode == "adaptive" else None, "perturb_m": perturb,
             "perturb_seed": perturb_seed if perturb > 0 else None, "rise_m": seen["top"] - top0,
             "wall_overlap_over_r": seen["wall"], "wall_s": time.perf_counter() - t0}
 
@@ -88,5 +90,8 @@ if __name__ == "__main__":
     ap.add_argument("--duration", type=float, default=4.0, help="simulated s")
     ap.add_argument("--perturb", type=float, default=0.0, help="move every particle by about this much first, m")
     ap.add_argument("--perturb-seed", type=int, default=0, help="seed of --perturb")
+    ap.add_argument("--packing", choices=("none", "relax", "settle"), default="none",
+                    help="adaptive: the reduced rows' packing correction (docs/reduced.md, 'Packing corrections')")
     a = ap.parse_args()
-    print(json.dumps(main(a.mode, a.jump, a.cap, a.duration, perturb=a.perturb, perturb_seed=a.perturb_seed)))
+    print(json.dumps(main(a.mode, a.jump, a.cap, a.duration, perturb=a.perturb, perturb_seed=a.perturb_seed,
+                          packing=None if a.packing == "none" else a.packing)))
