@@ -210,8 +210,9 @@ class ReducedSimulation:
             resolved rows neither move nor push); ``"settle"`` closes the gaps under the reduced
             particles after each advection (:func:`granrom.core.rom.kernels.packing.settle_gaps`:
             each drops straight down onto the row or wall under it, bottom-up, never below a
-            world grid's bottom face, by at most the free fall over the step, ``g dt^2 / 2`` with ``settle_gravity``, and at most
-            ``packing_max_move`` of the smallest radius; every live row supports: resolved rows
+            world grid's bottom face, by at most the free fall over the step, ``g dt^2 / 2``
+            with ``g = settle_gravity`` (m/s^2), and at most ``packing_max_move`` of the
+            smallest radius; every live row supports: resolved rows
             and pistons too): where the field pulls the bulk apart toward the opening, the
             material closes up as falling grains would instead of thinning; None (default) lets
             them overlap and part as the field takes them. Both corrections act after every

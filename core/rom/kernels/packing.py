@@ -177,10 +177,10 @@ def settle_gaps(x: np.ndarray, radius: np.ndarray, movable: np.ndarray, n: int, 
     may drop by ``z_i - z_j - sqrt((r_i + r_j)^2 - r_h^2)``: to contact, never into an overlap
     (a pair that overlaps already blocks the drop: a packing at rest, whose rows all touch the
     rows under them, is left as it is). The walls cap the drop where the dropped position would
-    have to be moved out of one (the largest such drop, found by bisection to 1e-4 of the
-    row's radius; a row resting on a wall is found by one test: the rows move only along z). Drops below 1e-6 of the row's radius are not
-    made (a row in contact to rounding stays put, so a second call on a settled column moves
-    nothing).
+    have to be moved out of one (the largest such drop, found by bisection to 1e-4 of the row's
+    radius; a row resting on a wall is found by one test: the rows move only along z). Drops below
+    1e-6 of the row's radius are not made (a row in contact to rounding stays put, so a second call
+    on a settled column moves nothing).
 
     Args:
         x: (cap, 3) positions, m (movable rows modified). radius: (cap,) m.
@@ -289,7 +289,7 @@ def settle_gaps(x: np.ndarray, radius: np.ndarray, movable: np.ndarray, n: int, 
                 else:
                     hi_d = mid
             drop = lo_d
-        if drop <= 1e-6 * ri:
+        if drop <= tiny:
             continue  # in contact to rounding: a packing at rest stays put
         x[i, 2] = oz - drop
         moved += 1
