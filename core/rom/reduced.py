@@ -605,29 +605,30 @@ class ReducedSimulation:
         n = p.n
         if n == 0:
             return
-        w = self.walls
         t0 = time.perf_counter()
         rmin = float(p.radius[:n].min())
         max_drop = min(0.5 * self.settle_gravity * dt * dt, self.packing_max_move * rmin)
         z_floor = float(self.grid_origin()[2]) if self.grid.body is None else -np.inf
-        moved, total = PK.settle_gaps(p.x, p.radius, mask, n, max_drop, z_floor, np.ascontiguousarray(w.point),
-                                      self.wall_velocity(), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v,
-                                      w.one_sided)
+        moved, total = PK.settle_gaps(p.x, p.radius, mask, n, max_drop, z_floor, *self._packing_walls())
         self.stats.t_packing += time.perf_counter() - t0
         self.stats.packing_moved += int(moved)
         if moved:
             self.stats.packing_worst = max(self.stats.packing_worst, float(total) / moved / rmin)
 
+    def _packing_walls(self) -> tuple:
+        """The walls as the packing kernels take them: points (W, 3) m, velocities (W, 3) m/s,
+        normals, in-plane axes, half sizes m, one-sidedness."""
+        w = self.walls
+        return (np.ascontiguousarray(w.point), self.wall_velocity(), w.normal, w.axis_u, w.axis_v, w.half_u,
+                w.half_v, w.one_sided)
+
     def relax_packing(self, mask: np.ndarray) -> None:
         """The packing correction (``packing="relax"``): move the rows with ``mask == 1``
         ((cap,) uint8) out of their overlaps with each other; counters in ``stats``."""
         p = self.particles
-        w = self.walls
         t0 = time.perf_counter()
         moved, worst = PK.relax_overlaps(p.x, p.radius, mask, mask, p.n, self.packing_overlap, self.packing_sweeps,
-                                      self.packing_max_move, self._x0, np.ascontiguousarray(w.point),
-                                      self.wall_velocity(), w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v,
-                                      w.one_sided)
+                                         self.packing_max_move, self._x0, *self._packing_walls())
         self.stats.t_packing += time.perf_counter() - t0
         self.stats.packing_moved += int(moved)
         self.stats.packing_worst = max(self.stats.packing_worst, float(worst))
