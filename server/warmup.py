@@ -1,8 +1,9 @@
 """``granrom warmup``: compile the service's numba kernels into numba's on-disk cache.
 
 Every kernel is compiled with ``cache=True`` (:mod:`granrom.core.jitflags`): its machine code is
-written to numba's cache -- ``$NUMBA_CACHE_DIR`` if set, else ``__pycache__`` beside the installed
-sources (a user cache folder when that is not writable) -- and later processes load it instead of
+written to numba's cache -- a folder per digest of the kernel sources in ``$NUMBA_CACHE_DIR`` if
+set, else in ``__pycache__`` of the installed package (a user cache folder when that is not
+writable; :func:`granrom.core.jitflags.kernel_cache_dir`) -- and later processes load it instead of
 compiling. On a fresh install the first ``granrom serve`` would compile them before it is ready
 (tens of seconds); ``granrom warmup`` does that work ahead, with the settings and the model that
 ``granrom serve`` would use (so the same kernel signatures): it loads the model, builds the
@@ -38,7 +39,7 @@ def cache_location() -> str:
     import numba
 
     d = numba.config.CACHE_DIR
-    return d if d else "__pycache__ beside the installed granrom sources"
+    return d if d else "numba's default (__pycache__ beside the installed granrom sources)"
 
 
 def warm_runtime(mode: str, model, predictor, settings, ticks: int) -> None:

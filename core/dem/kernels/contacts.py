@@ -54,10 +54,10 @@ def contact_law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, h
     g_star = law[1]
     damp = law[2]
     tdamp = law[3]
-    a = math.sqrt(r_eff * delta)
+    a = math.sqrt(r_eff * delta) if delta > 0.0 else 0.0
     if a == 0.0:
-        # zero overlap (a distance that rounds to the sum of the radii): no force, the springs
-        # restart (the sliders below would divide by kt = 0)
+        # zero overlap (a distance that rounds to the sum of the radii, or a round-off below it):
+        # no force, the springs restart (the sliders below would divide by kt = 0)
         hist[k, 0] = 0.0
         hist[k, 1] = 0.0
         hist[k, 2] = 0.0
@@ -164,6 +164,10 @@ def _law(delta, n0, n1, n2, vr0, vr1, vr2, wr0, wr1, wr2, r_eff, m_eff, hi0, hi1
     flat; with ``mu_r == 0`` fr = 0 and g' = gi (the rolling history is left as it is).
     """
     e_star, g_star, damp, tdamp, kr_rel, ikr_rel, kr_abs, ikr_abs, gr_rel, gr_abs, clip, _kin_cap = law
+    # a pair listed as touching by its squared distance may come out a round-off beyond contact
+    # here (the touch test and the distance are computed apart, and FMA contraction may round
+    # them differently): it counts as zero overlap (below), not as the root of a negative (NaN)
+    delta = delta if delta > 0.0 else 0.0
     # normal: Hertz + damping, no attraction (limit_damping; else the sliders use |fn|)
     a = math.sqrt(r_eff * delta)
     vn = vr0 * n0 + vr1 * n1 + vr2 * n2

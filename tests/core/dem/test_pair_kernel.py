@@ -238,3 +238,34 @@ def test_a_contact_at_zero_overlap_carries_no_force_and_restarts_its_springs(mu_
                         prm.friction, mu_r, 5e-5)
     assert res == (0.0,) * 10 and np.all(hist == 0.0)
     assert np.all(hrol == 0.0) if mu_r > 0 else np.array_equal(hrol, [[3e-5, 1e-5, 0.0]])
+
+
+@pytest.mark.parametrize("mu_r", [0.1, 0.0])
+def test_a_pair_a_round_off_beyond_contact_carries_no_force(mu_r):
+    """The pair kernel lists a pair as touching by its squared distance and computes the overlap
+    from the distance, in two places that FMA contraction may round differently, so the law can
+    see a pair a round-off beyond contact (here one ulp: overlap -2.8e-17 m, a resolved row at
+    rest on a reduced one, as settle sets them down). It carries no force and its springs restart,
+    as at exact contact, instead of taking the square root of a negative overlap (NaN)."""
+    prm = _bed().params
+    law = C.law_tuple(prm.law)
+    B = C.PAIR_BLOCK
+    bb = np.zeros(C.BLOCK_FIELDS * B)
+    rs = 0.16
+    dist = np.nextafter(rs, 1.0)  # one ulp beyond contact
+    vals = {0: 0.0, 1: 0.0, 2: dist, 3: dist * dist, 4: 0.11, 5: 0.05, 6: 1 / 14.5, 7: 0.0, 10: 1e-12, 11: -3e-13,
+            12: -1.6e-12, 13: 1e-13, 14: -6e-12, 15: -1e-12, 19: -1e-16, 20: -2e-17, 21: -1e-16, 22: -9e-18,
+            23: 1e-18, 24: -8e-18}
+    for f, v in vals.items():
+        bb[f * B] = v
+    C._pair_block(1, bb, law, prm.friction, mu_r, 5e-5)
+    out = bb[25 * B:40 * B:B]
+    assert np.all(np.isfinite(out))
+    assert np.all(out[:12] == 0.0)                      # force, both torques, tangential history
+    if mu_r > 0:
+        assert np.all(out[12:15] == 0.0)
+    hist = np.array([[1e-4, -2e-4, 0.0]])
+    hrol = np.array([[3e-5, 1e-5, 0.0]])
+    res = C.contact_law(-2.8e-17, 0.0, 0.0, 1.0, 0.3, -0.2, 0.1, 2.0, -5.0, 1.0, 0.034, 14.5, hist, hrol, 0, prm.law,
+                        prm.friction, mu_r, 5e-5)
+    assert res == (0.0,) * 10 and np.all(hist == 0.0)
