@@ -29,10 +29,15 @@ def table(results: list[ExperimentResult]) -> str:
 
 
 def write_json(path: str | Path, results: list[ExperimentResult], extra: dict | None = None) -> Path:
-    """``{"experiments": [row...], ...}`` (see :meth:`ExperimentResult.row`)."""
+    """``{"experiments": [row...], ...}`` (see :meth:`ExperimentResult.row`), written atomically
+    (a reader, or an interrupt, sees the old file or the whole new one)."""
+    from granrom.core.fileio import atomic_path
+
     path = Path(path)
     doc = {"experiments": [r.row() for r in results], **(extra or {})}
-    path.write_text(json.dumps(doc, indent=2, default=float))
+    text = json.dumps(doc, indent=2, default=float)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
     return path
 
 

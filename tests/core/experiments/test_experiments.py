@@ -284,3 +284,33 @@ def test_pile_fill_paper_and_the_cli_pass_the_adaptive_thresholds(monkeypatch, t
                      "--pile-model", str(model), *bad]) == 2
         assert "must be" in capsys.readouterr().err
     assert len(seen) == 3 and not (tmp_path / "x.json").exists()
+
+
+def test_a_numerical_failure_stops_its_experiment_and_keeps_the_others(monkeypatch, tmp_path, capsys):
+    """An experiment that goes non-finite (UnstableTimeStepError) is reported in the JSON's
+    ``failed`` list and on the console; the bench goes on with the next experiment, writes its
+    row, and exits 1. The JSON is written after every experiment, so what ran is never lost."""
+    from granrom.core.cli import main
+    from granrom.core.dem.timestep import UnstableTimeStepError
+
+    def boom(model_path, **kw):
+        raise UnstableTimeStepError("non-finite particle state at t = 35.0248 s (step 644165)")
+
+    def fine(model_path, **kw):
+        return X.ExperimentResult(name="pile-discharge", mode="reduced", t_real=30.0, t_res=10.0, t_red=0.1,
+                                  reduction=0.0, error=0.1, error_measure="exit-time MAD", n_particles=10)
+
+    monkeypatch.setattr(X, "pile_fill_paper", boom)
+    monkeypatch.setattr(X, "pile_discharge", fine)
+    model = tmp_path / "m.h5"
+    train_synthetic_model(model, "pile", load_scene_spec("pile", scale=0.5).grid(), seed=0, n_runs=3)
+    out = tmp_path / "r.json"
+    rc = main(["bench", "rom", "--json", str(out), "--experiments", "pile-fill-paper,pile-discharge",
+               "--pile-model", str(model), "--threads", "1"])
+    assert rc == 1
+    doc = json.loads(out.read_text())
+    assert [e["name"] for e in doc["experiments"]] == ["pile-discharge"]
+    assert doc["failed"] == [{"name": "pile-fill-paper",
+                              "error": "UnstableTimeStepError: non-finite particle state at t = 35.0248 s (step 644165)"}]
+    text = capsys.readouterr().out
+    assert "pile-fill-paper: FAILED" in text and "FAILED: pile-fill-paper" in text
