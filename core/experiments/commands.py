@@ -162,23 +162,23 @@ def _handler(args: argparse.Namespace) -> int:
     results = []
     failed: list[dict] = []   # experiments stopped by a numerical failure (the others still run)
 
-    def write_partial() -> None:
-        # after every experiment, so a failure or an interrupt later keeps what is done
-        X.write_json(out, results, {"synthetic": bool(args.synthetic), "partial": True, "failed": failed,
+    def write(**more) -> None:
+        # after every experiment too ("partial"), so a failure or an interrupt later keeps what is done
+        X.write_json(out, results, {"synthetic": bool(args.synthetic), **more, "failed": failed,
                                     "series": {r.name: r.series for r in results}})
 
     for name in exps:
         try:
-            _run_experiment(name, args, results, pile_model, blade_model, twin_seed, ob, pk, pk_paper)
+            results.append(_run_experiment(name, args, pile_model, blade_model, twin_seed, ob, pk, pk_paper))
         except (UnstableTimeStepError, FloatingPointError) as e:
             msg = f"{type(e).__name__}: {e}"
             print(f"{name}: FAILED ({msg}); going on with the other experiments", flush=True)
             failed.append({"name": name, "error": msg})
-            write_partial()
+            write(partial=True)
             continue
         print(X.table(results[-1:]), flush=True)
         _print_extra(results[-1])
-        write_partial()
+        write(partial=True)
     for scene in ("pile", "blade"):
         profs = [p for sc, p in user_profiles if sc == scene]
         if not profs:
@@ -256,9 +256,7 @@ def _handler(args: argparse.Namespace) -> int:
         print(f"reduced step, {row['n']:>8d} particles: {row['ms_per_step']:8.2f} ms/step "
               f"(advect {row['advect_ms_per_step']:.2f} ms, CG {row['cg_ms_per_prediction']:.2f} ms and predict "
               f"{row['predict_ms_per_prediction']:.2f} ms per prediction)")
-    extra = {"synthetic": bool(args.synthetic), "sweep": sweep, "throughput": thr, "failed": failed,
-             "series": {r.name: r.series for r in results}}
-    X.write_json(out, results, extra)
+    write(sweep=sweep, throughput=thr)
     plots = []
     if can_plot:
         plot_dir = args.plots or out.parent / (out.stem + "-plots")
@@ -277,45 +275,45 @@ def _handler(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_experiment(name: str, args, results: list, pile_model, blade_model, twin_seed, ob, pk, pk_paper) -> None:
-    """Run the built-in experiment ``name`` of ``granrom bench rom`` and append its result."""
+def _run_experiment(name: str, args, pile_model, blade_model, twin_seed, ob, pk, pk_paper):
+    """Run the built-in experiment ``name`` of ``granrom bench rom`` and return its result."""
     from granrom.core import experiments as X
     from granrom.core.experiments import heldout as H
 
     if name == "pile-discharge":
-        results.append(X.pile_discharge(pile_model, scale=args.pile_scale, j=args.outlet_velocity,
-                                        duration=args.discharge_time, dt_red=args.dt_red, seed=args.seed,
-                                        outlet_boundary=ob))
+        return X.pile_discharge(pile_model, scale=args.pile_scale, j=args.outlet_velocity,
+                                duration=args.discharge_time, dt_red=args.dt_red, seed=args.seed,
+                                outlet_boundary=ob)
     elif name == "pile-fill":
-        results.append(X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time,
-                                   dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
-                                   field_correction=args.field_correction, eps=args.eps, twin_seed=twin_seed,
-                                   progress=True, interleave=not args.sequential, outlet_boundary=ob,
-                                   packing=pk,
-                                   **({} if args.surface_depth is None else {"surface_depth": args.surface_depth})))
+        return X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time,
+                           dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
+                           field_correction=args.field_correction, eps=args.eps, twin_seed=twin_seed,
+                           progress=True, interleave=not args.sequential, outlet_boundary=ob,
+                           packing=pk,
+                           **({} if args.surface_depth is None else {"surface_depth": args.surface_depth}))
     elif name == "blade":
-        results.append(X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed,
-                               progress=True))
+        return X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed,
+                       progress=True)
     elif name == "heldout-pile":
-        results.append(H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
-                                      duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
-                                      state=args.pile_state, progress=True,
-                                      field_correction=args.field_correction, noise_floor=args.noise_floor,
-                                      outlet_boundary=ob, packing=pk))
+        return H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+                              duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
+                              state=args.pile_state, progress=True,
+                              field_correction=args.field_correction, noise_floor=args.noise_floor,
+                              outlet_boundary=ob, packing=pk)
     elif name == "heldout-blade":
-        results.append(H.heldout_blade(blade_model, k=args.profiles, profile_seed=args.seed,
-                                       scale=args.blade_scale, seed=args.state_seed, progress=True,
-                                       noise_floor=args.noise_floor, packing=pk))
+        return H.heldout_blade(blade_model, k=args.profiles, profile_seed=args.seed,
+                               scale=args.blade_scale, seed=args.state_seed, progress=True,
+                               noise_floor=args.noise_floor, packing=pk)
     elif name == "pile-fill-paper":
-        results.append(X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
-                                         dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
-                                         field_correction=args.field_correction, eps=args.eps,
-                                         surface_depth=args.surface_depth, twin_seed=twin_seed, progress=True,
-                                         interleave=not args.sequential, outlet_boundary=ob,
-                                         packing=pk_paper))
+        return X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
+                                 dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,
+                                 field_correction=args.field_correction, eps=args.eps,
+                                 surface_depth=args.surface_depth, twin_seed=twin_seed, progress=True,
+                                 interleave=not args.sequential, outlet_boundary=ob,
+                                 packing=pk_paper)
     elif name == "blade-paper":
         beds = [int(b) for b in str(args.beds).split(",") if b.strip()]
-        results.append(X.blade_paper(blade_model, beds=beds, duration=args.blade_time, progress=True))
+        return X.blade_paper(blade_model, beds=beds, duration=args.blade_time, progress=True)
     else:
         raise ValueError(f"unknown experiment {name!r}; known: {', '.join(X.EXPERIMENTS)}")
 
