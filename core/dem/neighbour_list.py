@@ -101,6 +101,30 @@ class NeighbourList:
         self.version = p.version
         self.n = n
 
+    def drop_rows(self, keep: np.ndarray, version: int) -> None:
+        """Follow a removal of rows that kept the order of the others (``keep`` (n,) bool: the
+        rows that stayed; ``version``: the particle set's version after it) without a search.
+
+        The pairs and wall candidates of the removed rows are dropped, the rest renumbered with
+        their history; build positions, ids, cells and half skins follow. The kept rows have not
+        moved, so every pair that can touch before the next build is still listed."""
+        n = self.n
+        keep = np.ascontiguousarray(keep, dtype=np.bool_)
+        if keep.shape != (n,):
+            raise ValueError(f"keep must have shape ({n},), got {keep.shape}")
+        m = int(keep.sum())
+        self.start, self.nbr, self.hist_t, self.hist_r = K.compact_csr(self.start, self.nbr, self.hist_t, self.hist_r,
+                                                                       keep, n, True)
+        self.wstart, self.widx, self.whist_t, self.whist_r = K.compact_csr(self.wstart, self.widx, self.whist_t,
+                                                                           self.whist_r, keep, n, False)
+        self.x_build[:m] = self.x_build[:n][keep]
+        self.ids = self.ids[:n][keep]
+        self.cell_of = self.cell_of[:n][keep]
+        if self.half_skin.shape[0] == n:
+            self.half_skin = self.half_skin[keep]
+        self.n = m
+        self.version = int(version)
+
     def body_displacement(self, body_position: np.ndarray) -> float:
         """Largest body displacement since the last build, m."""
         if body_position.shape[0] == 0 or self.body_build.shape != body_position.shape:

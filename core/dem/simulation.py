@@ -128,6 +128,9 @@ class Simulation:
         self.timers = {"neighbours": 0.0, "pairs": 0.0, "walls_kick": 0.0, "integrate": 0.0, "operations": 0.0,
                        "fused_steps": 0.0}
         self.fused_steps = True
+        self.follow_removals = True
+        """:meth:`remove` keeps fresh neighbour lists by dropping the removed rows from them
+        (False: they are built again, as after any other change of the particle set)."""
         self.reach_criterion = True
         """With one skin (``skin_steps=None``): rebuild when the two largest displacements since
         the build sum to more than the skin (:func:`granrom.core.dem.kernels.neighbours.pair_reach`;
@@ -316,13 +319,45 @@ class Simulation:
         """Mark neighbour lists and forces stale (call after changing particle or wall arrays in
         place); they are rebuilt before the next step."""
         self._forces_ok = False
+        if self.nlist is not None:
+            self.nlist.version = -1
+
+    def remove(self, mask: np.ndarray) -> np.ndarray:
+        """Remove the live rows where ``mask`` (n,) is True, keeping the order of the rest;
+        returns their ids.
+
+        With :attr:`follow_removals` and fresh neighbour lists, the lists follow the removal
+        (:meth:`~granrom.core.dem.neighbour_list.NeighbourList.drop_rows`) instead of being built
+        again: nothing else moved, so they still hold every pair that can touch before the next
+        build. If the removed rows carry no contact force (f = tq = 0: they touch no dynamic
+        row), the forces of the others are those of the last step and are kept; otherwise they
+        are evaluated again (springs not advanced) before the next step. (An outlet removes
+        captured particles at its sink in many small batches: each was a full rebuild and a
+        force evaluation.)"""
+        p, nl = self.particles, self.nlist
+        n = p.n
+        mask = np.asarray(mask, dtype=bool)
+        follow = (self.follow_removals and nl is not None and n > 0 and nl.n == n and nl.version == p.version
+                  and mask.shape == (n,))
+        forces_kept = follow and self._forces_ok and not (p.f[:n][mask].any() or p.tq[:n][mask].any())
+        ids = p.remove(mask, keep_order=True)
+        if follow and ids.shape[0]:
+            t0 = time.perf_counter()
+            nl.drop_rows(~mask, p.version)
+            if p.n:
+                self._index_lists()
+            self._forces_ok = forces_kept
+            self.timers["neighbours"] += time.perf_counter() - t0
+        return ids
 
     def _prepare(self) -> None:
         """After construction or any add/remove/reorder: limits, lists and forces are fresh."""
         self._update_radius_limits()
         self._place_body_walls()
-        if self.particles.n:
-            self._rebuild()
+        p, nl = self.particles, self.nlist
+        if p.n:
+            if nl is None or nl.version != p.version or nl.n != p.n:
+                self._rebuild()
             # the springs of this configuration were advanced by the step that reached it
             # (none yet at the very start: then they are zero and stay so)
             self._compute_forces(advance_history=False)

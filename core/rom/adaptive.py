@@ -429,9 +429,11 @@ class AdaptiveSplit:
         An epoch lets the fastest resolved row travel ``PARK_TRAVEL`` largest radii (at most
         ``PARK_MAX_EPOCHS`` per reduced step). Not covered: a resolved row that a collision
         within the epoch makes much faster than it was -- in a bed it is held by the reduced rows
-        it touches, which are never parked. The kept rows' contact history survives (the
-        neighbour list carries it over by id); the engine re-evaluates the forces once when the
-        set changes (as after any emitter insertion or outlet removal). Parked rows are reduced
+        it touches, which are never parked. The kept rows' contact history survives: the
+        removal goes through :meth:`~granrom.core.dem.simulation.Simulation.remove` (fresh lists
+        follow it without a search; parked rows carry no force, so the others keep theirs); after
+        the rows are put back the engine builds its lists and re-evaluates the forces once (as
+        after any emitter insertion). Parked rows are reduced
         rows: put back, they are advected by the field like the others."""
         sim, p = host.engine, host.particles
         st = self.state
@@ -458,7 +460,7 @@ class AdaptiveSplit:
             if nfar >= PARK_MIN_FRACTION * n:
                 far = st.far[:n].astype(bool)
                 saved = {name: getattr(p, name)[:n][far].copy() for name in _ROW_ARRAYS}
-                p.remove(far)
+                sim.remove(far)
                 try:
                     sim.step(k)
                 finally:

@@ -12,6 +12,7 @@ import numpy as np
 
 from granrom.core.dem.state import KINEMATIC, OUTLET
 from granrom.core.dem.operations import Periodic
+from granrom.core.dem.simulation import Simulation
 from granrom.core.scene.kernels import capture
 
 
@@ -69,7 +70,10 @@ class Outlet:
         if ng:
             self.mass_out += float(mg)
             self.count_out += int(ng)
-            ids = p.remove(self._gone[:n], keep_order=self.keep_order)
+            if self.keep_order and isinstance(sim, Simulation):
+                ids = sim.remove(self._gone[:n])  # the engine's lists follow (no rebuild)
+            else:
+                ids = p.remove(self._gone[:n], keep_order=self.keep_order)
             for i in ids.tolist():
                 self.exit_times[int(i)] = t
             self.log_t.append(t)

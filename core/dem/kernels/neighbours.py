@@ -452,6 +452,51 @@ def transfer_wall_history(old_wstart, old_widx, old_ids, old_ht, old_hr, row_of_
 
 
 @numba.njit(**JIT)
+def compact_csr(start, idx, hist_a, hist_b, keep, n, rows):
+    """A CSR list over rows 0..n-1 with two (entries, 3) history arrays, after the rows where
+    ``keep`` (n,) is False were removed and the rest renumbered in order.
+
+    ``rows``: the entries are rows too (a pair list): entries naming a removed row are dropped and
+    the rest renumbered; else (a wall list) every entry of a kept row stays as it is.
+    Returns (start (m+1,), idx, hist_a, hist_b) for the m kept rows, in the old entry order.
+    """
+    newrow = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        if keep[i]:
+            newrow[i] = m
+            m += 1
+        else:
+            newrow[i] = -1
+    cnt = 0
+    for i in range(n):
+        if keep[i]:
+            for k in range(start[i], start[i + 1]):
+                if not rows or keep[idx[k]]:
+                    cnt += 1
+    s2 = np.zeros(m + 1, dtype=np.int64)
+    idx2 = np.empty(cnt, dtype=idx.dtype)
+    a2 = np.empty((cnt, 3))
+    b2 = np.empty((cnt, 3))
+    q = 0
+    for i in range(n):
+        if keep[i]:
+            for k in range(start[i], start[i + 1]):
+                e = idx[k]
+                if rows:
+                    if not keep[e]:
+                        continue
+                    e = newrow[e]
+                idx2[q] = e
+                for d in range(3):
+                    a2[q, d] = hist_a[k, d]
+                    b2[q, d] = hist_b[k, d]
+                q += 1
+            s2[newrow[i] + 1] = q
+    return s2, idx2, a2, b2
+
+
+@numba.njit(**JIT)
 def csr_rows(start, n):
     """Row of every entry of a CSR list (start (n+1,)): (start[n],) int64."""
     rows = np.empty(start[n], dtype=np.int64)
