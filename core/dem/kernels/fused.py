@@ -124,9 +124,11 @@ def finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, in
             i = wrow[k]
             wl = widx[k]
             ri = radius[i]
-            gap, n0, n1, n2, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], ri, wl, point, normal, axis_u, axis_v,
-                                            half_u, half_v, one_sided, depth)
-            if (flags[i] & NONDYN) != 0 or not hit or gap >= 0.0:
+            gap, n0, n1, n2, hit = 0.0, 0.0, 0.0, 0.0, False
+            if (flags[i] & NONDYN) == 0:  # kinematic, sleeping, reduced, outlet rows touch no wall
+                gap, n0, n1, n2, hit = wall_gap(x[i, 0], x[i, 1], x[i, 2], ri, wl, point, normal, axis_u, axis_v,
+                                                half_u, half_v, one_sided, depth)
+            if not hit or gap >= 0.0:
                 for d in range(3):
                     whist[k, d] = 0.0
                     whrol[k, d] = 0.0
