@@ -322,6 +322,28 @@ class Simulation:
         if self.nlist is not None:
             self.nlist.version = -1
 
+    def refresh_forces(self) -> None:
+        """Positions, velocities or flags were changed in place by someone else (the adaptive
+        split moves its reduced rows with the field and turns rows resolved or reduced between
+        engine phases): before the next step the forces are evaluated again at this
+        configuration (springs not advanced), after a neighbour build only if the lists no
+        longer cover it. Without this the first half kick of the next step used the forces of
+        the configuration before the change."""
+        self._forces_ok = False
+
+    def _outrun_now(self) -> bool:
+        """The rebuild test of the steps (:func:`~granrom.core.dem.kernels.neighbours.lists_outrun`)
+        at the current positions (for a configuration changed outside the engine)."""
+        p, nl = self.particles, self.nlist
+        n = p.n
+        if nl is None or not n:
+            return False
+        d2 = np.einsum("ij,ij->i", p.x[:n] - nl.x_build[:n], p.x[:n] - nl.x_build[:n])
+        m_build = float(d2.max())
+        m_over = float((d2 - nl.half_skin ** 2 * (1.0 - 1e-9)).max()) if nl.half_skin.shape[0] == n else -np.inf
+        return bool(K.lists_outrun(n, p.x, nl.x_build, m_build, m_over, self.skin, nl.half_skin,
+                                   self.reach_criterion, nl.body_displacement(self.bodies.position)))
+
     def remove(self, mask: np.ndarray) -> np.ndarray:
         """Remove the live rows where ``mask`` (n,) is True, keeping the order of the rest;
         returns their ids.
@@ -356,7 +378,7 @@ class Simulation:
         self._place_body_walls()
         p, nl = self.particles, self.nlist
         if p.n:
-            if nl is None or nl.version != p.version or nl.n != p.n:
+            if nl is None or nl.version != p.version or nl.n != p.n or self._outrun_now():
                 self._rebuild()
             # the springs of this configuration were advanced by the step that reached it
             # (none yet at the very start: then they are zero and stay so)

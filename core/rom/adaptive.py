@@ -362,6 +362,9 @@ class AdaptiveSplit:
         st.x_save[:n] = p.x[:n]
         st.ids_save[:n] = p.ids[:n]
         version, n_before = p.version, n
+        # the split and the field moved B rows and turned rows A or B: the engine's next half kick
+        # needs the forces of this configuration, not those of its last step
+        sim.refresh_forces()
         t0 = time.perf_counter()
         # (an empty particle set is stepped by the engine: that costs next to nothing and lets its
         # operations act at their own period -- an emitter filling from empty inserts every 0.02 s,

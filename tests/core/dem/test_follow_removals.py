@@ -124,3 +124,30 @@ def test_stale_lists_are_built_again_after_a_removal():
     sim.remove(np.arange(p.n) < 3)
     sim.step(1)
     assert sim.nlist.builds == b + 1
+
+
+def test_refresh_forces_evaluates_the_changed_configuration():
+    """Rows moved in place between engine phases (as the adaptive split moves its reduced rows):
+    after ``refresh_forces`` the next step starts from the forces of the new configuration,
+    from the same lists when they still cover it and after a build when they do not."""
+    sims = [_bed() for _ in range(2)]
+    for s in sims:
+        p = s.particles
+        top = int(np.argmax(p.x[:180, 2]))
+        p.x[top, 2] -= 0.2 * s.skin  # within the skin: the lists still cover it
+    b = sims[0].nlist.builds
+    sims[0].refresh_forces()
+    sims[0].step(1)
+    assert sims[0].nlist.builds == b
+    # the reference: the same change, lists built again and forces evaluated from scratch
+    sims[1].invalidate()
+    sims[1].step(1)
+    (xa, va), (xb, vb) = (_bed_rows(s) for s in sims)
+    assert np.allclose(va, vb, rtol=0, atol=1e-9) and np.allclose(xa, xb, rtol=0, atol=1e-12)
+    sim = _bed()
+    p = sim.particles
+    p.x[int(np.argmax(p.x[:180, 2])), 2] -= 3.0 * sim.skin  # beyond the skin: a build first
+    b = sim.nlist.builds
+    sim.refresh_forces()
+    sim.step(1)
+    assert sim.nlist.builds == b + 1
