@@ -76,72 +76,69 @@ def neighbour_cell(cx, cy, cz, t, nx, ny, nz):
     return x + nx * (y + ny * z)
 
 
-@numba.njit(**JIT_PARALLEL)
-def _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, nbr, fill):
+@numba.njit(inline="always", **JIT)
+def _row_partners(i, x, radius, skin, r_max, lo, cell, order, dims, cell_start, cell_rows, out, room):
+    """Rows ``j > i`` closer to row i than ``r_i + r_j + skin``: the first ``room`` of them go to
+    ``out[0:room]``; returns how many there are (also when more than ``room``).
+
+    Scans, of the 3 x 3 x 3 cells around row i's own, only those that the box of half-width
+    ``r_i + r_max + skin`` around it reaches (cell coordinates along ``order``, as
+    :func:`bin_particles` numbers them; ``cell`` >= 2 r_max + skin), in the same z-y-x order: a
+    small row near the middle of its cell scans one cell per axis instead of three, and the list
+    is the one a scan of all 27 cells gives, entry for entry."""
     nx, ny, nz = dims[0], dims[1], dims[2]
-    for i in numba.prange(n):
-        c = cell_of[i]
-        cz = c // (nx * ny)
-        cy = (c // nx) % ny
-        cx = c % nx
-        k = 0
-        if fill:
-            k = start[i]
-        xi0, xi1, xi2, ri = x[i, 0], x[i, 1], x[i, 2], radius[i]
-        x0 = max(cx - 1, 0)
-        x1 = min(cx + 1, nx - 1)
-        for z in range(max(cz - 1, 0), min(cz + 2, nz)):
-            for y in range(max(cy - 1, 0), min(cy + 2, ny)):
-                # cells x0..x1 of this (y, z) line are consecutive: one run of cell_rows
-                base = nx * (y + ny * z)
-                for q in range(cell_start[base + x0], cell_start[base + x1 + 1]):
-                    j = cell_rows[q]
-                    if j <= i:
-                        continue
-                    a = xi0 - x[j, 0]
-                    b = xi1 - x[j, 1]
-                    e = xi2 - x[j, 2]
-                    cut = ri + radius[j] + skin
-                    if a * a + b * b + e * e < cut * cut:
-                        if fill:
-                            nbr[k] = j
-                        k += 1
-        if not fill:
-            start[i + 1] = k
+    xi0, xi1, xi2, ri = x[i, 0], x[i, 1], x[i, 2], radius[i]
+    h = ri + r_max + skin
+    p0 = x[i, order[0]] - lo[order[0]]
+    p1 = x[i, order[1]] - lo[order[1]]
+    p2 = x[i, order[2]] - lo[order[2]]
+    a0 = max(int((p0 - h) / cell), 0)
+    b0 = min(int((p0 + h) / cell), nx - 1)
+    a1 = max(int((p1 - h) / cell), 0)
+    b1 = min(int((p1 + h) / cell), ny - 1)
+    a2 = max(int((p2 - h) / cell), 0)
+    b2 = min(int((p2 + h) / cell), nz - 1)
+    k = 0
+    for c2 in range(a2, b2 + 1):
+        for c1 in range(a1, b1 + 1):
+            # cells a0..b0 of this line are consecutive: one run of cell_rows
+            base = nx * (c1 + ny * c2)
+            for q in range(cell_start[base + a0], cell_start[base + b0 + 1]):
+                j = cell_rows[q]
+                if j <= i:
+                    continue
+                d0 = xi0 - x[j, 0]
+                d1 = xi1 - x[j, 1]
+                d2 = xi2 - x[j, 2]
+                cut = ri + radius[j] + skin
+                if d0 * d0 + d1 * d1 + d2 * d2 < cut * cut:
+                    if k < room:
+                        out[k] = j
+                    k += 1
+    return k
 
 
 @numba.njit(**JIT_PARALLEL)
-def _pair_pass_capped(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, tmp, count):
+def _pair_pass(x, radius, n, skin, r_max, lo, cell, order, dims, cell_start, cell_rows, start, nbr, fill):
+    """Count (``fill`` False: ``start[i + 1]`` = partners of row i) or write (``fill``:
+    ``nbr[start[i]:start[i+1]]``) the half list; see :func:`_row_partners`."""
+    for i in numba.prange(n):
+        if fill:
+            _row_partners(i, x, radius, skin, r_max, lo, cell, order, dims, cell_start, cell_rows,
+                          nbr[start[i]:start[i + 1]], start[i + 1] - start[i])
+        else:
+            start[i + 1] = _row_partners(i, x, radius, skin, r_max, lo, cell, order, dims, cell_start, cell_rows,
+                                         nbr, 0)
+
+
+@numba.njit(**JIT_PARALLEL)
+def _pair_pass_capped(x, radius, n, skin, r_max, lo, cell, order, dims, cell_start, cell_rows, tmp, count):
     """One pass of :func:`_pair_pass` that writes the partners of row i into ``tmp[i, :cap]``
     (cap = tmp.shape[1]) and their number into ``count[i + 1]`` (also when it exceeds cap)."""
-    nx, ny, nz = dims[0], dims[1], dims[2]
     cap = tmp.shape[1]
     for i in numba.prange(n):
-        c = cell_of[i]
-        cz = c // (nx * ny)
-        cy = (c // nx) % ny
-        cx = c % nx
-        k = 0
-        xi0, xi1, xi2, ri = x[i, 0], x[i, 1], x[i, 2], radius[i]
-        x0 = max(cx - 1, 0)
-        x1 = min(cx + 1, nx - 1)
-        for z in range(max(cz - 1, 0), min(cz + 2, nz)):
-            for y in range(max(cy - 1, 0), min(cy + 2, ny)):
-                # cells x0..x1 of this (y, z) line are consecutive: one run of cell_rows
-                base = nx * (y + ny * z)
-                for q in range(cell_start[base + x0], cell_start[base + x1 + 1]):
-                    j = cell_rows[q]
-                    if j <= i:
-                        continue
-                    a = xi0 - x[j, 0]
-                    b = xi1 - x[j, 1]
-                    e = xi2 - x[j, 2]
-                    cut = ri + radius[j] + skin
-                    if a * a + b * b + e * e < cut * cut:
-                        if k < cap:
-                            tmp[i, k] = j
-                        k += 1
-        count[i + 1] = k
+        count[i + 1] = _row_partners(i, x, radius, skin, r_max, lo, cell, order, dims, cell_start, cell_rows,
+                                     tmp[i], cap)
 
 
 @numba.njit(**JIT_PARALLEL)
@@ -268,15 +265,17 @@ def build_pairs(x: np.ndarray, radius: np.ndarray, n: int, skin: float, cell: fl
     order = np.argsort(dims, kind="stable") if SHORT_AXIS_FASTEST else np.arange(3)
     cell_of, cell_start, cell_rows = bin_particles(x, n, lo, dims, cell, order)
     dims = np.ascontiguousarray(dims[order])
+    r_max = float(radius[:n].max()) if n else 0.0
+    args = (x, radius, n, skin, r_max, lo, cell, order, dims, cell_start, cell_rows)
     start = np.zeros(n + 1, dtype=np.int64)
     cap = _ROW_CAP[0]
     if n * cap * 4 > _TABLE_BYTES:  # a huge table (many rows, or one crowded row last time): two passes
-        _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, start[:0], False)
+        _pair_pass(*args, start, start[:0], False)
         most = int(start.max()) if n else 0
         cap = -1
     else:
         tmp = np.empty((n, cap), dtype=np.int32)
-        _pair_pass_capped(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, tmp, start)
+        _pair_pass_capped(*args, tmp, start)
         most = int(start.max()) if n else 0
     _ROW_CAP[0] = max(16, most + most // 2 + 4)
     _prefix(start, n)
@@ -284,7 +283,7 @@ def build_pairs(x: np.ndarray, radius: np.ndarray, n: int, skin: float, cell: fl
     if most <= cap:
         _gather_rows(tmp, start, n, nbr)
     else:
-        _pair_pass(x, radius, n, skin, dims, cell_of, cell_start, cell_rows, start, nbr, True)
+        _pair_pass(*args, start, nbr, True)
     return start, nbr, cell_of
 
 

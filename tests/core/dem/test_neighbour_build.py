@@ -11,10 +11,11 @@ def _two_pass(x, r, n, skin, cell):
     cell_of, cs, cr = K.bin_particles(x, n, lo, dims, cell, order)
     dims = np.ascontiguousarray(dims[order])
     start = np.zeros(n + 1, dtype=np.int64)
-    K._pair_pass(x, r, n, skin, dims, cell_of, cs, cr, start, start[:0], False)
+    args = (x, r, n, skin, float(r.max()), lo, cell, order, dims, cs, cr)
+    K._pair_pass(*args, start, start[:0], False)
     K._prefix(start, n)
     nbr = np.empty(int(start[n]), dtype=np.int64)
-    K._pair_pass(x, r, n, skin, dims, cell_of, cs, cr, start, nbr, True)
+    K._pair_pass(*args, start, nbr, True)
     return start, nbr
 
 
@@ -61,3 +62,21 @@ def test_pair_list_is_every_pair_within_the_cutoff():
             assert got == want and len(want) > n
     finally:
         K.SHORT_AXIS_FASTEST = saved
+
+
+def test_pair_list_of_a_polydisperse_bed_is_every_pair_within_the_cutoff():
+    """Radii spanning a factor of 3 (small rows scan only the cells their own box reaches), in
+    a dense bed and a sparse cloud: the pairs of a brute-force search, each once, j > i."""
+    rng = np.random.default_rng(7)
+    skin = 0.02
+    for n, box in ((500, (1.0, 0.6, 0.8)), (120, (3.0, 0.5, 3.0))):
+        x = rng.uniform(0.0, 1.0, (n, 3)) * box
+        r = rng.uniform(0.05, 0.15, n)
+        d = np.linalg.norm(x[:, None] - x[None], axis=2)
+        ii, jj = np.nonzero(np.triu(d < r[:, None] + r[None] + skin, 1))
+        want = set(zip(ii.tolist(), jj.tolist()))
+        for cell in (2 * r.max() + skin, 3.0 * (2 * r.max() + skin)):
+            start, nbr, _ = K.build_pairs(x, r, n, skin, cell, 10**6)
+            rows = np.repeat(np.arange(n), np.diff(start))
+            assert np.all(nbr > rows) and len(nbr) == len(want) > 10
+            assert set(zip(rows.tolist(), nbr.tolist())) == want
