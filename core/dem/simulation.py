@@ -338,9 +338,10 @@ class Simulation:
         n = p.n
         if nl is None or not n:
             return False
-        d2 = np.einsum("ij,ij->i", p.x[:n] - nl.x_build[:n], p.x[:n] - nl.x_build[:n])
-        m_build = float(d2.max())
-        m_over = float((d2 - nl.half_skin ** 2 * (1.0 - 1e-9)).max()) if nl.half_skin.shape[0] == n else -np.inf
+        d = p.x[:n] - nl.x_build[:n]
+        m_build = float(np.einsum("ij,ij->i", d, d).max())
+        # per-row skins: no shortcut (m_over = inf), the exact per-row test decides
+        m_over = np.inf if nl.half_skin.shape[0] else -np.inf
         return bool(K.lists_outrun(n, p.x, nl.x_build, m_build, m_over, self.skin, nl.half_skin,
                                    self.reach_criterion, nl.body_displacement(self.bodies.position)))
 
