@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
+
 
 def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("scene", choices=["pile", "blade"])
@@ -13,6 +15,10 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--initial", type=int, default=None, help="pile: number of initial states")
     p.add_argument("--scale", type=float, default=None, help="scene scale (profile default)")
     p.add_argument("--duration", type=float, default=None, help="seconds per run (profile default)")
+    p.add_argument("--transient", type=float, default=None,
+                   help="seconds discarded at the start of each run before sampling (profile default)")
+    p.add_argument("--sample-time", type=float, default=None,
+                   help="seconds of snapshots averaged into one sample (profile default; pile 1 s, blade 1/6 s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
     p.add_argument("--scheduler", default=None, help="dask.distributed scheduler, e.g. tcp://host:8786")
@@ -24,7 +30,13 @@ def _run(args: argparse.Namespace) -> int:
     from granrom.core.campaign.runner import Campaign
     from granrom.core.campaign.plans import plan, profile, profile_dict
 
-    over = {"runs": args.runs, "scale": args.scale, "duration": args.duration}
+    over = {"runs": args.runs, "scale": args.scale, "duration": args.duration, "transient": args.transient,
+            "sample_time": args.sample_time}
+    for k in ("transient", "sample_time"):
+        v = over[k]
+        if v is not None and not (np.isfinite(v) and (v >= 0 if k == "transient" else v > 0)):
+            raise SystemExit(f"--{k.replace('_', '-')} must be a finite number {'>= 0' if k == 'transient' else '> 0'}"
+                             f" s, got {v}")
     if args.scene == "pile":
         over["n_initial"] = args.initial
     prof = profile(args.scene, args.profile, **over)

@@ -144,7 +144,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
                 org = grid.world_origin(sim.bodies.position[b])
                 f = coarse_grain_particles(sim.particles, grid, origin=org)
                 c = _blade_controls(names, sim.bodies.velocity[b])
-                out = pred.predict(f.occupancy, [c[n] for n in names])
+                out = pred.predict(f.occupancy, [c[n] for n in names], fill=pred.fill_of(f.mass_density))
                 ts.append(sim.t - t0)
                 ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=f.mass_density > 0))
                 f_pred.append(None if out.force is None else np.asarray(out.force, float).tolist())

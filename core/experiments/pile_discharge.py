@@ -62,7 +62,7 @@ def _pile_discharge_resolved(res_scene, pred, grid, spec, controls, j, v0, durat
                 done += k
         f = coarse_grain_particles(sim.particles, grid)
         c = profile.at(sim.t - t_start) if profile is not None else {"outlet_velocity": j}
-        out = pred.predict(f.occupancy, _model_controls(names, c))
+        out = pred.predict(f.occupancy, _model_controls(names, c), fill=pred.fill_of(f.mass_density))
         mask = f.mass_density > 0
         ts.append(sim.t - t_start)
         ev.append(M.velocity_error(f.velocity, out.velocity, v0, mask=mask))

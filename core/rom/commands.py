@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from granrom.core.cli import CommandTree, parse_assignments
 
 
@@ -43,7 +45,32 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-rank", type=int, default=None,
                    help="cap on the low-rank rank (file size ~ 4 r (3 nv + p) bytes)")
     p.add_argument("--no-force", action="store_true", help="do not train the force model")
+    p.add_argument("--fill-density", default=None, metavar="RHO|auto",
+                   help="add fill features phi = min(P / RHO, 1) (kg/m^3; auto: 0.6 x the scene's material "
+                        "density at the dataset's scale); default: the paper's occupancy features only")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _fill_density(value: str | None, scene: str, attrs: dict) -> float:
+    """``--fill-density``: a number (kg/m^3), ``auto`` or None (0: no fill features)."""
+    if value is None:
+        return 0.0
+    if str(value).lower() == "auto":
+        from granrom.core.scene.spec import load_scene_spec
+
+        try:
+            scale = float(attrs.get("scale"))
+        except (TypeError, ValueError):
+            raise SystemExit("--fill-density auto needs the dataset's scene scale (attribute 'scale'); "
+                             "give the density in kg/m^3") from None
+        return 0.6 * float(load_scene_spec(scene, scale=scale).material.density)
+    try:
+        rho = float(value)
+    except ValueError:
+        raise SystemExit(f"--fill-density must be a density in kg/m^3 or 'auto', got {value!r}") from None
+    if not (np.isfinite(rho) and rho > 0):
+        raise SystemExit(f"--fill-density must be finite and > 0 kg/m^3, got {value!r}")
+    return rho
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -71,7 +98,9 @@ def _train(args: argparse.Namespace) -> int:
     res = train_model(samples, args.scene, alphas=args.alphas or DEFAULT_ALPHAS, test_size=args.test_size,
                       seed=args.seed, add_constant=add_constant, occupancy_threshold=threshold, v0=args.v0,
                       lowrank_tol=None if args.lowrank_tol < 0 else args.lowrank_tol, form=args.form,
-                      max_rank=args.max_rank, train_force=not args.no_force, progress=not args.no_progress, extra_provenance=extra)
+                      max_rank=args.max_rank, train_force=not args.no_force, progress=not args.no_progress,
+                      fill_density=_fill_density(args.fill_density, args.scene, dict(samples.attrs or {})),
+                      extra_provenance=extra)
     out = save_model(args.out, res.model)
     m = res.model
     v = m.velocity.scores

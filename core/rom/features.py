@@ -13,6 +13,16 @@ a fixed permutation of the column-stacking ``vec``; ridge regression is invarian
 permutation of its features, and this order keeps one voxel's coefficients contiguous for the
 runtime predictor (:mod:`granrom.core.rom.predictor`). The optional constant entry lets a
 voxel's occupancy act without any control (e.g. the blade's weight in the force model).
+
+**Fill features** (``fill_density`` rho_f > 0, beyond the paper's eq. 19): a second block of
+nv * nj' features follows the first, the voxels' fill fractions times the same controls,
+
+    phi_i = H_i * min(P_i / rho_f, 1)                   (in [0, 1]; 0 where unoccupied)
+    x[(nv + i) * nj' + k] = phi_i * J'_k
+
+so a voxel's contribution can depend on how full it is (a surface voxel a tenth full is not a
+full one), not only on whether it holds material. The runtime treats the block as nv more
+"voxels" whose weights are phi instead of 0/1.
 """
 from __future__ import annotations
 
@@ -20,12 +30,20 @@ import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-__all__ = ["OccupancyControlFeatures", "occupancy", "stack_inputs"]
+__all__ = ["OccupancyControlFeatures", "fill_fraction", "occupancy", "stack_inputs"]
 
 
 def occupancy(P: np.ndarray, threshold: float = 0.0) -> np.ndarray:
     """Voxel occupancy H(P) = P > threshold; ``P`` (..., nv) kg/m^3 -> bool array of the same shape."""
     return np.asarray(P) > threshold
+
+
+def fill_fraction(P: np.ndarray, fill_density: float, threshold: float = 0.0) -> np.ndarray:
+    """Fill fraction phi = H(P) min(P / fill_density, 1); ``P`` (..., nv) kg/m^3 -> float64 in [0, 1]."""
+    if not (np.isfinite(fill_density) and fill_density > 0):
+        raise ValueError(f"fill_density must be finite and > 0 kg/m^3, got {fill_density!r}")
+    P = np.asarray(P, dtype=np.float64)
+    return np.where(P > threshold, np.minimum(P / fill_density, 1.0), 0.0)
 
 
 def stack_inputs(P: np.ndarray, J: np.ndarray, dtype=np.float32) -> np.ndarray:
@@ -47,18 +65,22 @@ class OccupancyControlFeatures(TransformerMixin, BaseEstimator):
         n_controls: nj, the number of trailing control columns in the input (>= 0).
         occupancy_threshold: a voxel is occupied when its density exceeds this, kg/m^3 (>= 0).
         add_constant: append a constant 1.0 to J (nj' = nj + 1).
+        fill_density: rho_f, kg/m^3: > 0 appends the fill-feature block (module doc); 0 = the
+            paper's features only.
         dtype: output dtype (float32 by default, to halve the memory of large datasets).
 
     Learned attributes: ``n_features_in_`` (nv + nj), ``n_voxels_`` (nv), ``n_controls_`` (nj),
-    ``n_columns_per_voxel_`` (nj'), ``n_features_out_`` (nv * nj'), ``occupancy_frequency_`` (nv,)
-    the fraction of fitted rows in which each voxel was occupied.
+    ``n_columns_per_voxel_`` (nj'), ``n_blocks_`` (1, or 2 with fill features),
+    ``n_features_out_`` (n_blocks * nv * nj'), ``occupancy_frequency_`` (nv,) the fraction of
+    fitted rows in which each voxel was occupied.
     """
 
     def __init__(self, n_controls: int = 1, occupancy_threshold: float = 0.0, add_constant: bool = False,
-                 dtype=np.float32) -> None:
+                 fill_density: float = 0.0, dtype=np.float32) -> None:
         self.n_controls = n_controls
         self.occupancy_threshold = occupancy_threshold
         self.add_constant = add_constant
+        self.fill_density = fill_density
         self.dtype = dtype
 
     def _check_params(self) -> None:
@@ -68,6 +90,9 @@ class OccupancyControlFeatures(TransformerMixin, BaseEstimator):
             raise ValueError(f"occupancy_threshold must be finite and >= 0 kg/m^3, got {self.occupancy_threshold!r}")
         if self.n_controls == 0 and not self.add_constant:
             raise ValueError("with n_controls=0 the features are all zero; set add_constant=True")
+        if not np.isfinite(self.fill_density) or self.fill_density < 0:
+            raise ValueError(f"fill_density must be finite and >= 0 kg/m^3 (0: no fill features), "
+                             f"got {self.fill_density!r}")
 
     def fit(self, X, y=None) -> "OccupancyControlFeatures":
         """Learn the split of ``X`` (n, nv + nj) into densities and controls; returns self."""
@@ -79,12 +104,13 @@ class OccupancyControlFeatures(TransformerMixin, BaseEstimator):
         self.n_voxels_ = nv
         self.n_controls_ = int(self.n_controls)
         self.n_columns_per_voxel_ = self.n_controls_ + (1 if self.add_constant else 0)
-        self.n_features_out_ = nv * self.n_columns_per_voxel_
+        self.n_blocks_ = 2 if self.fill_density > 0 else 1
+        self.n_features_out_ = self.n_blocks_ * nv * self.n_columns_per_voxel_
         self.occupancy_frequency_ = occupancy(X[:, :nv], self.occupancy_threshold).mean(axis=0)
         return self
 
     def transform(self, X) -> np.ndarray:
-        """``X`` (n, nv + nj) -> features (n, nv * nj') of ``dtype``."""
+        """``X`` (n, nv + nj) -> features (n, n_blocks * nv * nj') of ``dtype``."""
         check_is_fitted(self, "n_voxels_")
         X = validate_data(self, X, dtype=[np.float32, np.float64], ensure_all_finite=True, reset=False)
         nv, nj = self.n_voxels_, self.n_controls_
@@ -94,12 +120,17 @@ class OccupancyControlFeatures(TransformerMixin, BaseEstimator):
         if self.add_constant:
             Jp[:, nj] = 1.0
         out = H[:, :, None] * Jp[:, None, :]  # (n, nv, nj') in dtype
+        if self.n_blocks_ == 2:
+            phi = fill_fraction(X[:, :nv], self.fill_density, self.occupancy_threshold).astype(self.dtype)
+            out = np.concatenate([out, phi[:, :, None] * Jp[:, None, :]], axis=1)  # (n, 2 nv, nj')
         return out.reshape(X.shape[0], self.n_features_out_)
 
     def get_feature_names_out(self, input_features=None) -> np.ndarray:
         check_is_fitted(self, "n_voxels_")
         names = [f"J{k}" for k in range(self.n_controls_)] + (["const"] if self.add_constant else [])
-        return np.asarray([f"H{i}*{c}" for i in range(self.n_voxels_) for c in names], dtype=object)
+        blocks = ["H", "F"][: self.n_blocks_]
+        return np.asarray([f"{b}{i}*{c}" for b in blocks for i in range(self.n_voxels_) for c in names],
+                          dtype=object)
 
     def __sklearn_tags__(self):
         tags = super().__sklearn_tags__()

@@ -1,4 +1,4 @@
-"""The ridge model file (HDF5, schema version 1): data classes, atomic writer and validating reader.
+"""The ridge model file (HDF5, schema versions 1 and 2): data classes, atomic writer and validating reader.
 
 The schema is documented in docs/model-file.md. In short::
 
@@ -19,6 +19,10 @@ with p = nv * nj' features (nj' = nj + 1 with the constant entry) in the voxel-m
 :class:`granrom.core.rom.features.OccupancyControlFeatures`, and velocity outputs in the flat
 order ``3 * voxel + component`` (the C-order flatten of the (nv, 3) field).
 
+Schema version 2 is version 1 plus the fill features: a root attribute ``fill_density`` (kg/m^3,
+> 0) and p = 2 nv nj' (the occupancy block, then the fill-fraction block). A model without fill
+features is written as version 1, byte for byte as before.
+
 :func:`load_model` checks everything it reads and raises :class:`ModelFileError` naming the
 problem; :func:`save_model` writes to a temporary file in the target folder and renames it.
 """
@@ -36,10 +40,14 @@ import numpy as np
 from granrom.core.fileio import atomic_path
 from granrom.core.grid import GridSpec
 
-__all__ = ["SCHEMA_VERSION", "FORMAT", "ModelFileError", "LinearHead", "Envelope", "RomModel",
-           "save_model", "load_model", "read_model_attrs"]
+__all__ = ["SCHEMA_VERSION", "FILL_SCHEMA_VERSION", "READ_SCHEMA_VERSIONS", "FORMAT", "ModelFileError",
+           "LinearHead", "Envelope", "RomModel", "save_model", "load_model", "read_model_attrs"]
 
 SCHEMA_VERSION = 1
+"""The schema of a model with the paper's features only."""
+FILL_SCHEMA_VERSION = 2
+"""The schema of a model with fill features (root attribute ``fill_density``)."""
+READ_SCHEMA_VERSIONS = (SCHEMA_VERSION, FILL_SCHEMA_VERSION)
 FORMAT = "granrom-ridge-model"
 
 
@@ -119,6 +127,12 @@ class RomModel:
     provenance: dict[str, Any] = field(default_factory=dict)
     schema_version: int = SCHEMA_VERSION
     path: str | None = None
+    fill_density: float = 0.0
+    """rho_f of the fill features, kg/m^3 (0: none; :mod:`granrom.core.rom.features`)."""
+
+    def __post_init__(self) -> None:
+        if self.fill_density > 0 and self.schema_version == SCHEMA_VERSION:
+            self.schema_version = FILL_SCHEMA_VERSION
 
     @property
     def n_voxels(self) -> int:
@@ -133,8 +147,13 @@ class RomModel:
         return self.n_controls + (1 if self.add_constant else 0)
 
     @property
+    def n_blocks(self) -> int:
+        """Feature blocks: 1 (occupancy), 2 with the fill features."""
+        return 2 if self.fill_density > 0 else 1
+
+    @property
     def n_features(self) -> int:
-        return self.n_voxels * self.n_columns_per_voxel
+        return self.n_blocks * self.n_voxels * self.n_columns_per_voxel
 
     def root_attrs(self) -> dict[str, Any]:
         """The root attributes that tooling reads without loading arrays."""
@@ -149,6 +168,8 @@ class RomModel:
             created=str(self.provenance.get("created", "")),
             granrom_version=str(self.provenance.get("granrom_version", "")),
         )
+        if self.fill_density > 0:
+            a["fill_density"] = float(self.fill_density)
         if self.force is not None:
             a.update(force_alpha=float(self.force.alpha), train_force_r2=float(self.force.scores["train_r2"]),
                      test_force_r2=float(self.force.scores["test_r2"]), force_names=list(self.force_names),
@@ -416,10 +437,22 @@ def load_model(path: str | os.PathLike, expect_scene: str | None = None,
                 raise ModelFileError(f"{where}: not a granrom model file (root attribute format={fmt!r}, "
                                      f"expected {FORMAT!r})")
             ver = _need_attr(f, "schema_version", where)
-            if not np.issubdtype(np.asarray(ver).dtype, np.integer) or int(ver) != SCHEMA_VERSION:
+            if not np.issubdtype(np.asarray(ver).dtype, np.integer) or int(ver) not in READ_SCHEMA_VERSIONS:
                 shown = ver.item() if hasattr(ver, "item") else ver
                 raise ModelFileError(f"{where}: unsupported schema_version {shown!r}; this granrom reads "
-                                     f"version {SCHEMA_VERSION}")
+                                     f"versions {', '.join(map(str, READ_SCHEMA_VERSIONS))}")
+            fill_density = 0.0
+            if int(ver) >= FILL_SCHEMA_VERSION:
+                fd = _need_attr(f, "fill_density", where)
+                try:
+                    fill_density = float(fd)
+                except (TypeError, ValueError) as exc:
+                    raise ModelFileError(f"{where}: fill_density must be a number, got {fd!r}") from exc
+                if not (np.isfinite(fill_density) and fill_density > 0):
+                    raise ModelFileError(f"{where}: fill_density must be finite and > 0 kg/m^3, got {fill_density!r}")
+            elif "fill_density" in f.attrs:
+                raise ModelFileError(f"{where}: fill_density is set but schema_version is {int(ver)} "
+                                     f"(fill features need version {FILL_SCHEMA_VERSION})")
             for key in ("scene", "alpha", "train_r2", "test_r2", "test_velocity_error", "control_names",
                         "control_units", "add_constant", "occupancy_threshold", "v0", "has_force"):
                 _need_attr(f, key, where)
@@ -440,7 +473,7 @@ def load_model(path: str | os.PathLike, expect_scene: str | None = None,
                     raise ModelFileError(f"{where}: missing group '/{grp}'")
             nv = grid.n_voxels
             nj = len(_strlist(f.attrs["control_names"]))
-            p = nv * (nj + (1 if bool(f.attrs["add_constant"]) else 0))
+            p = (2 if fill_density > 0 else 1) * nv * (nj + (1 if bool(f.attrs["add_constant"]) else 0))
             velocity = _read_head(f["velocity"], where, 3 * nv, p)
             has_force = bool(f.attrs["has_force"])
             force, fnames, funits = None, [], []
@@ -468,7 +501,7 @@ def load_model(path: str | os.PathLike, expect_scene: str | None = None,
                 control_units=_strlist(f.attrs["control_units"]), add_constant=bool(f.attrs["add_constant"]),
                 occupancy_threshold=float(f.attrs["occupancy_threshold"]), v0=float(f.attrs["v0"]),
                 velocity=velocity, envelope=env, force=force, force_names=fnames, force_units=funits,
-                provenance=prov, schema_version=int(ver), path=str(path))
+                provenance=prov, schema_version=int(ver), path=str(path), fill_density=fill_density)
             # Root copies of the scores must agree with the head's.
             for key, val in (("alpha", velocity.alpha), ("test_r2", velocity.scores.get("test_r2"))):
                 if val is None or not np.isclose(float(f.attrs[key]), float(val)):
@@ -529,8 +562,13 @@ def _validate_head(where: str, label: str, head: LinearHead, t: int, p: int) -> 
 
 def _validate(model: RomModel, where: str) -> None:
     """Consistency checks shared by save and load; raises ModelFileError."""
-    if model.schema_version != SCHEMA_VERSION:
+    if model.schema_version not in READ_SCHEMA_VERSIONS:
         raise ModelFileError(f"{where}: unsupported schema_version {model.schema_version}")
+    if not (np.isfinite(model.fill_density) and model.fill_density >= 0):
+        raise ModelFileError(f"{where}: fill_density must be finite and >= 0 kg/m^3, got {model.fill_density!r}")
+    if (model.fill_density > 0) != (model.schema_version >= FILL_SCHEMA_VERSION):
+        raise ModelFileError(f"{where}: schema_version {model.schema_version} with fill_density "
+                             f"{model.fill_density} (fill features are schema version {FILL_SCHEMA_VERSION})")
     if not isinstance(model.scene, str) or not model.scene:
         raise ModelFileError(f"{where}: scene must be a non-empty string")
     nv, nj = model.n_voxels, model.n_controls

@@ -16,6 +16,12 @@ With the truncated low-rank form B ~ L R (L (t, r), R (r, p)) the same is done i
 S_k = sum_{i in O} R_ik (r,), z = sum_k J'_k S_k, y = b0_r + L z (t r multiply-adds, which
 dominate a steady-state low-rank prediction).
 
+With fill features (model ``fill_density`` > 0, :mod:`granrom.core.rom.features`) the
+coefficients have a second block of nv "voxels" whose weights are the fill fractions phi_i in
+[0, 1] instead of 0/1: S_k = sum_{i in O} B_ik + sum_i phi_i B_(nv+i)k. The same update serves
+both blocks with weights (the change of phi, +-1 for a flip); phi changes at most voxels between
+calls, so such a prediction costs about a cold one.
+
 Kernels are numba ``nogil`` functions (callable from the service loop thread without the GIL);
 with ``NUMBA_DISABLE_JIT=1`` an equivalent numpy path is used. Outputs are float64.
 """
@@ -129,6 +135,7 @@ class Predictor:
         self._cmax = np.asarray(model.envelope.control_max, dtype=np.float64)
         self._unseen = np.asarray(model.envelope.occupancy_frequency) <= 0.0
         self._threshold = float(model.occupancy_threshold)
+        self._fill_density = float(getattr(model, "fill_density", 0.0) or 0.0)
         self._lock = threading.Lock()
         self._last: np.ndarray | None = None
         self._updates = 0
@@ -140,6 +147,19 @@ class Predictor:
     @property
     def has_force(self) -> bool:
         return self._has_force
+
+    @property
+    def needs_fill(self) -> bool:
+        """True when the model has fill features: :meth:`predict` then needs ``fill``."""
+        return self._fill_density > 0
+
+    def fill_of(self, P: np.ndarray) -> np.ndarray | None:
+        """The fill fractions (nv,) of a mass density ``P`` (nv,) kg/m^3, or None without fill features."""
+        if not self.needs_fill:
+            return None
+        from granrom.core.rom.features import fill_fraction
+
+        return fill_fraction(np.asarray(P).reshape(-1), self._fill_density, self._threshold)
 
     def reset(self) -> None:
         """Forget the cached occupancy (the next call rebuilds the sums)."""
@@ -165,10 +185,26 @@ class Predictor:
             raise ValueError(f"controls must be finite, got {c.tolist()}")
         return c
 
-    def predict(self, occupancy: np.ndarray, controls) -> Prediction:
-        """Predict from ``occupancy`` (nv,) bool and ``controls`` (nj,) (or a name -> value dict).
+    def _weights(self, occ: np.ndarray, fill) -> np.ndarray:
+        """Per-"voxel" weights of the sums: occupancy (nv,), then the fill fractions (nv,)."""
+        if not self.needs_fill:
+            return occ.astype(np.float64)
+        if fill is None:
+            raise ValueError("this model has fill features: predict needs fill (nv,) fractions in [0, 1] "
+                             "(Predictor.fill_of(P) or predict_density(P, controls))")
+        phi = np.asarray(fill, dtype=np.float64).reshape(-1)
+        if phi.shape != (self.n_voxels,):
+            raise ValueError(f"fill must have shape ({self.n_voxels},), got {np.shape(fill)}")
+        if not np.all(np.isfinite(phi)):
+            raise ValueError("fill fractions must be finite")
+        return np.concatenate([occ.astype(np.float64), np.where(occ, np.clip(phi, 0.0, 1.0), 0.0)])
 
-        Raises ValueError for a wrong shape or non-finite controls.
+    def predict(self, occupancy: np.ndarray, controls, fill: np.ndarray | None = None) -> Prediction:
+        """Predict from ``occupancy`` (nv,) bool and ``controls`` (nj,) (or a name -> value dict);
+        ``fill`` (nv,) the fill fractions in [0, 1] (required by a model with fill features,
+        ignored otherwise; clipped to [0, 1] and 0 where unoccupied).
+
+        Raises ValueError for a wrong shape, non-finite controls or a missing fill.
         """
         occ = np.asarray(occupancy)
         if occ.shape != (self.n_voxels,):
@@ -177,6 +213,7 @@ class Predictor:
                 raise ValueError(f"occupancy must have shape ({self.n_voxels},), got {np.shape(occupancy)}")
         if occ.dtype != np.bool_:
             occ = occ != 0
+        w = self._weights(occ, fill)
         c = self._controls(controls)
         jp = np.empty(self._nc, dtype=np.float64)
         jp[:c.shape[0]] = c
@@ -186,19 +223,19 @@ class Predictor:
             last = self._last
             changed = None
             if self.incremental and last is not None and self._updates < self.refresh_every:
-                changed = np.flatnonzero(occ != last)
-                if changed.size >= np.count_nonzero(occ):
+                changed = np.flatnonzero(w != last)
+                if changed.size >= np.count_nonzero(w):
                     changed = None
             if changed is None:  # rebuild from the occupied voxels
-                voxels = np.flatnonzero(occ).astype(np.int64)
-                signs = np.ones(voxels.size)
+                voxels = np.flatnonzero(w).astype(np.int64)
+                signs = w[voxels]
                 for h in self._heads:
                     h.S[:] = 0.0
                 self._updates = 0
                 self.stats["cold"] += 1
             else:
                 voxels = changed.astype(np.int64)
-                signs = np.where(occ[changed], 1.0, -1.0)
+                signs = w[changed] - last[changed]  # +-1 for a flip, the change of phi for a fill
                 self._updates += 1
                 self.stats["incremental"] += 1
                 self.stats["flipped"] += int(voxels.size)
@@ -207,7 +244,7 @@ class Predictor:
                 if voxels.size:
                     h.update(voxels, signs)
                 outs.append(h.output(jp))
-            self._last = occ.copy()
+            self._last = w
         vel = outs[0].reshape(self.n_voxels, 3)
         force = outs[1] if self._has_force else None
         occupied = np.flatnonzero(occ)
@@ -223,17 +260,20 @@ class Predictor:
                           outside_controls=outside, unseen_voxels=unseen)
 
     def predict_density(self, P: np.ndarray, controls) -> Prediction:
-        """As :meth:`predict`, from a mass density field ``P`` (nv,) kg/m^3 (occupied: P > threshold)."""
-        return self.predict(np.asarray(P).reshape(-1) > self._threshold, controls)
+        """As :meth:`predict`, from a mass density field ``P`` (nv,) kg/m^3 (occupied: P > threshold;
+        the fill fractions, for a model with fill features, from P too)."""
+        P = np.asarray(P).reshape(-1)
+        return self.predict(P > self._threshold, controls, fill=self.fill_of(P))
 
     def warmup(self) -> None:
         """Compile the kernels and run both paths (call before a real-time loop starts)."""
         mid = np.where(np.isfinite(self._cmin + self._cmax), 0.5 * (self._cmin + self._cmax), 0.0)
         occ = np.zeros(self.n_voxels, dtype=bool)
         occ[: max(1, self.n_voxels // 2)] = True
-        self.predict(occ, mid)
+        fill = np.full(self.n_voxels, 0.5) if self.needs_fill else None
+        self.predict(occ, mid, fill=fill)
         occ[0] = False
-        self.predict(occ, mid)
+        self.predict(occ, mid, fill=fill)
         self.reset()
         for k in self.extrapolation:
             self.extrapolation[k] = 0

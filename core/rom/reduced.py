@@ -342,6 +342,7 @@ class ReducedSimulation:
         self._field_flat = self._field.reshape(nv, 3)
         self._field_lin = self._field.reshape(-1)
         self._occ = np.zeros(nv, dtype=bool)
+        self._fill: np.ndarray | None = None  # fill fractions of the last occupancy (fill-feature models)
         self._force = None
         self._extrapolating = False
         self._J = np.zeros(len(self.control_names))
@@ -443,17 +444,28 @@ class ReducedSimulation:
         ``occupancy_fresh=False`` keeps the occupancy of the last prediction and only applies the
         current controls (the model is linear in the controls for a given occupancy, eq. 19, so
         this is what a full prediction at the last occupancy gives; no coarse-graining)."""
+        needs_fill = bool(getattr(self._predictor, "needs_fill", False))
         if occupancy_fresh or not np.isfinite(self._t_occ):
             self._coarse_grain()
             if height_map is not None:
                 from granrom.core.cg.fields import occupancy_from_height
 
                 self._occ[:] = occupancy_from_height(height_map, self.grid, origin=self.grid_origin())
+                if needs_fill:  # the sensed surface: the fraction of each voxel's height under it
+                    self._fill = occupancy_from_height(height_map, self.grid, origin=self.grid_origin(),
+                                                       mode="fraction")
             else:
                 self._occ[:] = self._cg.occupancy
+                if needs_fill:
+                    self._fill = self._predictor.fill_of(self._cg.mass_density)
             self._t_occ = self.t
+        if needs_fill and (self._fill is None or self._fill.shape != self._occ.shape):
+            self._fill = self._predictor.fill_of(self._cg.mass_density)  # a swapped-in fill model
         t0 = time.perf_counter()
-        out = self._predictor.predict(self._occ, self._J)
+        if needs_fill:
+            out = self._predictor.predict(self._occ, self._J, fill=self._fill)
+        else:
+            out = self._predictor.predict(self._occ, self._J)
         self.stats.t_predict += time.perf_counter() - t0
         vel = np.asarray(out.velocity, dtype=np.float64).reshape(-1, 3)
         if vel.shape != self._field_flat.shape:

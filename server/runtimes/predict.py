@@ -90,7 +90,14 @@ class PredictRuntime:
         if self._last is not None and not due and key == self._last_key:
             return self._last
         occ = occupancy_under(surf, self.grid, self.origin)
-        pred = self.predictor.predict(occ, J)
+        if getattr(self.predictor, "needs_fill", False):  # fill features: each voxel's height fraction under the surface
+            from granrom.core.cg.fields import occupancy_from_height
+
+            fill = occupancy_from_height(np.asarray(surf, dtype=np.float64), self.grid, origin=self.origin,
+                                         mode="fraction")
+            pred = self.predictor.predict(occ, J, fill=fill)
+        else:
+            pred = self.predictor.predict(occ, J)
         vel = np.ascontiguousarray(pred.velocity, dtype=np.float32).reshape(self.grid.n_voxels, 3)
         force = None if getattr(pred, "force", None) is None else np.asarray(pred.force, dtype=np.float32)
         out = Outputs(velocity=vel, density=(occ * np.float32(self.bulk_density)).astype(np.float32),

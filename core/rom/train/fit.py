@@ -86,7 +86,7 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
                 seed: int = 0, add_constant: bool | None = None, occupancy_threshold: float = 0.0,
                 v0: float | None = None, lowrank_tol: float | None = 0.005, form: str = "auto",
                 max_full_bytes: int = 20 * 2**20, max_rank: int | None = None, train_force: bool = True,
-                progress: bool = True,
+                progress: bool = True, fill_density: float = 0.0,
                 extra_provenance: dict | None = None) -> TrainResult:
     """Train the velocity (and force) ridge models of a SampleSet-like dataset.
 
@@ -106,6 +106,8 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
         max_rank: cap on the low-rank rank (file size 4 r (3 nv + p) bytes); if the tolerance
             needs more, the capped form is kept and the R^2 loss is noted.
         train_force: train the force head when the dataset has forces.
+        fill_density: rho_f of the fill features, kg/m^3 (0: the paper's occupancy features only;
+            :mod:`granrom.core.rom.features`).
         extra_provenance: merged into the model's provenance.
     """
     if form not in ("auto", "full", "lowrank", "both"):
@@ -139,7 +141,7 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
     t1 = time.perf_counter()
     X_all = stack_inputs(samples.P, samples.J, dtype=np.float32)
     feats = OccupancyControlFeatures(n_controls=nj, occupancy_threshold=occupancy_threshold,
-                                     add_constant=add_constant).fit(X_all[tr])
+                                     add_constant=add_constant, fill_density=fill_density).fit(X_all[tr])
     Xf_tr = feats.transform(X_all[tr])
     Xf_te = feats.transform(X_all[te])
     Y_all = np.asarray(samples.U, dtype=np.float32).reshape(n, 3 * nv)
@@ -157,7 +159,8 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
 
     t1 = time.perf_counter()
     alpha_v = vs.best_alpha
-    vpipe = make_pipeline(nj, alpha_v, add_constant, occupancy_threshold).fit(X_all[tr], Y_tr)
+    vpipe = make_pipeline(nj, alpha_v, add_constant, occupancy_threshold,
+                          fill_density=fill_density).fit(X_all[tr], Y_tr)
     ridge = vpipe.named_steps["ridge"]
     coef = np.asarray(ridge.coef_, dtype=np.float32).reshape(3 * nv, feats.n_features_out_)
     intercept = np.asarray(ridge.intercept_, dtype=np.float64).reshape(3 * nv)
@@ -227,7 +230,8 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
         fs = ridge_sweep(Xf_tr, F_tr, Xf_te, F_te, alphas, progress=progress, desc="force sweep")
         timings["force_sweep_s"] = fs.seconds
         alpha_f = fs.best_alpha
-        fpipe = make_pipeline(nj, alpha_f, add_constant, occupancy_threshold).fit(X_all[tr], F_tr)
+        fpipe = make_pipeline(nj, alpha_f, add_constant, occupancy_threshold,
+                              fill_density=fill_density).fit(X_all[tr], F_tr)
         fr = fpipe.named_steps["ridge"]
         fcoef = np.asarray(fr.coef_, dtype=np.float32).reshape(F_tr.shape[1], feats.n_features_out_)
         fint = np.asarray(fr.intercept_, dtype=np.float64).reshape(F_tr.shape[1])
@@ -261,7 +265,8 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
                      control_units=list(samples.control_units), add_constant=bool(add_constant),
                      occupancy_threshold=float(occupancy_threshold), v0=v0, velocity=vhead, envelope=env,
                      force=fhead, force_names=list(samples.force_names) if has_force else [],
-                     force_units=list(samples.force_units) if has_force else [], provenance=prov)
+                     force_units=list(samples.force_units) if has_force else [], provenance=prov,
+                     fill_density=float(fill_density))
     timings["total_s"] = time.perf_counter() - t_all
     return TrainResult(model=model, velocity_sweep=vs, force_sweep=fs, velocity_pipeline=vpipe,
                        force_pipeline=fpipe, train_runs=train_runs, test_runs=test_runs, lowrank=lowrank,

@@ -264,14 +264,15 @@ def ridge_sweep(X_train: np.ndarray, Y_train: np.ndarray, X_test: np.ndarray, Y_
 
 # --------------------------------------------------------------------------------- the pipeline
 def make_pipeline(n_controls: int, alpha: float, add_constant: bool = False, occupancy_threshold: float = 0.0,
-                  dtype=np.float32):
+                  dtype=np.float32, fill_density: float = 0.0):
     """``Pipeline([("features", OccupancyControlFeatures), ("ridge", Ridge(alpha))])``."""
     from sklearn.linear_model import Ridge
     from sklearn.pipeline import Pipeline
 
     return Pipeline([("features", OccupancyControlFeatures(n_controls=n_controls,
                                                            occupancy_threshold=occupancy_threshold,
-                                                           add_constant=add_constant, dtype=dtype)),
+                                                           add_constant=add_constant,
+                                                           fill_density=fill_density, dtype=dtype)),
                      ("ridge", Ridge(alpha=alpha))])
 
 

@@ -119,6 +119,8 @@ def widen_blade_model(model: RomModel, spec: Any, narrow_spec: Any | None = None
         raise ValueError(f"grids differ in x/z: model {g_s}, target {g}")
     if model.velocity.coef is None:
         raise ValueError("the model file is compact (low-rank only); widening needs the full coefficients")
+    if getattr(model, "fill_density", 0.0) > 0:
+        raise ValueError("widening a model with fill features is not supported; train it without --fill-density")
     nc = model.n_columns_per_voxel
     wv, wf = column_weights(g, spec.blade_width_eff, g_s, narrow_spec.blade_width_eff)
     velocity = _widen_head(model.velocity, nx, ny, nz, nc, wv, per_voxel_outputs=True)
