@@ -25,3 +25,23 @@ def test_quick_pile_campaign(tmp_path):
     for r in set(ss.run.tolist()):
         j = ss.J[ss.run == r, 0]
         assert np.allclose(j, j[0]) and 0.0 <= j[0] <= prof.j_max
+
+
+def test_cli_transient_and_sample_time_override_the_profile(tmp_path, capsys):
+    """``granrom campaign --transient --sample-time`` reach every discharge run's parameters
+    (plan only); values that are not times are refused with a clear message."""
+    import json
+
+    import pytest
+
+    from granrom.core.cli import main as cli
+
+    out = tmp_path / "c"
+    assert cli(["campaign", "pile", "--out", str(out), "--profile", "quick", "--transient", "0",
+                "--sample-time", "0.25", "--plan-only"]) == 0
+    runs = json.loads((out / "manifest.json").read_text())["runs"]
+    dis = [r["spec"] for r in runs if r["spec"]["kind"] == "pile-discharge"]
+    assert dis and all(r["params"]["transient"] == 0.0 and r["params"]["sample_time"] == 0.25 for r in dis)
+    for bad in (["--transient", "-1"], ["--sample-time", "0"], ["--sample-time", "nan"]):
+        with pytest.raises(SystemExit, match="must be a finite number"):
+            cli(["campaign", "pile", "--out", str(tmp_path / "d"), "--profile", "quick", "--plan-only", *bad])
