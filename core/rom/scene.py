@@ -49,23 +49,28 @@ from granrom.core.rom.reduced import DEFAULT_CFL, MODES, ReducedFields, ReducedS
 from granrom.core.rom.scene_setup import InitialState, initial_state
 
 
-def default_field_correction(scene: str, mode: str) -> str | None:
+def default_field_correction(scene: str, mode: str, fill_features: bool = False) -> str | None:
     """The field correction a scene's reduced DEM uses unless told (``field_correction="auto"``):
-    ``"divergence-free-walls"`` for the fully reduced pile, None (the field as predicted) for the
-    adaptive pile and the blade.
+    ``"divergence-free-walls"`` for the fully reduced pile with a model of the paper's occupancy
+    features, None (the field as predicted) for a model with fill features
+    (:mod:`granrom.core.rom.features`), for the adaptive pile and for the blade.
 
-    Measured on the held-out pile profiles (docs/results/README.md, session 10): at scale 0.25 and
-    0.5 the closed-wall projection lowers both the surface error and the exit-time error of the
-    fully reduced hopper (scale 0.5: median E_h 0.252 -> 0.217, exit MAD / mean exit 0.089 ->
-    0.070, speed-up 2,354x -> 1,182x); on the adaptive pile-fill-paper it costs 9 points of
-    accuracy (88.1 -> 78.9 %)."""
-    return "divergence-free-walls" if scene == "pile" and mode == "reduced" else None
+    Measured on the held-out pile profiles (docs/results/README.md): with occupancy features (session
+    10) the closed-wall projection lowers both the surface error and the exit-time error of the
+    fully reduced hopper at scales 0.25 and 0.5 (scale 0.5: median E_h 0.252 -> 0.217, exit MAD /
+    mean exit 0.089 -> 0.070, speed-up 2,354x -> 1,182x); on the adaptive pile-fill-paper it costs
+    9 points of accuracy (88.1 -> 78.9 %). With fill features (session 18, three sets of held-out
+    profiles) it raises both errors instead (accuracy 82.6 -> 80.3 %, exit MAD / mean exit 0.088
+    -> 0.104, means over the sets)."""
+    if scene == "pile" and mode == "reduced" and not fill_features:
+        return "divergence-free-walls"
+    return None
 
 
-def resolve_field_correction(value: str | None, scene: str, mode: str) -> str | None:
+def resolve_field_correction(value: str | None, scene: str, mode: str, fill_features: bool = False) -> str | None:
     """``value`` with ``"auto"`` replaced by :func:`default_field_correction` and ``"none"`` by None."""
     if value == "auto":
-        return default_field_correction(scene, mode)
+        return default_field_correction(scene, mode, fill_features)
     return None if value == "none" else value
 
 
@@ -117,7 +122,7 @@ class ReducedScene:
         policy: the adaptive split's thresholds (default ``AdaptivePolicy()``).
         cfl, predict_period, v0, record_counts, field_correction, packing: of the
             :class:`~granrom.core.rom.reduced.ReducedSimulation`; ``field_correction="auto"``
-            (default) is :func:`default_field_correction` of the scene and mode, ``"none"`` or
+            (default) is :func:`default_field_correction` of the scene, mode and model, ``"none"`` or
             None the field as predicted.
         seed: random seed (emitter).
         outlet_boundary: pile: the field's boundary value over the outlet opening is the
@@ -147,8 +152,10 @@ class ReducedScene:
         self.seed = int(seed)
         self.grid: GridSpec = grid if grid is not None else predictor.grid
         self._predictor = predictor
-        self.field_correction = resolve_field_correction(field_correction, spec.scene, mode)
-        """The field correction of the reduced runs (``"auto"`` resolved)."""
+        self.field_correction = resolve_field_correction(field_correction, spec.scene, mode,
+                                                         bool(getattr(predictor, "needs_fill", False)))
+        """The field correction of the reduced runs (``"auto"`` resolved for the model the scene is
+        built with; a model swapped in later keeps it)."""
         self._sim_kw: dict[str, Any] = dict(policy=policy, cfl=cfl, predict_period=predict_period, v0=v0,
                                             record_counts=record_counts, field_correction=self.field_correction,
                                             packing=packing)

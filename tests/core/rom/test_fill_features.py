@@ -173,3 +173,15 @@ def test_sensor_runtime_gives_the_height_fraction(fill_trained):
     assert np.any((fill > 0) & (fill < 1))  # a voxel layer cut by the surface
     ref = Predictor(model).predict(out.occupancy, [0.3], fill=fill)
     np.testing.assert_allclose(out.velocity, ref.velocity.astype(np.float32), rtol=1e-6, atol=1e-7)
+
+
+def test_auto_field_correction_follows_the_model():
+    """``field_correction="auto"``: the closed-wall projection for an occupancy-feature model of
+    the fully reduced pile, the field as predicted for a fill-feature model (measured, session 18)."""
+    from granrom.core.rom.scene import default_field_correction, resolve_field_correction
+
+    assert default_field_correction("pile", "reduced") == "divergence-free-walls"
+    assert default_field_correction("pile", "reduced", fill_features=True) is None
+    assert default_field_correction("pile", "adaptive") is None
+    assert resolve_field_correction("auto", "pile", "reduced", True) is None
+    assert resolve_field_correction("divergence-free", "pile", "reduced", True) == "divergence-free"
