@@ -30,20 +30,14 @@ import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
+from granrom.core.rom.fill import fill_fraction
+
 __all__ = ["OccupancyControlFeatures", "fill_fraction", "occupancy", "stack_inputs"]
 
 
 def occupancy(P: np.ndarray, threshold: float = 0.0) -> np.ndarray:
     """Voxel occupancy H(P) = P > threshold; ``P`` (..., nv) kg/m^3 -> bool array of the same shape."""
     return np.asarray(P) > threshold
-
-
-def fill_fraction(P: np.ndarray, fill_density: float, threshold: float = 0.0) -> np.ndarray:
-    """Fill fraction phi = H(P) min(P / fill_density, 1); ``P`` (..., nv) kg/m^3 -> float64 in [0, 1]."""
-    if not (np.isfinite(fill_density) and fill_density > 0):
-        raise ValueError(f"fill_density must be finite and > 0 kg/m^3, got {fill_density!r}")
-    P = np.asarray(P, dtype=np.float64)
-    return np.where(P > threshold, np.minimum(P / fill_density, 1.0), 0.0)
 
 
 def stack_inputs(P: np.ndarray, J: np.ndarray, dtype=np.float32) -> np.ndarray:

@@ -35,6 +35,7 @@ import numpy as np
 
 from granrom.core.rom.kernels.predict import (accumulate_columns, accumulate_numpy, combine_full, combine_full_numpy,
                                               combine_lowrank, combine_lowrank_numpy)
+from granrom.core.rom.fill import fill_fraction
 from granrom.core.rom.modelfile import RomModel
 
 __all__ = ["Prediction", "Predictor"]
@@ -157,8 +158,6 @@ class Predictor:
         """The fill fractions (nv,) of a mass density ``P`` (nv,) kg/m^3, or None without fill features."""
         if not self.needs_fill:
             return None
-        from granrom.core.rom.features import fill_fraction
-
         return fill_fraction(np.asarray(P).reshape(-1), self._fill_density, self._threshold)
 
     def reset(self) -> None:

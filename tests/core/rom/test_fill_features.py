@@ -185,3 +185,29 @@ def test_auto_field_correction_follows_the_model():
     assert default_field_correction("pile", "adaptive") is None
     assert resolve_field_correction("auto", "pile", "reduced", True) is None
     assert resolve_field_correction("divergence-free", "pile", "reduced", True) == "divergence-free"
+
+
+def test_a_fill_model_runs_without_sklearn():
+    """The service's base install has no scikit-learn: a fill model (the shipped default pile-2)
+    must predict and drive a reduced step with sklearn unimportable."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    model = Path(__file__).resolve().parents[3] / "models" / "pile-2.h5"
+    code = (
+        "import sys; sys.modules['sklearn'] = None\n"
+        "import numpy as np\n"
+        "from granrom.core.rom.modelfile import load_model\n"
+        "from granrom.core.rom.predictor import Predictor\n"
+        "from granrom.core.rom.reduced import ReducedSimulation\n"
+        "from granrom.core.dem.state import Particles\n"
+        f"m = load_model({str(model)!r})\n"
+        "p = Predictor(m); p.warmup(); assert p.needs_fill\n"
+        "out = p.predict_density(np.full(m.n_voxels, 700.0), [0.2]); assert np.isfinite(out.velocity).all()\n"
+        "g = m.grid; lo = np.asarray(g.origin) + 0.2 * np.asarray(g.extent)\n"
+        "x = lo + np.random.default_rng(0).random((40, 3)) * 0.3 * np.asarray(g.extent)\n"
+        "sim = ReducedSimulation(Particles.from_arrays(x, np.full(40, 0.05), 2500.0), p, g)\n"
+        "sim.step(0.2, {'outlet_velocity': 0.2}); print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
