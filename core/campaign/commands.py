@@ -32,11 +32,10 @@ def _run(args: argparse.Namespace) -> int:
 
     over = {"runs": args.runs, "scale": args.scale, "duration": args.duration, "transient": args.transient,
             "sample_time": args.sample_time}
-    for k in ("transient", "sample_time"):
-        v = over[k]
-        if v is not None and not (np.isfinite(v) and (v >= 0 if k == "transient" else v > 0)):
-            raise SystemExit(f"--{k.replace('_', '-')} must be a finite number {'>= 0' if k == 'transient' else '> 0'}"
-                             f" s, got {v}")
+    if args.transient is not None and not (np.isfinite(args.transient) and args.transient >= 0):
+        raise SystemExit(f"--transient must be a finite number >= 0 s, got {args.transient}")
+    if args.sample_time is not None and not (np.isfinite(args.sample_time) and args.sample_time > 0):
+        raise SystemExit(f"--sample-time must be a finite number > 0 s, got {args.sample_time}")
     if args.scene == "pile":
         over["n_initial"] = args.initial
     prof = profile(args.scene, args.profile, **over)

@@ -459,7 +459,7 @@ class ReducedSimulation:
                 if needs_fill:
                     self._fill = self._predictor.fill_of(self._cg.mass_density)
             self._t_occ = self.t
-        if needs_fill and (self._fill is None or self._fill.shape != self._occ.shape):
+        if needs_fill and self._fill is None:
             self._fill = self._predictor.fill_of(self._cg.mass_density)  # a swapped-in fill model
         t0 = time.perf_counter()
         if needs_fill:
