@@ -113,7 +113,7 @@ class AdaptivePolicy:
     release_keep_ratio: float = 2.0
     park_far_reduced: bool = True
     wall_support: bool = True
-    kinematic_overlap_speed: float | None = 1.0
+    kinematic_overlap_speed: float | None = 0.25
 
     def __post_init__(self) -> None:
         if not (self.eps > 0 and self.v0 > 0):

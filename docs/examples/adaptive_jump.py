@@ -33,9 +33,9 @@ from granrom.server.shipped import shipped_model, shipped_state
 
 
 def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.17, perturb: float = 0.0,
-         perturb_seed: int = 0, packing: str | None = None) -> dict:
+         perturb_seed: int = 0, packing: str | None = None, model: str | None = None) -> dict:
     spec = load_scene_spec("pile", scale=0.25)
-    model = shipped_model("pile", scale=0.25)
+    model = model or shipped_model("pile", scale=0.25)
     state = shipped_state(model)
 
     def controls(t):
@@ -78,7 +78,7 @@ def main(mode: str, jump: float, cap: float, duration: float, dt_red: float = 0.
             t += dt_red
     return {"mode": mode, "jump": jump, "cap": cap if mode == "adaptive" else None,
             "packing": packing if mode == "adaptive" else None, "perturb_m": perturb,
-            "perturb_seed": perturb_seed if perturb > 0 else None, "rise_m": seen["top"] - top0,
+            "perturb_seed": perturb_seed if perturb > 0 else None, "model": str(model), "rise_m": seen["top"] - top0,
             "wall_overlap_over_r": seen["wall"], "wall_s": time.perf_counter() - t0}
 
 
@@ -86,7 +86,10 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mode", choices=("resolved", "adaptive"), default="adaptive")
     ap.add_argument("--jump", type=float, default=0.9, help="outflow after 2 s, m/s")
-    ap.add_argument("--cap", type=float, default=1.0, help="kinematic_overlap_speed, m/s (0: no cap)")
+    ap.add_argument("--cap", type=float, default=AdaptivePolicy.kinematic_overlap_speed,
+                    help="kinematic_overlap_speed, m/s (0: no cap; default: the policy's)")
+    ap.add_argument("--model", default=None,
+                    help="a scale-0.25 pile model file with a shipped state (default: the shipped default model)")
     ap.add_argument("--duration", type=float, default=4.0, help="simulated s")
     ap.add_argument("--perturb", type=float, default=0.0, help="move every particle by about this much first, m")
     ap.add_argument("--perturb-seed", type=int, default=0, help="seed of --perturb")
@@ -94,4 +97,4 @@ if __name__ == "__main__":
                     help="adaptive: the reduced rows' packing correction (docs/reduced.md, 'Packing corrections')")
     a = ap.parse_args()
     print(json.dumps(main(a.mode, a.jump, a.cap, a.duration, perturb=a.perturb, perturb_seed=a.perturb_seed,
-                          packing=None if a.packing == "none" else a.packing)))
+                          packing=None if a.packing == "none" else a.packing, model=a.model)))
