@@ -69,3 +69,27 @@ def test_cap_rejects_negative_speed():
     with pytest.raises(ValueError):
         sim.set_kinematic_overlap_cap(-1.0)
     assert sim.set_kinematic_overlap_cap(0) == np.inf
+
+
+def test_default_cap_carries_a_column_of_resolved_spheres():
+    """The adaptive split's default cap (0.25 m/s) lies above the static load of a resolved layer
+    on the reduced bulk: a column of six resting spheres on a kinematic one settles to the same
+    positions as without a cap, with the bottom pair's overlap below the cap."""
+    from granrom.core.rom.adaptive import AdaptivePolicy
+
+    r, k = 0.05, 6
+    z = np.array([r] + [r + 2 * r * i + 1e-4 * i for i in range(1, k + 1)])
+    out = []
+    for cap in (None, AdaptivePolicy().kinematic_overlap_speed):
+        p = Particles.from_arrays(np.column_stack([np.zeros(k + 1), np.zeros(k + 1), z]), np.full(k + 1, r), 2500.0)
+        p.flags[0] = KINEMATIC
+        sim = Simulation(p, Material(), Walls(), dt=1e-5, threads=1)
+        c = sim.set_kinematic_overlap_cap(cap)
+        sim.step(40000)
+        order = np.argsort(p.x[:, 2])
+        out.append((p.x[order].copy(), c, float(np.abs(p.v[order][1:]).max())))
+    (x0, _, _), (x1, c, vmax) = out
+    overlap = 2 * r - (x1[1, 2] - x1[0, 2])
+    assert 0 < overlap < c * r / 2          # resting below the cap (R* = r / 2)
+    assert vmax < 1e-3                      # at rest
+    assert np.allclose(x0, x1, rtol=0, atol=1e-9)
