@@ -100,7 +100,10 @@ class AdaptivePolicy:
             (:meth:`~granrom.core.dem.simulation.Simulation.set_kinematic_overlap_cap`); None: no
             cap. Reduced spheres follow the field whatever is in the way; where the field
             converges (a sudden outflow jump) they squeezed resolved ones to overlaps of 1.6 R*
-            and launched them at 3-5 m/s.
+            and launched them at 3-5 m/s. The default, 0.25 m/s (0.024 R* for the pile
+            material), lies above the static load of the resolved surface layer on the bulk (a
+            column of ten resting spheres) and keeps the resolved spheres' wall overlaps under an
+            outflow jump within the resolved engine's (docs/reduced.md, "The cap at 0.25 m/s").
     """
 
     eps: float = 0.01
