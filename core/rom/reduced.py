@@ -680,7 +680,41 @@ class ReducedSimulation:
         if self.outlet_control is not None and hasattr(o, "set_velocity"):
             o.set_velocity(max(0.0, float(self._J[self.control_names.index(self.outlet_control)])))
         advance_flagged(p.x, p.v, p.flags, p.n, int(OUTLET), float(dt))
+        crossing = self._sink_crossing_times(dt)
         o.act(_SimShim(p, self.t + dt))
+        if crossing:
+            t1 = self.t + dt
+            ex = o.exit_times
+            for i, tc in crossing.items():
+                if ex.get(i) == t1:
+                    ex[i] = tc
+
+    def _sink_crossing_times(self, dt: float) -> dict[int, float]:
+        """Particle id -> the time within this step at which it crossed the outlet's sink plane,
+        s, for the rows the outlet is about to remove (below ``z_sink``, in the outlet or in its
+        opening). A row moved at ``v_z < 0`` over the step (the piston's ``-j``, or the field's
+        mean velocity for a row advected through the opening in one step) crossed at ``t + dt -
+        (z_sink - z) / (-v_z)``, clamped to the step. The outlet stamps its removals with the
+        time of its call, the end of the reduced step: without this the exit times of a reduced
+        run would lag by half a step on average (0.08 s at the default 0.17 s step), where the
+        engine's outlet acts every few DEM steps. Empty for an outlet without a sink plane."""
+        o = self.outlet
+        z_sink = getattr(o, "z_sink", None)
+        if z_sink is None or not hasattr(o, "exit_times"):
+            return {}
+        p = self.particles
+        n = p.n
+        rows = np.flatnonzero(p.x[:n, 2] < z_sink)
+        if rows.size == 0:
+            return {}
+        inside = (p.flags[rows] & OUTLET) != 0
+        inside |= (p.x[rows, 2] < o.z_outlet) & (np.abs(p.x[rows, 0] - o.x_centre) < 0.5 * o.width)
+        rows = rows[inside]
+        vz = p.v[rows, 2]
+        depth = z_sink - p.x[rows, 2]
+        back = np.where(vz < 0.0, depth / np.maximum(-vz, 1e-300), 0.0)
+        tc = self.t + dt - np.clip(back, 0.0, dt)
+        return dict(zip(p.ids[rows].tolist(), tc.tolist()))
 
     @property
     def exit_times(self) -> dict[int, float]:

@@ -123,6 +123,23 @@ def test_outlet_removes_and_records_exit_times():
     assert np.all(((fl & OUTLET) != 0) | ((fl & REDUCED) != 0))
 
 
+def test_exit_time_is_the_sink_crossing_within_the_step():
+    """A reduced step is long (0.1 s here, 0.17 s by default) against the engine's outlet, which
+    acts every few DEM steps: the exit time is when the piston carried the row through the sink
+    plane, not the end of the step in which the outlet removed it."""
+    from granrom.core.scene.outlet import Outlet
+
+    out = Outlet(z_outlet=0.0, z_sink=-1.0, x_centre=5.0, width=2.0, every_steps=1)
+    p = particles([[5.0, 0.5, 0.05]])
+    rs = ReducedSimulation(p, FieldPredictor(G, [uniform(G, (0.0, 0.0, -1.0))]), G, outlet=out)
+    for _ in range(12):
+        rs.step(0.1, {"outlet_velocity": 1.0})
+    # 0.1 s of field (z -> -0.05, captured), then the piston at 1 m/s: z = -1 at t = 1.05 s; the
+    # outlet removes it at the end of the step to 1.1 s
+    assert p.n == 0
+    assert rs.exit_times == {0: pytest.approx(1.05, abs=1e-9)}
+
+
 def test_height_map_input_sets_occupancy():
     p = particles([[1.0, 0.5, 0.5]])
     pred = FieldPredictor(G, [uniform(G, (0, 0, 0))])
