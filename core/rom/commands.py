@@ -48,6 +48,10 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fill-density", default=None, metavar="RHO|auto",
                    help="add fill features phi = min(P / RHO, 1) (kg/m^3; auto: 0.6 x the scene's material "
                         "density at the dataset's scale); default: the paper's occupancy features only")
+    p.add_argument("--prior", default=None, metavar="MODEL",
+                   help="start from this model's coefficients (same grid, controls and features, e.g. one "
+                        "widened from a narrower blade by `granrom widen`): ridge on the residual, so the "
+                        "penalty shrinks toward the prior instead of toward zero")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -95,12 +99,18 @@ def _train(args: argparse.Namespace) -> int:
         extra["dataset_hash_method"] = "granrom.core.samples.dataset_hash(path)"
     except Exception as exc:  # the in-memory array hash of train.dataset_hash stays
         extra["dataset_hash_note"] = f"file hash unavailable ({exc}); array hash used"
+    prior = None
+    if args.prior:
+        from granrom.core.rom.modelfile import load_model
+
+        prior = load_model(args.prior, expect_scene=args.scene)
+        extra["prior_model"] = str(args.prior)
     res = train_model(samples, args.scene, alphas=args.alphas or DEFAULT_ALPHAS, test_size=args.test_size,
                       seed=args.seed, add_constant=add_constant, occupancy_threshold=threshold, v0=args.v0,
                       lowrank_tol=None if args.lowrank_tol < 0 else args.lowrank_tol, form=args.form,
                       max_rank=args.max_rank, train_force=not args.no_force, progress=not args.no_progress,
                       fill_density=_fill_density(args.fill_density, args.scene, dict(samples.attrs or {})),
-                      extra_provenance=extra)
+                      extra_provenance=extra, prior=prior)
     out = save_model(args.out, res.model)
     m = res.model
     v = m.velocity.scores

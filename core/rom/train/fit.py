@@ -87,7 +87,7 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
                 v0: float | None = None, lowrank_tol: float | None = 0.005, form: str = "auto",
                 max_full_bytes: int = 20 * 2**20, max_rank: int | None = None, train_force: bool = True,
                 progress: bool = True, fill_density: float = 0.0,
-                extra_provenance: dict | None = None) -> TrainResult:
+                extra_provenance: dict | None = None, prior: RomModel | None = None) -> TrainResult:
     """Train the velocity (and force) ridge models of a SampleSet-like dataset.
 
     Args:
@@ -109,6 +109,12 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
         fill_density: rho_f of the fill features, kg/m^3 (0: the paper's occupancy features only;
             :mod:`granrom.core.rom.features`).
         extra_provenance: merged into the model's provenance.
+        prior: a model on the same grid, controls and features (e.g. one widened from a narrower
+            scene, :mod:`granrom.core.rom.train.widen`) that the fit starts from: each head is
+            ridge regression of the residual ``Y - prior(X)``, so the penalty shrinks the
+            coefficients toward the prior's instead of toward zero (:class:`PriorOffset`); the
+            file stores the sum. Scores are of the sum. The prior needs full coefficients (a
+            force head too if the force is trained).
     """
     if form not in ("auto", "full", "lowrank", "both"):
         raise ValueError(f"form must be auto, full, lowrank or both, got {form!r}")
@@ -149,21 +155,35 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
     occ_te = occupancy(np.asarray(samples.P)[te], occupancy_threshold)
     occ_tr_counts = occupancy(np.asarray(samples.P)[tr], occupancy_threshold).sum(axis=1)
     timings["features_s"] = time.perf_counter() - t1
+    if prior is not None:
+        _check_prior(prior, grid, list(samples.control_names), bool(add_constant), occupancy_threshold,
+                     fill_density, feats.n_features_out_, has_force)
+        vprior = (np.asarray(prior.velocity.coef, np.float64), np.asarray(prior.velocity.intercept, np.float64))
+        Yp_tr, Yp_te = _offset(Xf_tr, *vprior), _offset(Xf_te, *vprior)
+    else:
+        vprior = None
+        Yp_tr = Yp_te = np.zeros((1, 1), dtype=np.float32)
 
     def ev_metric(rows: slice, pred: np.ndarray) -> np.ndarray:
-        return velocity_errors(Y_te[rows], pred, occ_te[rows], v0)
+        return velocity_errors(Y_te[rows], pred + Yp_te[rows] if vprior is not None else pred, occ_te[rows], v0)
 
-    vs = ridge_sweep(Xf_tr, Y_tr, Xf_te, Y_te, alphas, metric=ev_metric, metric_name="test_velocity_error",
-                     progress=progress, desc="velocity sweep")
+    vs = ridge_sweep(Xf_tr, Y_tr - Yp_tr if vprior is not None else Y_tr, Xf_te,
+                     Y_te - Yp_te if vprior is not None else Y_te, alphas, metric=ev_metric,
+                     metric_name="test_velocity_error", progress=progress, desc="velocity sweep")
     timings["velocity_sweep_s"] = vs.seconds
 
     t1 = time.perf_counter()
     alpha_v = vs.best_alpha
-    vpipe = make_pipeline(nj, alpha_v, add_constant, occupancy_threshold,
-                          fill_density=fill_density).fit(X_all[tr], Y_tr)
+    vpipe = make_pipeline(nj, alpha_v, add_constant, occupancy_threshold, fill_density=fill_density)
+    if vprior is not None:
+        vpipe = PriorOffset(vpipe, *vprior)
+    vpipe.fit(X_all[tr], Y_tr)
     ridge = vpipe.named_steps["ridge"]
-    coef = np.asarray(ridge.coef_, dtype=np.float32).reshape(3 * nv, feats.n_features_out_)
+    coef = np.asarray(ridge.coef_, dtype=np.float64).reshape(3 * nv, feats.n_features_out_)
     intercept = np.asarray(ridge.intercept_, dtype=np.float64).reshape(3 * nv)
+    if vprior is not None:
+        coef, intercept = coef + vprior[0], intercept + vprior[1]
+    coef = coef.astype(np.float32)
     timings["velocity_fit_s"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     from sklearn.metrics import r2_score
@@ -227,14 +247,24 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
     if has_force:
         Ff = np.asarray(F, dtype=np.float32)
         F_tr, F_te = Ff[tr], Ff[te]
-        fs = ridge_sweep(Xf_tr, F_tr, Xf_te, F_te, alphas, progress=progress, desc="force sweep")
+        fprior = None
+        if prior is not None:
+            fprior = (np.asarray(prior.force.coef, np.float64), np.asarray(prior.force.intercept, np.float64))
+        fs = ridge_sweep(Xf_tr, F_tr if fprior is None else F_tr - _offset(Xf_tr, *fprior), Xf_te,
+                         F_te if fprior is None else F_te - _offset(Xf_te, *fprior), alphas, progress=progress,
+                         desc="force sweep")
         timings["force_sweep_s"] = fs.seconds
         alpha_f = fs.best_alpha
-        fpipe = make_pipeline(nj, alpha_f, add_constant, occupancy_threshold,
-                              fill_density=fill_density).fit(X_all[tr], F_tr)
+        fpipe = make_pipeline(nj, alpha_f, add_constant, occupancy_threshold, fill_density=fill_density)
+        if fprior is not None:
+            fpipe = PriorOffset(fpipe, *fprior)
+        fpipe.fit(X_all[tr], F_tr)
         fr = fpipe.named_steps["ridge"]
-        fcoef = np.asarray(fr.coef_, dtype=np.float32).reshape(F_tr.shape[1], feats.n_features_out_)
+        fcoef = np.asarray(fr.coef_, dtype=np.float64).reshape(F_tr.shape[1], feats.n_features_out_)
         fint = np.asarray(fr.intercept_, dtype=np.float64).reshape(F_tr.shape[1])
+        if fprior is not None:
+            fcoef, fint = fcoef + fprior[0], fint + fprior[1]
+        fcoef = fcoef.astype(np.float32)
         fp_tr = _predict_chunked(fpipe, X_all[tr]).reshape(F_tr.shape)
         fp_te = _predict_chunked(fpipe, X_all[te]).reshape(F_te.shape)
         f64 = F_te.astype(np.float64)
@@ -255,6 +285,11 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
     attrs = dict(getattr(samples, "attrs", {}) or {})
     prov = _provenance(samples, attrs, scene, n, train_runs, test_runs, seed, test_size, tr.size, te.size)
     prov.update(v0_source=v0_how, wall_time_s=time.perf_counter() - t_all)
+    if prior is not None:
+        pp = dict(prior.provenance or {})
+        prov.update(prior_model=str(getattr(prior, "path", "") or pp.get("name", "")),
+                    prior_dataset_hash=str(pp.get("dataset_hash", "")),
+                    prior_widened_from_scale=float(pp.get("widened_from_scale", np.nan)))
     if extra_provenance:
         prov.update(extra_provenance)
     env = Envelope(control_min=cmin, control_max=cmax,
@@ -300,3 +335,63 @@ def _provenance(samples, attrs: dict, scene: str, n: int, train_runs, test_runs,
     return prov
 
 
+
+
+# ------------------------------------------------------------------------------------ the prior
+def _offset(Xf: np.ndarray, coef: np.ndarray, intercept: np.ndarray) -> np.ndarray:
+    """A linear head on features: ``Xf @ coef.T + intercept`` ((n, p) -> (n, t), float32)."""
+    return (np.asarray(Xf, np.float64) @ coef.T + intercept).astype(np.float32)
+
+
+class PriorOffset:
+    """A features + ridge pipeline fitted to the residual of a fixed linear prior head.
+
+    ``fit(X, Y)`` fits ``pipeline`` on ``Y - prior(X)``; ``predict(X)`` is ``pipeline.predict(X)
+    + prior(X)``, with ``prior(X) = features(X) @ coef.T + intercept`` on the pipeline's own
+    fitted features (``coef`` (t, p), ``intercept`` (t,)). ``fit`` returns self;
+    ``named_steps`` are the inner pipeline's (its ridge holds the residual coefficients)."""
+
+    def __init__(self, pipeline, coef: np.ndarray, intercept: np.ndarray) -> None:
+        self.pipeline = pipeline
+        self.coef = np.asarray(coef, np.float64)
+        self.intercept = np.asarray(intercept, np.float64)
+
+    @property
+    def named_steps(self):
+        return self.pipeline.named_steps
+
+    def _prior(self, X: np.ndarray) -> np.ndarray:
+        return _offset(self.pipeline.named_steps["features"].transform(X), self.coef, self.intercept)
+
+    def fit(self, X: np.ndarray, Y: np.ndarray) -> "PriorOffset":
+        feats = self.pipeline.named_steps["features"].fit(X)
+        self.pipeline.fit(X, np.asarray(Y, np.float32) - _offset(feats.transform(X), self.coef, self.intercept))
+        return self
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        return self.pipeline.predict(X) + self._prior(X)
+
+
+def _check_prior(prior: RomModel, grid: GridSpec, control_names: list[str], add_constant: bool,
+                 occupancy_threshold: float, fill_density: float, n_features: int, has_force: bool) -> None:
+    """Refuse a prior whose coefficients do not apply to this dataset's features."""
+    problems = []
+    if tuple(prior.grid.shape) != tuple(grid.shape) or not np.allclose(prior.grid.voxel_size, grid.voxel_size):
+        problems.append(f"grid {tuple(prior.grid.shape)} of {np.round(prior.grid.voxel_size, 4).tolist()} m "
+                        f"(data: {tuple(grid.shape)} of {np.round(grid.voxel_size, 4).tolist()} m)")
+    if list(prior.control_names) != list(control_names):
+        problems.append(f"controls {list(prior.control_names)} (data: {control_names})")
+    if bool(prior.add_constant) != bool(add_constant):
+        problems.append(f"constant {bool(prior.add_constant)} (this fit: {bool(add_constant)})")
+    if float(prior.occupancy_threshold) != float(occupancy_threshold):
+        problems.append(f"occupancy threshold {prior.occupancy_threshold} (this fit: {occupancy_threshold})")
+    if float(prior.fill_density or 0.0) != float(fill_density):
+        problems.append(f"fill density {prior.fill_density} (this fit: {fill_density})")
+    if prior.velocity.coef is None:
+        problems.append("no full velocity coefficients (a low-rank-only file)")
+    elif prior.velocity.coef.shape[1] != n_features:
+        problems.append(f"{prior.velocity.coef.shape[1]} features (this fit: {n_features})")
+    if has_force and (prior.force is None or prior.force.coef is None):
+        problems.append("no force head (train with --no-force, or give a prior with one)")
+    if problems:
+        raise ValueError("the prior model does not match this fit: " + "; ".join(problems))

@@ -151,6 +151,15 @@ def test_train_command_writes_model_and_report(synthetic_blade_samples, tmp_path
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     out1 = Predictor(m).predict(s.P[0] > 0, s.J[0])
     assert np.isfinite(out1.velocity).all() and out1.force.shape == (3,)
+    # --prior: the same data from the model just written, recorded in the provenance
+    out2 = tmp_path / "models" / "blade-prior.h5"
+    assert main(["train", "blade", "--data", str(data), "--out", str(out2), "--alphas", "1e9", "--prior", str(out),
+                 "--no-progress", "--lowrank-tol", "-1"]) == 0
+    m2 = load_model(out2, expect_scene="blade")
+    assert m2.provenance["prior_model"] == str(out)
+    np.testing.assert_allclose(m2.velocity.coef, m.velocity.coef, rtol=1e-3, atol=1e-5)
+    assert main(["train", "pile", "--data", str(data), "--out", str(tmp_path / "x.h5"), "--prior", str(out)]) == 2
+    assert "blade" in capsys.readouterr().err
 
 
 def test_train_command_bad_data(tmp_path, capsys):
@@ -164,3 +173,47 @@ def test_max_rank_caps_the_lowrank_form(synthetic_pile_samples):
     assert v.rank == 2 and not res.lowrank["within_tol"]
     assert any("capped" in n for n in res.notes)
     assert v.scores["lowrank_test_r2"] < v.scores["test_r2"] - 0.005
+
+
+def test_prior_is_where_the_penalty_shrinks_to(synthetic_blade_samples):
+    """``prior=``: ridge on the residual of a prior model. At a huge penalty the fit is the prior
+    (without one it is the training mean); the file's coefficients are the sum the pipeline
+    predicts; and a model of the same data as its own prior is refitted to the same optimum."""
+    s = synthetic_blade_samples
+    X = stack_inputs(s.P, s.J)
+    base = train_model(s, "blade", alphas=[1e-2, 1.0], seed=0, progress=False, lowrank_tol=None)
+    m0 = base.model
+    huge = train_model(s, "blade", alphas=[1e9], seed=0, progress=False, lowrank_tol=None, prior=m0)
+    m = huge.model
+    np.testing.assert_allclose(m.velocity.coef, m0.velocity.coef, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(m.force.coef, m0.force.coef, rtol=1e-4, atol=1e-4)
+    # the residual of m0 on its own training runs has zero mean: the intercepts stay
+    np.testing.assert_allclose(m.velocity.intercept, m0.velocity.intercept, atol=1e-5)
+    plain = train_model(s, "blade", alphas=[1e9], seed=0, progress=False, lowrank_tol=None).model
+    assert np.abs(plain.velocity.coef).max() < 1e-3 * np.abs(m0.velocity.coef).max()
+    # what the pipeline predicts is what the file stores (features @ coef.T + intercept)
+    feats = huge.velocity_pipeline.named_steps["features"]
+    np.testing.assert_allclose(huge.velocity_pipeline.predict(X[:20]),
+                               feats.transform(X[:20]) @ m.velocity.coef.T.astype(np.float64) + m.velocity.intercept,
+                               rtol=1e-4, atol=1e-5)
+    # scores are of the sum: the same as the prior's own on the same split
+    assert m.velocity.scores["test_r2"] == pytest.approx(m0.velocity.scores["test_r2"], abs=1e-4)
+    # at a finite penalty: sklearn's Ridge on the residual, plus the prior
+    alpha = 1.0
+    fit = train_model(s, "blade", alphas=[alpha], seed=0, progress=False, lowrank_tol=None, prior=m0).model
+    tr = np.isin(s.run, fit.provenance["train_runs"])
+    Xf = feats.transform(X[tr]).astype(np.float64)
+    Y = s.U.reshape(len(s.P), -1)[tr]
+    ref = Ridge(alpha=alpha).fit(Xf, Y - (Xf @ m0.velocity.coef.T.astype(np.float64) + m0.velocity.intercept))
+    np.testing.assert_allclose(fit.velocity.coef, ref.coef_ + m0.velocity.coef, rtol=1e-3, atol=1e-4)
+    assert fit.provenance["train_runs"].tolist() == m0.provenance["train_runs"].tolist()
+
+
+def test_prior_that_does_not_fit_is_refused(synthetic_blade_samples):
+    s = synthetic_blade_samples
+    m0 = train_model(s, "blade", alphas=[1.0], seed=0, progress=False, lowrank_tol=None).model
+    with pytest.raises(ValueError, match="prior model does not match.*constant"):
+        train_model(s, "blade", alphas=[1.0], seed=0, progress=False, add_constant=False, prior=m0)
+    nof = train_model(s, "blade", alphas=[1.0], seed=0, progress=False, lowrank_tol=None, train_force=False).model
+    with pytest.raises(ValueError, match="no force head"):
+        train_model(s, "blade", alphas=[1.0], seed=0, progress=False, prior=nof)
