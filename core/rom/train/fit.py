@@ -198,8 +198,14 @@ def train_model(samples, scene: str, *, alphas: Sequence[float] = DEFAULT_ALPHAS
     )
     del pred_tr
     timings["velocity_score_s"] = time.perf_counter() - t1
-    if abs(v_scores["test_r2"] - vs.test_r2[vs.best_index]) > 1e-3:
-        notes.append(f"sklearn refit test R^2 {v_scores['test_r2']:.5f} differs from the sweep's "
+    refit_r2 = v_scores["test_r2"]
+    if vprior is not None:
+        refit_r2 = float(r2_score(Y_te - Yp_te, pred_te - Yp_te, multioutput="variance_weighted"))
+        v_scores["test_r2_of_residual"] = refit_r2
+        notes.append(f"prior model: the penalty sweeps' R^2 are of the residual y - prior(x) (velocity test "
+                     f"R^2 of the residual {refit_r2:.4f}, of the sum {v_scores['test_r2']:.4f})")
+    if abs(refit_r2 - vs.test_r2[vs.best_index]) > 1e-3:
+        notes.append(f"sklearn refit test R^2 {refit_r2:.5f} differs from the sweep's "
                      f"{vs.test_r2[vs.best_index]:.5f} at alpha={alpha_v:g} (float32 fit)")
 
     lowrank = None
