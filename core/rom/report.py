@@ -71,6 +71,7 @@ def write_report(result: Any, out_dir: str | Path, model_path: str | Path | None
     v = m.velocity.scores
     vs = result.velocity_sweep
     pv = m.provenance
+    res = " (residual)" if pv.get("prior_model") else ""
     lines = [f"# Ridge model report: {m.scene}", ""]
     if command:
         lines += ["```", command, "```", ""]
@@ -95,7 +96,10 @@ def write_report(result: Any, out_dir: str | Path, model_path: str | Path | None
         "",
         "## Velocity model",
         "",
-        "| alpha | train R^2 | test R^2 | test E_v |",
+        *([f"The penalty sweeps below fit the residual of the prior model `{pv.get('prior_model')}` "
+           "(`--prior`): their R^2 and relative errors are of `y - prior(x)`; the exported scores are "
+           "of the sum.", ""] if pv.get("prior_model") else []),
+        f"| alpha | train R^2{res} | test R^2{res} | test E_v |",
         "|---:|---:|---:|---:|",
     ]
     ev = vs.metrics.get("test_velocity_error", np.full(vs.alphas.size, np.nan))
@@ -114,8 +118,8 @@ def write_report(result: Any, out_dir: str | Path, model_path: str | Path | None
         fs = result.force_sweep
         f = m.force.scores
         rel = fs.relative_error()
-        head = " | ".join(f"rel. err {n}" for n in m.force_names)
-        lines += ["", "## Force model", "", f"| alpha | train R^2 | test R^2 | {head} |",
+        head = " | ".join(f"rel. err {n}{res}" for n in m.force_names)
+        lines += ["", "## Force model", "", f"| alpha | train R^2{res} | test R^2{res} | {head} |",
                   "|---:|---:|---:|" + "---:|" * len(m.force_names)]
         for i, a in enumerate(fs.alphas):
             mark = " **(exported)**" if np.isclose(a, m.force.alpha) else ""

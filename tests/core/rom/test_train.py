@@ -154,9 +154,12 @@ def test_train_command_writes_model_and_report(synthetic_blade_samples, tmp_path
     # --prior: the same data from the model just written, recorded in the provenance
     out2 = tmp_path / "models" / "blade-prior.h5"
     assert main(["train", "blade", "--data", str(data), "--out", str(out2), "--alphas", "1e9", "--prior", str(out),
-                 "--no-progress", "--lowrank-tol", "-1"]) == 0
+                 "--no-progress", "--lowrank-tol", "-1", "--report", str(tmp_path / "report2")]) == 0
+    md2 = (tmp_path / "report2" / "report.md").read_text()
+    assert "fit the residual of the prior model" in md2 and "test R^2 (residual)" in md2
     m2 = load_model(out2, expect_scene="blade")
     assert m2.provenance["prior_model"] == str(out)
+    assert "test R^2 (residual)" not in md  # no prior: plain headers
     np.testing.assert_allclose(m2.velocity.coef, m.velocity.coef, rtol=1e-3, atol=1e-5)
     assert main(["train", "pile", "--data", str(data), "--out", str(tmp_path / "x.h5"), "--prior", str(out)]) == 2
     assert "blade" in capsys.readouterr().err
