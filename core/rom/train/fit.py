@@ -341,8 +341,6 @@ def _provenance(samples, attrs: dict, scene: str, n: int, train_runs, test_runs,
     return prov
 
 
-
-
 # ------------------------------------------------------------------------------------ the prior
 def _offset(Xf: np.ndarray, coef: np.ndarray, intercept: np.ndarray) -> np.ndarray:
     """A linear head on features: ``Xf @ coef.T + intercept`` ((n, p) -> (n, t), float32)."""
@@ -382,9 +380,8 @@ def _check_prior(prior: RomModel, grid: GridSpec, control_names: list[str], add_
                  occupancy_threshold: float, fill_density: float, n_features: int, has_force: bool) -> None:
     """Refuse a prior whose coefficients do not apply to this dataset's features."""
     problems = []
-    if tuple(prior.grid.shape) != tuple(grid.shape) or not np.allclose(prior.grid.voxel_size, grid.voxel_size):
-        problems.append(f"grid {tuple(prior.grid.shape)} of {np.round(prior.grid.voxel_size, 4).tolist()} m "
-                        f"(data: {tuple(grid.shape)} of {np.round(grid.voxel_size, 4).tolist()} m)")
+    if prior.grid != grid:  # the loader's rule for expect_grid: origin, extent, shape and frame
+        problems.append(f"grid {prior.grid.to_dict()} (data: {grid.to_dict()})")
     if list(prior.control_names) != list(control_names):
         problems.append(f"controls {list(prior.control_names)} (data: {control_names})")
     if bool(prior.add_constant) != bool(add_constant):
