@@ -12,6 +12,9 @@ from granrom.core.experiments.common import (ExperimentResult, Timer, check_grid
                                              perturb_positions, sim_progress)
 from granrom.core.rom import metrics as M
 
+_RESOLVED_CACHE: dict = {}
+"""Resolved blade runs of this process, for ``blade(reuse_resolved=True)``."""
+
 
 def _blade_controls(names, velocity) -> dict[str, float]:
     """The model's controls from the blade's velocity (3,), m/s: ``blade_velocity`` = vx,
@@ -75,7 +78,8 @@ def push_window(profile) -> tuple[float, float]:
 def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = None, dt_red: float = 1 / 60,
           cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0, progress: bool = False,
           overrides: dict[str, Any] | None = None, name: str = "blade", trajectory=None,
-          pred=None, twin: float | None = None, packing: str | None = None) -> ExperimentResult:
+          pred=None, twin: float | None = None, packing: str | None = None,
+          exits: str = "freeze", reuse_resolved: bool = False) -> ExperimentResult:
     """Paper Fig. 12-14 (see module doc).
 
     ``trajectory``: the blade's prescribed motion, ``"standard"`` (default) or a control profile
@@ -83,7 +87,8 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     e.g. a held-out one); both runs follow it (default duration: the profile's). ``pred``: a
     loaded predictor to use instead of loading ``model_path`` again. ``packing``: the reduced
     run's packing correction (None, ``"relax"``, ``"settle"``:
-    :class:`~granrom.core.rom.reduced.ReducedSimulation`).
+    :class:`~granrom.core.rom.reduced.ReducedSimulation`); ``exits``: what the reduced run's
+    particles leaving the co-moving grid do (``"freeze"``, ``"release"``: the same).
 
     The model's controls come from the blade's velocity (``blade_velocity`` = vx and, for a model
     that has it, ``blade_vertical_velocity`` = vz). Forces: ``force_resolved`` is the resolved
@@ -96,7 +101,9 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
     a resolved twin from the bed with every particle moved by about this much
     (:func:`~granrom.core.experiments.common.perturb_positions`) and report the final-surface E_h
     and the push-phase fx error between the two resolved runs (``extra["floor"]``). ``progress``: a bar
-    over simulated time for each run (stderr)."""
+    over simulated time for each run (stderr). ``reuse_resolved``: take the resolved run (and its
+    timing) from an earlier call in this process with the same scene, bed, trajectory, duration,
+    sampling and model (``bench rom --sweep``: one resolved run per profile for every setting)."""
     from granrom.core.cg.fields import particle_surface_height
     from granrom.core.grid import GridSpec
     from granrom.core.rom.scene import ReducedScene
@@ -156,12 +163,24 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
 
     sim = res_scene.sim
     p = sim.particles
-    timer, ts, ev, f_res, f_qs, f_pred, h_res = resolved(res_scene)
-    t_res, cpu_res = timer.total, timer.cpu
+    key = None
+    if reuse_resolved:
+        tk = (traj.name, tuple(np.asarray(traj.t).tolist()),
+              tuple((k, tuple(np.asarray(v).tolist())) for k, v in sorted(traj.values.items()))) if custom else traj
+        key = (float(scale), tuple(sorted((overrides or {}).items())), int(seed), tk, float(duration),
+               float(sample_dt), str(model_path))
+    if key is not None and key in _RESOLVED_CACHE:
+        t_res, cpu_res, ts, ev, f_res, f_qs, f_pred, h_res = _RESOLVED_CACHE[key]
+    else:
+        timer, ts, ev, f_res, f_qs, f_pred, h_res = resolved(res_scene)
+        t_res, cpu_res = timer.total, timer.cpu
+        if key is not None:
+            _RESOLVED_CACHE[key] = (t_res, cpu_res, ts, ev, f_res, f_qs, f_pred, h_res)
     # reduced (engine resolves particles outside the co-moving grid until at rest), on the same
     # settled bed with the same trajectory (the service's reduced scene, with the engine)
     red = ReducedScene(spec, pred, "reduced", initial=settled_state(spec, seed=seed), grid=grid, engine=True,
-                       trajectory=traj, cfl=cfl, predict_period=1 / 6, v0=v0, seed=seed, packing=packing)
+                       trajectory=traj, cfl=cfl, predict_period=1 / 6, v0=v0, seed=seed, packing=packing,
+                       exits=exits)
     rs, sim2 = red.sim, red.scene.sim
     ex0 = dict(getattr(pred, "extrapolation", {}) or {})
     timer = Timer()
@@ -212,7 +231,7 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
         error=float(e_h if np.isfinite(e_h) else 1.0), error_measure="final-surface relative E_h (eq. 13)",
         n_particles=int(p.n),
         settings={"scale": scale, "dt_red": dt_red, "cfl": cfl, "seed": seed, "model": str(model_path),
-                  "packing": packing,
+                  "packing": packing, "exits": exits,
                   "controls": names, "dt": float(sim.dt), "overrides": dict(overrides or {}),
                   "trajectory": traj.name if custom else traj, "t_push": list(t_push) if t_push else None},
         extra={"E_v_mean": float(np.mean(ev)) if ev else None, "force": force_err,

@@ -75,6 +75,11 @@ def _configure(p: argparse.ArgumentParser) -> None:
                         "each advection (docs/reduced.md, 'Packing corrections'): relax parts overlaps, settle "
                         "closes the gaps under each reduced particle, none: as the field takes them; auto (default): "
                         "settle for pile-fill-paper, none for the others")
+    p.add_argument("--exits", default="freeze", choices=("freeze", "release"),
+                   help="blade, heldout-blade, blade --profile: what a reduced particle leaving the blade's "
+                        "co-moving grid does (docs/reduced.md, 'Exits of the co-moving grid'): freeze (default) "
+                        "it stays reduced, frozen where it left; release: resolved by the engine until at rest "
+                        "(the paper's rule; slower)")
     p.add_argument("--reuse-resolved", action="store_true",
                    help="pile-fill, pile-fill-paper: take the resolved run from the cache of an earlier run with "
                         "the same scene, schedule, seed and engine code instead of running it again (every "
@@ -87,7 +92,8 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sweep", action="store_true",
                    help="also vary the levers and report speed-up against error, one point per setting, "
                         "with a plot (sweep.png): with heldout-pile the reduced step and CFL number on the "
-                        "held-out profiles; with pile-discharge / pile-fill the reduced step and eps; "
+                        "held-out profiles; with heldout-blade the reduced step, the grid's exits and the packing "
+                        "corrections on the held-out trajectories; with pile-discharge / pile-fill the reduced step and eps; "
                         "--sweep-models for other models")
     p.add_argument("--sweep-models", nargs="*", default=[], help="extra pile models (e.g. other ranks) for --sweep")
     p.add_argument("--throughput", action="store_true", help="also time the 60 Hz reduced step at 1e5 and 1e6 particles")
@@ -189,7 +195,7 @@ def _handler(args: argparse.Namespace) -> int:
                                progress=True, outlet_boundary=ob)
         else:
             r = H.heldout_blade(blade_model, profiles=profs, scale=args.blade_scale, seed=args.state_seed,
-                                name="profile-blade", progress=True)
+                                name="profile-blade", progress=True, exits=args.exits)
         results.append(r)
         print(X.table(results[-1:]), flush=True)
         _print_extra(r)
@@ -245,6 +251,25 @@ def _handler(args: argparse.Namespace) -> int:
                                duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
                                state=args.pile_state, outlet_boundary=ob)
             sweep.append({"setting": f"heldout-pile model={m}", **r.row()})
+    if args.sweep and "heldout-blade" in exps:
+        # the blade's levers on the held-out trajectories (one resolved run per profile, reused):
+        # the reduced step, the grid's exits and the packing corrections, each against the run's own
+        hb = dict(k=args.profiles, profile_seed=args.seed, scale=args.blade_scale, seed=args.state_seed,
+                  reuse_resolved=True)
+        own = next(r for r in results if r.name == "heldout-blade")
+        sweep.append({"setting": f"heldout-blade as run (dt_red={own.settings['dt_red']:.3g}, exits {args.exits})",
+                      **own.row()})
+        for dt in (1 / 30, 1 / 10):
+            r = H.heldout_blade(blade_model, dt_red=dt, packing=pk, exits=args.exits, **hb)
+            sweep.append({"setting": f"heldout-blade dt_red={dt:.3g}", **r.row()})
+        other_exits = "release" if args.exits == "freeze" else "freeze"
+        r = H.heldout_blade(blade_model, packing=pk, exits=other_exits, **hb)
+        sweep.append({"setting": f"heldout-blade exits {other_exits}", **r.row()})
+        for pk_other in ("relax", "settle"):
+            if pk_other == pk:
+                continue
+            r = H.heldout_blade(blade_model, packing=pk_other, exits=args.exits, **hb)
+            sweep.append({"setting": f"heldout-blade packing {pk_other}", **r.row()})
     thr = X.step_throughput(pile_model) if args.throughput else []
     print()
     print(X.table(results))
@@ -293,7 +318,7 @@ def _run_experiment(name: str, args, pile_model, blade_model, twin_seed, ob, pk,
                            **({} if args.surface_depth is None else {"surface_depth": args.surface_depth}))
     elif name == "blade":
         return X.blade(blade_model, scale=args.blade_scale, duration=args.blade_time, seed=args.seed,
-                       progress=True)
+                       progress=True, exits=args.exits)
     elif name == "heldout-pile":
         return H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                               duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
@@ -303,7 +328,8 @@ def _run_experiment(name: str, args, pile_model, blade_model, twin_seed, ob, pk,
     elif name == "heldout-blade":
         return H.heldout_blade(blade_model, k=args.profiles, profile_seed=args.seed,
                                scale=args.blade_scale, seed=args.state_seed, progress=True,
-                               noise_floor=args.noise_floor, packing=pk)
+                               noise_floor=args.noise_floor, packing=pk, exits=args.exits,
+                               reuse_resolved=bool(args.sweep))
     elif name == "pile-fill-paper":
         return X.pile_fill_paper(pile_model, duration=args.fill_time if args.fill_time != 40.0 else None,
                                  dt_red=args.dt_red, seed=args.seed, reuse_resolved=args.reuse_resolved,

@@ -269,10 +269,13 @@ def heldout_pile(model_path: str | Path, profiles=None, k: int = 5, profile_seed
 def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_seed: int = 0, scale: float = 0.25,
                   dt_red: float = 1 / 60, cfl: float = 0.3, sample_dt: float = 1 / 6, seed: int = 0,
                   beyond: float = 0.2, name: str = "heldout-blade", progress: bool = False,
-                  noise_floor: float | None = None, packing: str | None = None) -> ProfilesResult:
+                  noise_floor: float | None = None, packing: str | None = None,
+                  exits: str = "freeze", reuse_resolved: bool = False) -> ProfilesResult:
     """``heldout-blade`` (see module doc): ``profiles`` (blade trajectory profiles; default ``k``
     held-out ones of generator seed ``profile_seed``) on the settled bed of ``seed``.
-    ``packing``: the reduced runs' packing correction (:func:`~granrom.core.experiments.blade.blade`).
+    ``packing``, ``exits``, ``reuse_resolved``: the reduced runs' packing correction and grid
+    exits, and the reuse of resolved runs within the process
+    (:func:`~granrom.core.experiments.blade.blade`).
     ``noise_floor`` (m): a resolved twin per profile from the bed with the particles moved by
     about this much; the final-surface E_h and the push fx error between the two resolved runs
     per profile (``floor``) and their medians (``summary["accuracy_floor"]``,
@@ -295,7 +298,8 @@ def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_see
     rows, series = [], []
     for p in profiles:
         r = blade(model_path, scale=scale, dt_red=dt_red, cfl=cfl, sample_dt=sample_dt, seed=seed, trajectory=p,
-                  pred=pred, name=name, twin=noise_floor, packing=packing)
+                  pred=pred, name=name, twin=noise_floor, packing=packing, exits=exits,
+                  reuse_resolved=reuse_resolved)
         fm = (r.extra.get("force") or {}).get("model_on_resolved") or {}
         fr = (r.extra.get("force") or {}).get("reduced") or {}
         vx_lo, vx_hi = p.range("blade_velocity") if "blade_velocity" in p.names else (0.0, 0.0)
@@ -348,7 +352,8 @@ def heldout_blade(model_path: str | Path, profiles=None, k: int = 5, profile_see
         n_particles=int(rows[0]["n_particles"]) if rows else 0,
         settings={"scale": scale, "dt_red": dt_red, "cfl": cfl, "sample_dt": sample_dt, "seed": seed,
                   "model": str(model_path), "profile_seed": profile_seed if generated else None, "beyond": beyond,
-                  "generated": generated, "packing": packing},
+                  "generated": generated, "packing": packing, "exits": exits,
+                  "resolved_reused": bool(reuse_resolved)},
         extrapolation=ex, summary=summary, per_profile=rows, series={"profiles": series})
 
 

@@ -57,6 +57,23 @@ from granrom.core.rom.kernels import split as S
 
 _REDUCED_BITS = int(REDUCED | KINEMATIC)
 _NONDYN_BITS = int(KINEMATIC | SLEEPING | REDUCED | OUTLET)
+RELEASED = 16
+"""Particle flag bit of the split (free in :mod:`granrom.core.dem.state`): with ``exits="release"``,
+a reduced particle that left a co-moving grid and is resolved until it is at rest (see
+:func:`granrom.core.rom.kernels.split.classify`)."""
+FROZEN = 32
+"""Particle flag bit of the split: with ``exits="release"``, reduced and at rest outside a co-moving
+grid (zero field)."""
+EXITS = ("freeze", "release")
+"""Values of ``AdaptiveSplit(exits=...)``: what happens to a reduced particle that leaves a
+co-moving grid (blade) -- ``"freeze"`` it stays reduced with the zero field outside (frozen where
+it left); ``"release"`` it turns resolved until at rest (the paper's rule, section 3.5)."""
+RELEASE_REST_ACCEL = 1.0
+"""``exits="release"``: a released particle is at rest when ``|v| <= rest speed`` and its
+acceleration ``|f/m + g|`` is at most this, m/s^2 (in equilibrium, not momentarily still)."""
+RELEASE_OVERLAP_SPEED = 0.25
+"""``exits="release"`` without a policy: the engine's kinematic overlap cap, m/s (the impact speed
+whose Hertz overlap bounds a resolved-kinematic pair; released rows land on frozen ones)."""
 RELEASE_SWEEPS = 8
 """Gauss-Seidel sweeps of :func:`granrom.core.rom.kernels.split.release_overlaps`."""
 PARK_TRAVEL = 1.0
@@ -262,11 +279,20 @@ class AdaptiveSplit:
             support, release keep ratio 2.
         adaptive: True for the adaptive split (paper 3.5), False for the fully reduced one.
         capacity: particle capacity (rows) to size the buffers; ``grid``: the model's grid.
+        exits: a co-moving grid's exits (:data:`EXITS`): ``"freeze"`` (default) a reduced
+            particle that leaves the grid stays reduced, frozen by the zero field outside;
+            ``"release"`` it turns resolved (flag :data:`RELEASED`) until at rest -- ``|v|`` at
+            most the rest speed and ``|f/m + g| <= rest_accel`` (m/s^2), or put to sleep by the
+            engine's sleep policy -- then frozen (flag :data:`FROZEN`) while outside. Without a
+            policy it also caps the engine's kinematic overlaps at
+            :data:`RELEASE_OVERLAP_SPEED` and parks the reduced rows that no resolved row can reach
+            (:meth:`_step_parked`). Only where the zero field rules outside the grid (a body grid).
 
     One call of :meth:`step` is one reduced step with the engine (see the module doc).
     """
 
-    def __init__(self, policy: AdaptivePolicy | None, adaptive: bool, capacity: int, grid: GridSpec) -> None:
+    def __init__(self, policy: AdaptivePolicy | None, adaptive: bool, capacity: int, grid: GridSpec,
+                 exits: str = "freeze", rest_accel: float = RELEASE_REST_ACCEL) -> None:
         if adaptive and policy is None:
             raise ValueError("the adaptive split needs an AdaptivePolicy")
         self.policy = policy
@@ -275,6 +301,12 @@ class AdaptiveSplit:
         self._h = np.asarray(grid.voxel_size, dtype=np.float64)
         self._shape = np.asarray(grid.shape, dtype=np.int64)
         self._capped = None  # the engine whose kinematic overlap cap was set from the policy
+        if exits not in EXITS:
+            raise ValueError(f"exits must be one of {EXITS}, got {exits!r}")
+        if not rest_accel > 0:
+            raise ValueError(f"rest_accel must be positive, got {rest_accel}")
+        self.exits = exits
+        self.rest_accel = float(rest_accel)
 
     # -- counters ----------------------------------------------------------------------------
     def release_stats(self) -> dict:
@@ -322,7 +354,8 @@ class AdaptiveSplit:
         S.classify(p.x, p.v, p.w, p.f, p.mass, p.radius, p.flags, n, u, inside, org, h, shape,
                    st.surface, use_depth, float(depth), float(threshold), float(imp), float(dt), occ3,
                    self.adaptive, outside_rest, float(rest), _REDUCED_BITS, int(REDUCED), int(OUTLET),
-                   st.turned, self._support_accel(host))
+                   st.turned, self._support_accel(host), self._release_bit(), RELEASED, FROZEN,
+                   float(host.engine.gravity[2]), self.rest_accel)
         sim = host.engine
         # particles that turned resolved inside overlaps left by the reduced advection: relax the
         # overlaps to what an impact at the engine's design speed gives, or keep them reduced
@@ -336,6 +369,11 @@ class AdaptiveSplit:
         rel.moved += int(moved)
         rel.kept_reduced += int(kept)
         rel.max_move = max(rel.max_move, float(dmax))
+
+    def _release_bit(self) -> int:
+        """The engine's ``SLEEPING`` bit with ``exits="release"`` (the kernel's switch to the rule,
+        and its test of the engine's sleep), else 0 (frozen exits)."""
+        return int(SLEEPING) if self.exits == "release" else 0
 
     def _support_accel(self, host: ReducedHost) -> float:
         """Upward contact acceleration (m/s^2) that counts as support for a resolved particle at
@@ -358,6 +396,9 @@ class AdaptiveSplit:
         if self.policy is not None and sim is not self._capped:
             sim.set_kinematic_overlap_cap(self.policy.kinematic_overlap_speed)
             self._capped = sim
+        elif self.policy is None and sim is not self._capped and self.exits == "release":
+            sim.set_kinematic_overlap_cap(RELEASE_OVERLAP_SPEED)
+            self._capped = sim
         t0 = time.perf_counter()
         self.classify(host, sim.dt)  # impulse of one DEM step
         host.stats.t_classify += time.perf_counter() - t0
@@ -375,7 +416,7 @@ class AdaptiveSplit:
         if skip_when_all_reduced and n > 0 and not np.any((p.flags[:n] & (REDUCED | OUTLET)) == 0):
             _advance_without_contacts(sim, n_dem, dt_eff)
             host.stats.engine_skipped += 1
-        elif self.policy is not None and self.policy.park_far_reduced:
+        elif self.policy.park_far_reduced if self.policy is not None else self.exits == "release":
             self._step_parked(host, n_dem)
         else:
             sim.step(n_dem)

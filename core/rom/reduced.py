@@ -227,6 +227,12 @@ class ReducedSimulation:
             centre's speed (0.22 m/s where the piston moves at 0.3), so the reduced hopper drains
             slower than the outlet does. None (default): the centres' value.
 
+        exits: with an engine and a co-moving grid, what a reduced particle leaving the grid
+            does: ``"freeze"`` (default) it stays reduced, frozen by the zero field outside;
+            ``"release"`` it is resolved until at rest (the paper's rule;
+            :class:`~granrom.core.rom.adaptive.AdaptiveSplit`, docs/reduced.md "Exits of the
+            co-moving grid").
+
     ``height_map`` given to :meth:`step` is used at the predictions (the predictor period).
     """
 
@@ -239,7 +245,7 @@ class ReducedSimulation:
                  static_at_zero_control: bool = True, record_counts: bool = False,
                  field_correction: str | None = None, packing: str | None = None,
                  packing_overlap: float = 0.02, packing_sweeps: int = 4, packing_max_move: float = 0.5,
-                 settle_gravity: float = 9.81, outlet_boundary=None) -> None:
+                 settle_gravity: float = 9.81, outlet_boundary=None, exits: str = "freeze") -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode == "adaptive" and engine is None:
@@ -359,7 +365,9 @@ class ReducedSimulation:
         if engine is not None:
             if mode == "adaptive":
                 self.policy = policy if policy is not None else AdaptivePolicy(eps=eps, v0=v0)
-            self.split = AdaptiveSplit(self.policy, mode == "adaptive", particles.capacity, grid)
+            self.split = AdaptiveSplit(self.policy, mode == "adaptive", particles.capacity, grid, exits=exits)
+        elif exits != "freeze":
+            raise ValueError(f"exits={exits!r} needs an engine (the released particles are resolved)")
 
     # -- buffers ---------------------------------------------------------------------------
     def _alloc(self, cap: int) -> None:

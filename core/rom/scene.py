@@ -120,7 +120,7 @@ class ReducedScene:
             a control profile of the blade's velocities (:class:`~granrom.core.profiles.Profile`,
             or phases; prescribed the same way) or None (the blade moves by the controls).
         policy: the adaptive split's thresholds (default ``AdaptivePolicy()``).
-        cfl, predict_period, v0, record_counts, field_correction, packing: of the
+        cfl, predict_period, v0, record_counts, field_correction, packing, exits: of the
             :class:`~granrom.core.rom.reduced.ReducedSimulation`; ``field_correction="auto"``
             (default) is :func:`default_field_correction` of the scene, mode and model, ``"none"`` or
             None the field as predicted.
@@ -136,7 +136,7 @@ class ReducedScene:
                  policy: AdaptivePolicy | None = None, cfl: float = DEFAULT_CFL,
                  predict_period: float | None = None, v0: float = 1.0, record_counts: bool = False,
                  seed: int = 0, field_correction: str | None = "auto", packing: str | None = None,
-                 outlet_boundary: bool | None = None) -> None:
+                 outlet_boundary: bool | None = None, exits: str = "freeze") -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.engine = bool(mode == "adaptive" if engine is None else engine)
@@ -158,7 +158,7 @@ class ReducedScene:
         built with; a model swapped in later keeps it)."""
         self._sim_kw: dict[str, Any] = dict(policy=policy, cfl=cfl, predict_period=predict_period, v0=v0,
                                             record_counts=record_counts, field_correction=self.field_correction,
-                                            packing=packing)
+                                            packing=packing, exits=exits)
         # the default needs the outlet plane (z = 0) to be the grid's bottom face, as on every
         # scene grid; a grid given otherwise runs without it (asked for explicitly, it is refused)
         at_outlet = abs(float(self.grid.origin[2])) <= 1e-6
@@ -219,6 +219,8 @@ class ReducedScene:
 
     def _build_without_engine(self, kw: dict) -> None:
         kw.pop("policy")
+        if kw.pop("exits") != "freeze":
+            raise ValueError("exits='release' needs the engine (engine=True)")
         sp = self.spec
         if self.name == "pile":
             from granrom.core.scene.emitter import Emitter

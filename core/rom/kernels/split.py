@@ -41,7 +41,8 @@ def classify(x: np.ndarray, v: np.ndarray, w: np.ndarray, f: np.ndarray, mass: n
              surface: np.ndarray, use_depth: bool, depth: float, threshold: float, impulse_speed: float,
              impulse_dt: float, occ: np.ndarray, need_support: bool, outside_rest: bool, rest_threshold: float,
              reduced_bits: int, reduced_bit: int,
-             outlet_bit: int, turned: np.ndarray, support_accel: float = 0.0) -> None:
+             outlet_bit: int, turned: np.ndarray, support_accel: float = 0.0, sleeping_bit: int = 0,
+             released_bit: int = 0, frozen_bit: int = 0, gz: float = 0.0, rest_accel: float = 0.0) -> None:
     """Adaptive split into resolved (A) and reduced (B) sets (paper 3.5), in place on ``flags``.
 
     Per live particle ``a`` (outlet particles untouched), with ``u[a]`` the field at its
@@ -49,6 +50,19 @@ def classify(x: np.ndarray, v: np.ndarray, w: np.ndarray, f: np.ndarray, mass: n
 
     - outside the grid: resolved; with ``outside_rest`` (zero field outside) it turns reduced
       (frozen, u = 0) once ``|v| <= rest_threshold`` (m/s) and stays so while outside;
+    - outside the grid with ``outside_rest`` and the engine's sleeping (``sleeping_bit`` != 0,
+      the paper's "particles exiting the co-moving grid become dynamic, simulated using resolved
+      DEM, until they are at relative rest to the particle bed"): a reduced particle that leaves
+      the grid turns resolved (``released_bit`` set); a resolved one turns reduced (frozen:
+      ``frozen_bit`` set, ``sleeping_bit`` cleared) once the engine has put it to sleep (still and
+      in equilibrium for the sleep policy's time), or, released, once ``|v| <= rest_threshold``
+      and its acceleration ``|f/m + (0, 0, gz)| <= rest_accel`` (m/s^2; ``gz`` the engine's
+      gravity z, m/s^2; ``rest_accel <= 0`` waits for the engine's sleep), or, never released
+      (e.g. the settled bed outside the grid at the start), once ``|v| <= rest_threshold``;
+      a frozen one stays frozen while
+      outside. (The engine does not see ``frozen_bit``: its wake-up rule, a touching neighbour
+      faster than 1 cm/s, would spread from the released heap through the whole frozen bed.)
+      Rows inside the grid lose ``released_bit`` and ``frozen_bit`` when they turn or stay reduced;
     - inside, within ``depth`` (m) below ``surface`` (nx, ny) of its column (``use_depth``):
       resolved;
     - inside, resolved: turns reduced when ``|v - u| <= threshold`` (m/s) and it is supported
@@ -71,10 +85,25 @@ def classify(x: np.ndarray, v: np.ndarray, w: np.ndarray, f: np.ndarray, mass: n
             continue
         was_b = (fl & reduced_bit) != 0
         to_b = False
-        if inside[a] == 0:
+        out = inside[a] == 0
+        if out:
             if outside_rest:
-                if was_b:
-                    to_b = True
+                if sleeping_bit == 0:
+                    if was_b:
+                        to_b = True
+                    else:
+                        sp = np.sqrt(v[a, 0] ** 2 + v[a, 1] ** 2 + v[a, 2] ** 2)
+                        to_b = sp <= rest_threshold
+                elif was_b:
+                    to_b = (fl & frozen_bit) != 0  # frozen stays; a reduced row that left: resolved
+                elif (fl & sleeping_bit) != 0:
+                    to_b = True  # the engine found it at rest
+                elif (fl & released_bit) != 0:
+                    if rest_accel > 0.0 and mass[a] > 0.0:
+                        sp = np.sqrt(v[a, 0] ** 2 + v[a, 1] ** 2 + v[a, 2] ** 2)
+                        im = 1.0 / mass[a]
+                        a2 = (f[a, 0] * im) ** 2 + (f[a, 1] * im) ** 2 + (f[a, 2] * im + gz) ** 2
+                        to_b = sp <= rest_threshold and a2 <= rest_accel * rest_accel
                 else:
                     sp = np.sqrt(v[a, 0] ** 2 + v[a, 1] ** 2 + v[a, 2] ** 2)
                     to_b = sp <= rest_threshold
@@ -100,7 +129,12 @@ def classify(x: np.ndarray, v: np.ndarray, w: np.ndarray, f: np.ndarray, mass: n
                 carried = support_accel > 0.0 and mass[a] > 0.0 and f[a, 2] >= support_accel * mass[a]
                 to_b = (supported or carried) and d0 * d0 + d1 * d1 + d2 * d2 <= threshold * threshold
         if to_b:
-            flags[a] = np.uint8(fl | reduced_bits)
+            if sleeping_bit == 0:
+                flags[a] = np.uint8(fl | reduced_bits)
+            elif out and outside_rest:
+                flags[a] = np.uint8((fl | reduced_bits | frozen_bit) & ~(released_bit | sleeping_bit))
+            else:
+                flags[a] = np.uint8((fl | reduced_bits) & ~(frozen_bit | released_bit))
             v[a, 0] = u[a, 0]
             v[a, 1] = u[a, 1]
             v[a, 2] = u[a, 2]
@@ -108,7 +142,10 @@ def classify(x: np.ndarray, v: np.ndarray, w: np.ndarray, f: np.ndarray, mass: n
             w[a, 1] = 0.0
             w[a, 2] = 0.0
         elif was_b:
-            flags[a] = np.uint8(fl & ~reduced_bits)
+            if sleeping_bit != 0 and out and outside_rest:
+                flags[a] = np.uint8((fl & ~(reduced_bits | sleeping_bit | frozen_bit)) | released_bit)
+            else:
+                flags[a] = np.uint8(fl & ~reduced_bits)
             turned[a] = 1
             v[a, 0] = u[a, 0]
             v[a, 1] = u[a, 1]

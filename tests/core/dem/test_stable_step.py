@@ -29,15 +29,18 @@ def test_resting_bed_at_the_accepted_step_gains_no_energy(bed):
 
 @slow_without_jit
 def test_resting_bed_checks_fail_at_2e_4(bed):
-    """The step of issue 19 (accepted before): rotational and kinetic energy grow and the floor's
-    share of the weight drifts. The sinking of this small bed is not asserted: it stops at about
-    0.045 mm on one machine (numba 0.68, AMD EPYC), inside the check's 0.05 mm, beyond it on
-    another; the energy and floor checks fail by orders of magnitude on both."""
+    """The step of issue 19 (accepted before): rotational and kinetic energy grow, and the bed
+    either sinks or the floor's share of the weight drifts. Which of the last two shows depends on
+    the platform (the unstable small bed is chaotic): on one machine (numba 0.68, AMD EPYC) it
+    sank 0.045 mm, inside the check's 0.05 mm, while the floor force drifted; on another (numba
+    0.68.1, numpy 2.4.6, AMD EPYC) the floor force ended within 0.4 % and the bed sank 0.36 mm.
+    The energy checks fail by orders of magnitude on both."""
     rows = V.resting_bed(hold_steps=2500, dt=2e-4, settled=bed)
     by = {r["name"].split(": ")[1]: r for r in rows}
     assert not by["rotational energy gain, max over 2nd half (J)"]["passed"], V.format_table(rows)
     assert not by["kinetic energy gain, max over 2nd half (J)"]["passed"]
-    assert not by["floor force / weight, end vs start"]["passed"]
+    assert not (by["floor force / weight, end vs start"]["passed"] and by["mean height change (mm)"]["passed"]), \
+        V.format_table(rows)
 
 
 def test_2e_4_is_refused_for_the_bench_material():

@@ -223,3 +223,65 @@ def test_bench_rom_sweep_places_the_levers_on_the_heldout_profiles(pile_model, p
     assert all(np.isfinite(p["speedup"]) and np.isfinite(p["accuracy"]) and p["accuracy"] <= 1.0 for p in doc["sweep"])
     assert len(calls) == 2  # two profiles, resolved once each for the experiment and all eleven sweep points
     assert (tmp_path / "s-plots" / "sweep.png").exists()
+
+
+@pytest.mark.slow
+def test_heldout_blade_release_exits_and_reused_resolved_runs(tmp_path, monkeypatch):
+    """``exits="release"`` runs the same experiment with the leaving particles resolved (recorded
+    in the settings; the reduced run differs, the resolved one is the same); ``reuse_resolved``
+    resolves each profile once per process."""
+    import importlib
+
+    B = importlib.import_module("granrom.core.experiments.blade")
+    B._RESOLVED_CACHE.clear()
+    grid = load_scene_spec("blade", scale=SCALE).grid()
+    model = train_synthetic_model(tmp_path / "blade.h5", scene="blade", grid=grid, seed=0)
+    profs = [phases_profile([(0.3, 1.0, -0.3), (0.3, 1.0, 0.3)], "p1")]
+    calls = []
+    real = B.blade
+
+    def counting(*a, **k):
+        calls.append(k.get("exits"))
+        return real(*a, **k)
+
+    monkeypatch.setattr(B, "blade", counting)
+    frz = H.heldout_blade(model, profiles=profs, reuse_resolved=True)
+    rel = H.heldout_blade(model, profiles=profs, exits="release", reuse_resolved=True)
+    assert calls == ["freeze", "release"] and len(B._RESOLVED_CACHE) == 1
+    assert frz.settings["exits"] == "freeze" and rel.settings["exits"] == "release"
+    assert rel.t_res == frz.t_res  # the resolved run (and its timing) reused
+    a, b = frz.per_profile[0], rel.per_profile[0]
+    assert np.isfinite(b["E_h_final"]) and b["E_h_final"] != a["E_h_final"]
+    with pytest.raises(ValueError, match="needs the engine"):
+        from granrom.core.rom.scene import ReducedScene
+        from granrom.core.experiments.common import load_predictor
+
+        ReducedScene(load_scene_spec("blade", scale=SCALE), load_predictor(model), "reduced", exits="release")
+
+
+def test_bench_rom_sweep_places_the_blade_levers(tmp_path, monkeypatch):
+    """--sweep with heldout-blade: the reduced step, the other exits and the packing corrections,
+    each a point on the same held-out profiles with the resolved runs reused."""
+    from granrom.core.cli import main
+    from granrom.core.experiments.heldout import ProfilesResult
+
+    seen = []
+
+    def fake(model_path, **k):
+        seen.append(k)
+        return ProfilesResult(name="heldout-blade", mode="reduced", t_real=1.0, t_res=10.0, t_red=0.1,
+                              reduction=0.0, error=0.25, error_measure="final-surface E_h", n_particles=10,
+                              settings={"dt_red": k.get("dt_red", 1 / 60)}, summary={"speedup": 100.0},
+                              per_profile=[], series={})
+
+    monkeypatch.setattr(H, "heldout_blade", fake)
+    grid = load_scene_spec("blade", scale=SCALE).grid()
+    model = train_synthetic_model(tmp_path / "blade.h5", scene="blade", grid=grid, seed=0)
+    out = tmp_path / "s.json"
+    assert main(["bench", "rom", "--json", str(out), "--experiments", "heldout-blade", "--blade-model", str(model),
+                 "--profiles", "2", "--sweep", "--threads", "1"]) == 0
+    settings = [p["setting"] for p in json.loads(out.read_text())["sweep"]]
+    assert settings == ["heldout-blade as run (dt_red=0.0167, exits freeze)", "heldout-blade dt_red=0.0333", "heldout-blade dt_red=0.1", "heldout-blade exits release",
+                        "heldout-blade packing relax", "heldout-blade packing settle"]
+    assert all(k["reuse_resolved"] for k in seen) and seen[0]["exits"] == "freeze"
+    assert seen[3]["exits"] == "release" and seen[4]["packing"] == "relax"
