@@ -17,7 +17,9 @@ its file.
 Every write is atomic (temporary file in the same directory, fsync, rename, fsync of the
 directory), so a crash leaves either the old or the new state, never a partial one. An upload is
 validated fully by :func:`granrom.core.rom.modelfile.load_model` (schema, shapes, finite values,
-scene and grid) *before* it is renamed into ``files/``. Versions are immutable: storing an
+scene and grid) *before* it is renamed into ``files/``, first in a child process
+(:func:`granrom.core.rom.modelprobe.probe_model_file`: a damaged file that crashes the HDF5
+library is refused instead of ending the service). Versions are immutable: storing an
 existing ``name/version`` again raises :class:`Conflict`.
 """
 from __future__ import annotations
@@ -215,7 +217,12 @@ class Registry:
 
         from granrom.server.modelinfo import describe
 
+        from granrom.core.rom.modelprobe import probe_model_file
+
         try:
+            # an upload is untrusted: a damaged file can crash the HDF5 library itself, so it is
+            # loaded by a child process first (its crash is a refusal here, not the service's end)
+            probe_model_file(tmp, expect_scene=self.scene, expect_grid=self.grid)
             model = load_model(tmp, expect_scene=self.scene, expect_grid=self.grid)
         except ValueError as exc:  # ModelFileError is a ValueError
             msg = str(exc).replace(str(tmp), filename or "upload")

@@ -116,6 +116,8 @@ class Simulation:
         self._n_pair_contacts = 0
         self._n_wall_contacts = 0
         self._body_v_prev = self.bodies.velocity.copy()
+        self._force_sums = (np.zeros((self.bodies.count, 3)), np.zeros((self.bodies.count, 3)))
+        self._force_sum_steps = 0
         th = self.threads
         self._hbuf = np.zeros((th, 0, 6))
         self._pack = np.zeros((0, 12))
@@ -450,8 +452,32 @@ class Simulation:
             acc = (b.velocity - self._body_v_prev) / dt
             b.reaction[:] = b.mass[:, None] * (acc - self.gravity) - b.contact_force
             self._body_v_prev = b.velocity.copy()
+            rs, cs = self._sums()
+            rs += b.reaction
+            cs += b.contact_force
+        self._force_sum_steps += 1
         if self.sleeping is not None and n:
             self.sleeping.update(self, self.step_count + 1)
+
+    def _sums(self) -> tuple[np.ndarray, np.ndarray]:
+        nb = self.bodies.count
+        if self._force_sums[0].shape[0] != nb:
+            self._force_sums = (np.zeros((nb, 3)), np.zeros((nb, 3)))
+        return self._force_sums
+
+    def reset_body_force_sums(self) -> None:
+        """Start new sums of the bodies' reaction and contact force (:meth:`body_force_sums`)."""
+        rs, cs = self._sums()
+        rs[:] = 0.0
+        cs[:] = 0.0
+        self._force_sum_steps = 0
+
+    def body_force_sums(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """Sums over the steps since :meth:`reset_body_force_sums` of every body's ``reaction``
+        and ``contact_force`` ((B, 3) N each, added after each step in order) and the number of
+        steps: the time average over a sample without stepping one step at a time."""
+        rs, cs = self._sums()
+        return rs.copy(), cs.copy(), int(self._force_sum_steps)
 
     def _can_run_fused(self) -> bool:
         """Whole steps may run inside one kernel call (:func:`fused.run_steps`): no sleeping or
@@ -483,12 +509,100 @@ class Simulation:
         for _ in range(done):
             self.t += self.dt
         self.step_count += done
+        self._force_sum_steps += done
         if done < nsteps:
             self._finish_step(m_step, m_build, m_over)
             self.t += self.dt
             self.step_count += 1
             done += 1
         return done
+
+    def _fused_drivers(self):
+        """The operations split for fused steps with bodies: (drivers, others), the drivers being
+        the operations that set a body's velocity every step from a profile
+        (:meth:`~granrom.core.scene.trajectory.VelocityDriver.velocity_table`), the others asked
+        for their next firing (one that acts every step keeps the Python-driven path)."""
+        drivers, others = [], []
+        for op in self.operations:
+            if callable(getattr(op, "velocity_table", None)) and getattr(getattr(op, "trigger", None),
+                                                                          "every_steps", None) == 1:
+                drivers.append(op)
+            else:
+                others.append(op)
+        return drivers, others
+
+    def _can_run_fused_bodies(self) -> bool:
+        """Whole steps with kinematic bodies and/or sleeping may run inside one kernel call
+        (:func:`fused.run_steps_bodies`): the lists are fresh and know the bodies' positions."""
+        b, nl = self.bodies, self.nlist
+        return (self.fused_steps and (b.count > 0 or self.sleeping is not None) and self.particles.n > 0
+                and self._ready() and nl.body_build.shape == b.position.shape
+                and self._body_v_prev.shape == b.velocity.shape)
+
+    def _run_fused_bodies(self, nsteps: int, drivers: list) -> int | None:
+        """Up to nsteps steps with bodies and sleeping in one kernel call; returns the steps
+        completed (as :meth:`_run_fused`), or None when a driver has no velocity table (then
+        nothing ran)."""
+        p, nl, prm, w, b = self.particles, self.nlist, self.params, self.walls, self.bodies
+        dt = self.dt
+        t = self.t
+        times = np.empty(nsteps)
+        for i in range(nsteps):  # the clock as the steps advance it (summed dt: the same round-off)
+            t += dt
+            times[i] = t
+        drv_body = np.zeros(len(drivers), dtype=np.int64)
+        drv_vel = np.zeros((nsteps, len(drivers), 3))
+        for j, op in enumerate(drivers):
+            tab = op.velocity_table(times)
+            if tab is None:
+                return None
+            drv_body[j] = int(op.body)
+            drv_vel[:, j, :] = tab
+        if self._body_fbuf.shape[1] != b.count:
+            self._body_fbuf = np.zeros((self.threads, b.count, 3))
+            self._body_tbuf = np.zeros((self.threads, b.count, 3))
+        sl = self.sleeping
+        if sl is not None:
+            quiet = sl.prepare(self)
+            every, elapsed = int(sl.every), float(sl.every * dt)
+            v_sleep, a_sleep, t_sleep, v_wake = float(sl.v_sleep), float(sl.a_sleep), float(sl.t_sleep), float(sl.v_wake)
+        else:
+            quiet, every, elapsed, v_sleep, a_sleep, t_sleep, v_wake = np.zeros(0), 0, 0.0, 0.0, 0.0, 0.0, 0.0
+        g0, g1, g2 = self.gravity
+        t0 = time.perf_counter()
+        done, m_step, m_build, m_over, n_sleep = F.run_steps_bodies(
+            nsteps, self.skin, p.n, p.x, p.v, p.w, p.f, p.tq, p.radius, p.mass, p.inertia, p.flags, nl.x_build,
+            self.move_reduced, self._pack, nl.start, nl.nbr, nl.hist_t, nl.hist_r, self._bounds, self._halo_hi,
+            self._ft, self._hbuf, self._ncontact, self._blk, self._blk_idx, self._row_bounds, nl.wstart, nl.widx,
+            self._wrow, nl.whist_t, nl.whist_r, w.point, w.normal, w.axis_u, w.axis_v, w.half_u, w.half_v, w.one_sided,
+            self._depth_now, w.friction, w.rolling_friction, w.body, w.local_point, b.position, b.velocity, b.mass,
+            nl.body_build, self._body_v_prev, b.contact_force, b.contact_torque, b.reaction, self._body_fbuf,
+            self._body_tbuf, self._wcount, self._law, prm.friction, prm.rolling_friction, dt, g0, g1, g2,
+            self.reach_criterion, nl.half_skin, drv_body, drv_vel, int(self.step_count), every, quiet, elapsed,
+            v_sleep, a_sleep, t_sleep, v_wake, self._body_speed_buf(b.count), *self._sums())
+        self.timers["fused_steps"] += time.perf_counter() - t0
+        if n_sleep >= 0:
+            sl.n_sleeping = int(n_sleep)
+        if done:
+            self._n_pair_contacts = int(self._ncontact.sum())
+            self._n_wall_contacts = int(self._wcount.sum())
+        for _ in range(done):
+            self.t += self.dt
+        self.step_count += done
+        self._force_sum_steps += done
+        if done < nsteps:
+            # the step number ``done`` was kicked and drifted and its bodies moved: finish it
+            self._finish_step(m_step, m_build, m_over)
+            self.t += self.dt
+            self.step_count += 1
+            done += 1
+        return done
+
+    def _body_speed_buf(self, nb: int) -> np.ndarray:
+        buf = getattr(self, "_bspeed", None)
+        if buf is None or buf.shape[0] != nb:
+            buf = self._bspeed = np.zeros(nb)
+        return buf
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` DEM steps; operations act after each step when their trigger fires.
@@ -511,6 +625,15 @@ class Simulation:
                     left -= self._run_fused(k)
                     self._act_operations()
                     continue
+            elif left > 1 and self._can_run_fused_bodies():
+                drivers, others = self._fused_drivers()
+                k = min(left, steps_until(others, self)) if others else left
+                if k >= 2:
+                    done = self._run_fused_bodies(k, drivers)
+                    if done is not None:
+                        left -= done
+                        self._act_operations()
+                        continue
             self._step_once()
             self.t += self.dt
             self.step_count += 1

@@ -36,19 +36,26 @@ class SleepPolicy:
     _version: int = -1
     _ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
 
+    def prepare(self, sim) -> np.ndarray:
+        """The quiet timers (n,) s for the current rows: after rows were added, removed or
+        reordered, those of the surviving particles are kept (matched by id), new rows start at 0."""
+        p = sim.particles
+        n = p.n
+        if self._version != p.version or self._quiet.shape[0] != n:
+            q = np.zeros(n)
+            if self._quiet.shape[0]:
+                common, a, c = np.intersect1d(p.ids[:n], self._ids, return_indices=True)
+                q[a] = self._quiet[c]
+            self._quiet, self._ids, self._version = q, p.ids[:n].copy(), p.version
+        return self._quiet
+
     def update(self, sim, step: int) -> None:
         """Called by the simulation at the end of step number ``step``."""
         if step % self.every:
             return
         p, nl, b = sim.particles, sim.nlist, sim.bodies
         n = p.n
-        if self._version != p.version or self._quiet.shape[0] != n:
-            # keep the quiet timers of surviving particles (matched by id)
-            q = np.zeros(n)
-            if self._quiet.shape[0]:
-                common, a, c = np.intersect1d(p.ids[:n], self._ids, return_indices=True)
-                q[a] = self._quiet[c]
-            self._quiet, self._ids, self._version = q, p.ids[:n].copy(), p.version
+        self.prepare(sim)
         speed = np.linalg.norm(b.velocity, axis=1) if b.count else np.zeros(0)
         g = sim.gravity
         self.n_sleeping = int(update_sleep(n, p.x, p.v, p.w, p.f, p.mass, p.radius, p.flags, self._quiet,

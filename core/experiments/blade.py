@@ -140,14 +140,12 @@ def blade(model_path: str | Path, scale: float = 0.5, duration: float | None = N
         with sim_progress(f"{name} {label} (bed {seed})", duration, progress) as bar:
             while sim.t - t0 < duration - 1e-9:
                 nsteps = max(1, int(round(sample_dt / sim.dt)))
-                acc = np.zeros(3)
-                acc_qs = np.zeros(3)
-                for _ in range(nsteps):  # force time-averaged over the sample (paper: 1/6 s)
-                    timer(sim.step, 1)
-                    acc += sim.bodies.reaction[b]
-                    acc_qs += weight - sim.bodies.contact_force[b]
-                f_res.append((acc / nsteps).tolist())
-                f_qs.append((acc_qs / nsteps).tolist())
+                # force time-averaged over the sample's steps (paper: 1/6 s), summed by the engine
+                sim.reset_body_force_sums()
+                timer(sim.step, nsteps)
+                rsum, csum, k = sim.body_force_sums()
+                f_res.append((rsum[b] / k).tolist())
+                f_qs.append(((k * weight - csum[b]) / k).tolist())
                 org = grid.world_origin(sim.bodies.position[b])
                 f = coarse_grain_particles(sim.particles, grid, origin=org)
                 c = _blade_controls(names, sim.bodies.velocity[b])

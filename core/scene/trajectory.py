@@ -31,6 +31,17 @@ class PiecewiseVelocity:
         i = int(np.searchsorted(self.ends, t, side="right"))
         return float(self.phases[i, 1]), float(self.phases[i, 2])
 
+    def velocities(self, times: np.ndarray) -> np.ndarray:
+        """(vx, vz) at many times (k,) s: (k, 2) m/s, the values of :meth:`velocity`."""
+        t = np.asarray(times, dtype=np.float64)
+        out = np.zeros((t.shape[0], 2))
+        if len(self.ends) == 0:
+            return out
+        on = (t >= self.t0) & (t < self.ends[-1])
+        i = np.searchsorted(self.ends, t[on], side="right")
+        out[on] = self.phases[i, 1:3]
+        return out
+
     def displacement(self, t: float) -> tuple[float, float]:
         """(dx, dz) m travelled from t0 to t."""
         dx = dz = 0.0
@@ -65,6 +76,19 @@ class VelocityDriver:
         sim.bodies.velocity[self.body] = (vx, 0.0, vz)
         self.last = (vx, vz)
 
+    def velocity_table(self, times: np.ndarray) -> np.ndarray | None:
+        """The body velocities (k, 3) m/s that :meth:`act` would set at each of ``times`` (k,) s
+        (the engine's fused steps set them in the kernel), or None when it acts less often than
+        every step or its profile has no vectorised form."""
+        f = getattr(self.profile, "velocities", None)
+        if f is None or getattr(self.trigger, "every_steps", None) != 1:
+            return None
+        vz = f(times)
+        out = np.zeros((vz.shape[0], 3))
+        out[:, 0] = vz[:, 0]
+        out[:, 2] = vz[:, 1]
+        return out
+
 
 class ProfileVelocity:
     """Velocity (vx, vz) as a function of time from a control profile
@@ -90,6 +114,18 @@ class ProfileVelocity:
             return 0.0, 0.0
         c = self.profile.at(s)
         return float(c.get("blade_velocity", 0.0)), float(c.get("blade_vertical_velocity", 0.0))
+
+    def velocities(self, times: np.ndarray) -> np.ndarray:
+        """(vx, vz) at many times (k,) s: (k, 2) m/s, the values of :meth:`velocity`."""
+        s = np.asarray(times, dtype=np.float64) - self.t0
+        out = np.zeros((s.shape[0], 2))
+        on = (s >= 0) & (s < self.profile.duration)
+        if on.any():
+            c = self.profile.sample(s[on])
+            for j, k in enumerate(("blade_velocity", "blade_vertical_velocity")):
+                if k in c:
+                    out[on, j] = c[k]
+        return out
 
 
 def trajectory_velocity(trajectory, spec, t0: float = 0.0):

@@ -20,6 +20,7 @@ from granrom.core.jitflags import JIT, JIT_HOT, JIT_PARALLEL_HOT
 from granrom.core.dem.kernels.contacts import BLOCK_FIELDS, NONDYN, PAIR_BLOCK, _wall_block, law_tuple, pair_forces
 from granrom.core.dem.kernels.integrate import half_kick, kick_drift
 from granrom.core.dem.kernels.neighbours import lists_outrun, wall_gap
+from granrom.core.dem.kernels.sleeping import update_sleep
 
 _B = PAIR_BLOCK
 
@@ -210,3 +211,93 @@ def run_steps(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_b
                     wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, blk, blk_idx, lawv, dt, g0, g1,
                     g2, True)
     return nsteps, 0.0, 0.0, -np.inf
+
+
+@numba.njit(**JIT)
+def run_steps_bodies(nsteps, skin, n, x, v, w, f, tq, radius, mass, inertia, flags, x_build, move_reduced, pack, start,
+                     nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, row_bounds, wstart, widx, wrow,
+                     whist, whrol, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r,
+                     wall_body, local_point, body_pos, body_vel, body_mass, body_build, body_v_prev, contact_force,
+                     contact_torque, reaction, body_fbuf, body_tbuf, wcount, lawv, mu, mu_r, dt, g0, g1, g2, reach,
+                     half_skin, drv_body, drv_vel, step0, sleep_every, quiet, sleep_elapsed, v_sleep, a_sleep, t_sleep,
+                     v_wake, body_speed, reaction_sum, contact_sum):
+    """:func:`run_steps` for scenes with kinematic bodies and sleeping: up to ``nsteps`` whole
+    steps in one call, each the step :class:`~granrom.core.dem.simulation.Simulation` drives from
+    Python, in the same order and arithmetic:
+
+    kick-drift; bodies moved by ``body_vel * dt`` and their walls placed (``point`` of walls with
+    ``wall_body >= 0`` at ``body_pos + local_point``); the checks (a displacement above ``skin``,
+    the rebuild test with the largest body displacement since the build, from ``body_build``
+    (nb, 3)); pair forces and the finish pass with the second half kick; the bodies' contact
+    force and torque (the threads' buffers summed in order) and ``reaction = m (dv/dt - g) -
+    contact_force`` (``body_v_prev`` (nb, 3) the previous step's velocity, updated); the sleep
+    update (:func:`~granrom.core.dem.kernels.sleeping.update_sleep`) after step number
+    ``step0 + s + 1`` when it is a multiple of ``sleep_every`` (0: no sleeping; ``quiet`` (n,)
+    the policy's timers, ``body_speed`` (nb,) scratch); then the prescribed bodies' velocities
+    for the next step: ``body_vel[drv_body[j]] = drv_vel[s, j]`` (``drv_vel`` (nsteps, nd, 3),
+    the drivers' velocities at the time reached by each step). ``reaction_sum`` and
+    ``contact_sum`` (nb, 3) get each step's reaction and contact force added.
+
+    Returns (steps completed, m_step, m_build, m_over, n_sleeping): as :func:`run_steps` (a step
+    that stopped early has been kicked and drifted, and its bodies moved); ``n_sleeping`` of the
+    last sleep update, -1 without one.
+    """
+    nb = body_pos.shape[0]
+    nw = wall_body.shape[0]
+    th = body_fbuf.shape[0]
+    n_sleep = -1
+    for s in range(nsteps):
+        m_step, m_build, m_over = kick_drift(n, x, v, w, f, tq, radius, mass, inertia, flags, dt, g0, g1, g2,
+                                             x_build, half_skin, move_reduced, pack)
+        for b in range(nb):
+            for d in range(3):
+                body_pos[b, d] += body_vel[b, d] * dt
+        for k in range(nw):
+            bk = wall_body[k]
+            if bk >= 0:
+                for d in range(3):
+                    point[k, d] = body_pos[bk, d] + local_point[k, d]
+        if not (m_step <= skin * skin):
+            return s, m_step, m_build, m_over, n_sleep
+        m_body = 0.0
+        for b in range(nb):
+            e0 = body_pos[b, 0] - body_build[b, 0]
+            e1 = body_pos[b, 1] - body_build[b, 1]
+            e2 = body_pos[b, 2] - body_build[b, 2]
+            q = e0 ** 2 + e1 ** 2 + e2 ** 2
+            if b == 0 or q > m_body:
+                m_body = q
+        body_disp = np.sqrt(m_body) if nb > 0 else 0.0
+        if lists_outrun(n, x, x_build, m_build, m_over, skin, half_skin, reach, body_disp):
+            return s, m_step, m_build, m_over, n_sleep
+        pair_forces(pack, start, nbr, hist, hrol, bounds, halo_hi, ft, hbuf, ncontact, blk, blk_idx, lawv, mu, mu_r,
+                    dt)
+        finish_step(row_bounds, bounds, halo_hi, ft, hbuf, x, v, w, radius, mass, inertia, flags, wstart, widx, wrow,
+                    whist, whrol, point, normal, axis_u, axis_v, half_u, half_v, one_sided, depth, wall_mu, wall_mu_r,
+                    wall_body, body_pos, body_vel, f, tq, body_fbuf, body_tbuf, wcount, blk, blk_idx, lawv, dt, g0, g1,
+                    g2, True)
+        for b in range(nb):
+            for d in range(3):
+                cf = body_fbuf[0, b, d]
+                ct = body_tbuf[0, b, d]
+                for t in range(1, th):
+                    cf += body_fbuf[t, b, d]
+                    ct += body_tbuf[t, b, d]
+                contact_force[b, d] = cf
+                contact_torque[b, d] = ct
+            gb = (g0, g1, g2)
+            for d in range(3):
+                acc = (body_vel[b, d] - body_v_prev[b, d]) / dt
+                reaction[b, d] = body_mass[b] * (acc - gb[d]) - contact_force[b, d]
+                body_v_prev[b, d] = body_vel[b, d]
+                reaction_sum[b, d] += reaction[b, d]
+                contact_sum[b, d] += contact_force[b, d]
+        if sleep_every > 0 and (step0 + s + 1) % sleep_every == 0:
+            for b in range(nb):
+                body_speed[b] = np.sqrt(body_vel[b, 0] ** 2 + body_vel[b, 1] ** 2 + body_vel[b, 2] ** 2)
+            n_sleep = update_sleep(n, x, v, w, f, mass, radius, flags, quiet, start, nbr, wstart, widx, wall_body,
+                                   body_speed, g0, g1, g2, sleep_elapsed, v_sleep, a_sleep, t_sleep, v_wake, skin)
+        for j in range(drv_body.shape[0]):
+            for d in range(3):
+                body_vel[drv_body[j], d] = drv_vel[s, j, d]
+    return nsteps, 0.0, 0.0, -np.inf, n_sleep

@@ -51,3 +51,68 @@ def test_pile_with_emitter_and_outlet_fused_equals_python_driven():
     assert acted_a == acted_b == list(range(7, 1201, 7))
     assert a.step_count == b.step_count and a.t == b.t
     assert np.array_equal(ids_a, ids_b) and np.array_equal(xa, xb) and np.array_equal(va, vb)
+
+
+def _blade_run(fused: bool, trajectory, steps: int, chunk: int, extra_every: int | None = None):
+    from granrom.core.dem.operations import Callback
+
+    sc = build_scene(load_scene_spec("blade", scale=0.25), seed=0, trajectory=trajectory)
+    sim = sc.sim
+    sim.fused_steps = fused
+    acted = []
+    if extra_every:
+        sim.add_operation(Callback(lambda s: acted.append(s.step_count), extra_every))
+    forces = []
+    for _ in range(steps // chunk):
+        sim.step(chunk)
+        forces.append((sim.bodies.reaction.copy(), sim.bodies.contact_force.copy(), sim.bodies.velocity.copy()))
+    p = sim.particles
+    order = np.argsort(p.ids[:p.n])
+    return dict(sim=sim, acted=acted, forces=forces, x=p.x[:p.n][order].copy(), v=p.v[:p.n][order].copy(),
+                flags=p.flags[:p.n][order].copy(), body=sim.bodies.position.copy(),
+                walls=sim.walls.point.copy(), sleeping=sim.sleeping.n_sleeping)
+
+
+@pytest.mark.skipif(__import__("numba").config.DISABLE_JIT, reason="thousands of DEM steps: JIT only")
+@pytest.mark.parametrize("trajectory", ["standard", "heldout"])
+def test_blade_with_body_driver_and_sleeping_fused_equals_python_driven(trajectory):
+    """The blade scene (a kinematic body driven every step, body walls, sleeping) in fused runs
+    (:func:`granrom.core.dem.kernels.fused.run_steps_bodies`) is bit for bit the Python-driven
+    run: particles, flags (sleep), the body, its walls, reaction and contact force after every
+    call, the sleep count, and an extra operation acts at the same steps."""
+    from granrom.core.profiles.heldout import heldout_profiles
+
+    traj = "standard" if trajectory == "standard" else heldout_profiles("blade", 1, seed=0, scale=0.25)[0]
+    a = _blade_run(True, traj, 1500, 150, extra_every=40)
+    b = _blade_run(False, traj, 1500, 150, extra_every=40)
+    assert a["sim"].timers["fused_steps"] > 0 and b["sim"].timers["fused_steps"] == 0
+    assert a["acted"] == b["acted"] == list(range(40, 1501, 40))
+    assert a["sim"].step_count == b["sim"].step_count == 1500 and a["sim"].t == b["sim"].t
+    for k in ("x", "v", "flags", "body", "walls"):
+        assert np.array_equal(a[k], b[k]), k
+    assert a["sleeping"] == b["sleeping"]
+    for fa, fb in zip(a["forces"], b["forces"]):
+        for u, w in zip(fa, fb):
+            assert np.array_equal(u, w)
+    sa, sb = a["sim"].body_force_sums(), b["sim"].body_force_sums()
+    assert sa[2] == sb[2] == 1500 and np.array_equal(sa[0], sb[0]) and np.array_equal(sa[1], sb[1])
+    a["sim"].reset_body_force_sums()
+    a["sim"].step(3)
+    r, c, k = a["sim"].body_force_sums()
+    assert k == 3 and np.all(np.isfinite(r)) and np.any(r != 0.0)
+
+
+def test_velocity_tables_are_the_drivers_own_values():
+    """The fused path sets the body velocities from a table; it holds exactly what the driver's
+    per-step evaluation gives (phases and a sampled profile, inside, at and beyond the ends)."""
+    from granrom.core.profiles.heldout import heldout_profiles
+    from granrom.core.scene.trajectory import PiecewiseVelocity, ProfileVelocity, VelocityDriver
+
+    prof = heldout_profiles("blade", 1, seed=3, scale=0.25)[0]
+    for pv in (PiecewiseVelocity([(0.5, 1.0, -0.2), (0.0, 3.0, 3.0), (1.0, 0.5, 0.0)], t0=0.25),
+               ProfileVelocity(prof, t0=0.1)):
+        times = np.concatenate([np.linspace(-0.1, 2.0 + pv.duration, 997), [0.25, 0.75, 1.75, 0.1]])
+        tab = VelocityDriver(pv).velocity_table(times)
+        want = np.array([[pv.velocity(float(t))[0], 0.0, pv.velocity(float(t))[1]] for t in times])
+        assert np.array_equal(tab, want)
+    assert VelocityDriver(PiecewiseVelocity([(1.0, 1.0, 0.0)]), every_steps=2).velocity_table(np.zeros(3)) is None
