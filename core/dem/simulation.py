@@ -503,6 +503,12 @@ class Simulation:
             self._body_tbuf, self._wcount, self._law, prm.friction, prm.rolling_friction, self.dt, g0, g1, g2,
             self.reach_criterion, nl.half_skin)
         self.timers["fused_steps"] += time.perf_counter() - t0
+        return self._after_fused(done, nsteps, m_step, m_build, m_over)
+
+    def _after_fused(self, done: int, nsteps: int, m_step: float, m_build: float, m_over: float) -> int:
+        """The bookkeeping after a fused kernel call that completed ``done`` of ``nsteps`` steps:
+        counters and clock; a step that stopped early (kicked and drifted, bodies moved) is
+        finished here (checks, rebuild, forces). Returns the steps taken."""
         if done:
             self._n_pair_contacts = int(self._ncontact.sum())
             self._n_wall_contacts = int(self._wcount.sum())
@@ -583,20 +589,7 @@ class Simulation:
         self.timers["fused_steps"] += time.perf_counter() - t0
         if n_sleep >= 0:
             sl.n_sleeping = int(n_sleep)
-        if done:
-            self._n_pair_contacts = int(self._ncontact.sum())
-            self._n_wall_contacts = int(self._wcount.sum())
-        for _ in range(done):
-            self.t += self.dt
-        self.step_count += done
-        self._force_sum_steps += done
-        if done < nsteps:
-            # the step number ``done`` was kicked and drifted and its bodies moved: finish it
-            self._finish_step(m_step, m_build, m_over)
-            self.t += self.dt
-            self.step_count += 1
-            done += 1
-        return done
+        return self._after_fused(done, nsteps, m_step, m_build, m_over)
 
     def _body_speed_buf(self, nb: int) -> np.ndarray:
         buf = getattr(self, "_bspeed", None)
