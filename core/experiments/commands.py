@@ -213,7 +213,8 @@ def _handler(args: argparse.Namespace) -> int:
             r = X.pile_discharge(m, scale=args.pile_scale, j=args.outlet_velocity, duration=args.discharge_time,
                                  dt_red=args.dt_red, seed=args.seed)
             sweep.append({"setting": f"model={m}", **r.row()})
-    if args.sweep and "heldout-pile" in exps:
+    done = {r.name for r in results}  # a sweep needs its experiment's own run (not a failed one)
+    if args.sweep and "heldout-pile" in done:
         # the levers on the held-out profiles: the reduced step, the advection's CFL number and any
         # --sweep-models (each resolved profile run is done once and reused)
         for dt, cfl in ((0.05, 0.3), (0.17, 0.3), (0.5, 0.3), (1.0, 0.3), (0.17, 1.0)):
@@ -251,7 +252,7 @@ def _handler(args: argparse.Namespace) -> int:
                                duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
                                state=args.pile_state, outlet_boundary=ob)
             sweep.append({"setting": f"heldout-pile model={m}", **r.row()})
-    if args.sweep and "heldout-blade" in exps:
+    if args.sweep and "heldout-blade" in done:
         # the blade's levers on the held-out trajectories (one resolved run per profile, reused):
         # the reduced step, the grid's exits and the packing corrections, each against the run's own
         hb = dict(k=args.profiles, profile_seed=args.seed, scale=args.blade_scale, seed=args.state_seed,

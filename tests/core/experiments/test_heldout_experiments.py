@@ -285,3 +285,22 @@ def test_bench_rom_sweep_places_the_blade_levers(tmp_path, monkeypatch):
                         "heldout-blade packing relax", "heldout-blade packing settle"]
     assert all(k["reuse_resolved"] for k in seen) and seen[0]["exits"] == "freeze"
     assert seen[3]["exits"] == "release" and seen[4]["packing"] == "relax"
+
+
+def test_bench_rom_sweep_after_a_failed_heldout_blade_is_skipped(tmp_path, monkeypatch):
+    """A heldout-blade that fails numerically is reported in ``failed``; its --sweep, which
+    needs the experiment's own run, is skipped instead of ending the bench."""
+    from granrom.core.cli import main
+    from granrom.core.dem.timestep import UnstableTimeStepError
+
+    def boom(model_path, **k):
+        raise UnstableTimeStepError("a particle moved 0.2 m in one step")
+
+    monkeypatch.setattr(H, "heldout_blade", boom)
+    grid = load_scene_spec("blade", scale=SCALE).grid()
+    model = train_synthetic_model(tmp_path / "blade.h5", scene="blade", grid=grid, seed=0)
+    out = tmp_path / "s.json"
+    assert main(["bench", "rom", "--json", str(out), "--experiments", "heldout-blade", "--blade-model", str(model),
+                 "--profiles", "2", "--sweep", "--threads", "1"]) == 1
+    doc = json.loads(out.read_text())
+    assert doc["failed"][0]["name"] == "heldout-blade" and doc["sweep"] == []
