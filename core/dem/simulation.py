@@ -34,6 +34,11 @@ is unchanged, its rows are slow). None turns speed-scaled skins off."""
 __all__ = ["Simulation", "UnstableTimeStepError"]
 
 
+FUSED_BODY_STEPS = 1024
+"""Largest run of :meth:`Simulation.step` in one call of the fused kernel with bodies (the
+velocity table of the drivers is built per call)."""
+
+
 class Simulation:
     """A resolved DEM system advancing in fixed time steps.
 
@@ -620,7 +625,9 @@ class Simulation:
                     continue
             elif left > 1 and self._can_run_fused_bodies():
                 drivers, others = self._fused_drivers()
-                k = min(left, steps_until(others, self)) if others else left
+                # at most FUSED_BODY_STEPS per call: the drivers' table is built for the whole run,
+                # and a run ends at every neighbour rebuild (a long step(n) would rebuild it each time)
+                k = min(left, FUSED_BODY_STEPS, steps_until(others, self) if others else left)
                 if k >= 2:
                     done = self._run_fused_bodies(k, drivers)
                     if done is not None:
