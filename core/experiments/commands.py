@@ -202,56 +202,55 @@ def _handler(args: argparse.Namespace) -> int:
     sweep = []
     if args.sweep and any(e in ("pile-discharge", "pile-fill") for e in exps):
         for dt in (0.05, 0.17, 0.5, 1.0):
-            r = X.pile_discharge(pile_model, scale=args.pile_scale, j=args.outlet_velocity,
-                                 duration=args.discharge_time, dt_red=dt, seed=args.seed)
-            sweep.append({"setting": f"dt_red={dt}", **r.row()})
+            _sweep_point(sweep, f"dt_red={dt}",
+                         lambda: X.pile_discharge(pile_model, scale=args.pile_scale, j=args.outlet_velocity,
+                                 duration=args.discharge_time, dt_red=dt, seed=args.seed))
         for eps in (0.005, 0.01, 0.05):
-            r = X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time, dt_red=args.dt_red,
-                            eps=eps, seed=args.seed, reuse_resolved=args.reuse_resolved)
-            sweep.append({"setting": f"eps={eps}", **r.row()})
+            _sweep_point(sweep, f"eps={eps}",
+                         lambda: X.pile_fill(pile_model, scale=args.pile_scale, duration=args.fill_time, dt_red=args.dt_red,
+                            eps=eps, seed=args.seed, reuse_resolved=args.reuse_resolved))
         for m in args.sweep_models:
-            r = X.pile_discharge(m, scale=args.pile_scale, j=args.outlet_velocity, duration=args.discharge_time,
-                                 dt_red=args.dt_red, seed=args.seed)
-            sweep.append({"setting": f"model={m}", **r.row()})
+            _sweep_point(sweep, f"model={m}",
+                         lambda: X.pile_discharge(m, scale=args.pile_scale, j=args.outlet_velocity, duration=args.discharge_time,
+                                 dt_red=args.dt_red, seed=args.seed))
     done = {r.name for r in results}  # a sweep needs its experiment's own run (not a failed one)
     if args.sweep and "heldout-pile" in done:
         # the levers on the held-out profiles: the reduced step, the advection's CFL number and any
         # --sweep-models (each resolved profile run is done once and reused)
         for dt, cfl in ((0.05, 0.3), (0.17, 0.3), (0.5, 0.3), (1.0, 0.3), (0.17, 1.0)):
-            r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+            _sweep_point(sweep, f"heldout-pile dt_red={dt} cfl={cfl}",
+                         lambda: H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                duration=args.heldout_time, dt_red=dt, cfl=cfl, seed=args.state_seed,
-                               state=args.pile_state, outlet_boundary=ob)
-            sweep.append({"setting": f"heldout-pile dt_red={dt} cfl={cfl}", **r.row()})
+                               state=args.pile_state, outlet_boundary=ob))
         # the packing lever: the field made divergence-free over the occupied voxels; the same with
         # the walls closed; and with the outflow through the bottom set by the outlet's piston
         for fc, label in (("divergence-free", "divergence-free field"),
                           ("divergence-free-walls", "divergence-free field, walls closed"),
                           ("divergence-free-outlet", "divergence-free field, walls closed, piston outflow")):
-            r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+            _sweep_point(sweep, f"heldout-pile dt_red={args.dt_red} {label}",
+                         lambda: H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
-                               state=args.pile_state, field_correction=fc, outlet_boundary=ob)
-            sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} {label}", **r.row()})
+                               state=args.pile_state, field_correction=fc, outlet_boundary=ob))
         # the other packing levers, after each advection: reduced particles kept apart (relax), the
         # gaps under them closed (settle); each unless it is the run's own setting
         for pk_other in ("relax", "settle"):
             if pk_other == pk:
                 continue
-            r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+            _sweep_point(sweep, f"heldout-pile dt_red={args.dt_red} packing {pk_other}",
+                         lambda: H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
-                               state=args.pile_state, packing=pk_other, outlet_boundary=ob)
-            sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} packing {pk_other}", **r.row()})
+                               state=args.pile_state, packing=pk_other, outlet_boundary=ob))
         # the outlet's boundary value: the other setting than the one the experiment used
         other = not next(r for r in results if r.name == "heldout-pile").settings["outlet_boundary"]
-        r = H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+        _sweep_point(sweep, f"heldout-pile dt_red={args.dt_red} outlet boundary {'on' if other else 'off'}",
+                     lambda: H.heldout_pile(pile_model, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                            duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
-                           state=args.pile_state, outlet_boundary=other)
-        sweep.append({"setting": f"heldout-pile dt_red={args.dt_red} outlet boundary {'on' if other else 'off'}",
-                      **r.row()})
+                           state=args.pile_state, outlet_boundary=other))
         for m in args.sweep_models:
-            r = H.heldout_pile(m, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
+            _sweep_point(sweep, f"heldout-pile model={m}",
+                         lambda: H.heldout_pile(m, k=args.profiles, profile_seed=args.seed, scale=args.pile_scale,
                                duration=args.heldout_time, dt_red=args.dt_red, seed=args.state_seed,
-                               state=args.pile_state, outlet_boundary=ob)
-            sweep.append({"setting": f"heldout-pile model={m}", **r.row()})
+                               state=args.pile_state, outlet_boundary=ob))
     if args.sweep and "heldout-blade" in done:
         # the blade's levers on the held-out trajectories (one resolved run per profile, reused):
         # the reduced step, the grid's exits and the packing corrections, each against the run's own
@@ -261,22 +260,25 @@ def _handler(args: argparse.Namespace) -> int:
         sweep.append({"setting": f"heldout-blade as run (dt_red={own.settings['dt_red']:.3g}, exits {args.exits})",
                       **own.row()})
         for dt in (1 / 30, 1 / 10):
-            r = H.heldout_blade(blade_model, dt_red=dt, packing=pk, exits=args.exits, **hb)
-            sweep.append({"setting": f"heldout-blade dt_red={dt:.3g}", **r.row()})
+            _sweep_point(sweep, f"heldout-blade dt_red={dt:.3g}",
+                         lambda: H.heldout_blade(blade_model, dt_red=dt, packing=pk, exits=args.exits, **hb))
         other_exits = "release" if args.exits == "freeze" else "freeze"
-        r = H.heldout_blade(blade_model, packing=pk, exits=other_exits, **hb)
-        sweep.append({"setting": f"heldout-blade exits {other_exits}", **r.row()})
+        _sweep_point(sweep, f"heldout-blade exits {other_exits}",
+                     lambda: H.heldout_blade(blade_model, packing=pk, exits=other_exits, **hb))
         for pk_other in ("relax", "settle"):
             if pk_other == pk:
                 continue
-            r = H.heldout_blade(blade_model, packing=pk_other, exits=args.exits, **hb)
-            sweep.append({"setting": f"heldout-blade packing {pk_other}", **r.row()})
+            _sweep_point(sweep, f"heldout-blade packing {pk_other}",
+                         lambda: H.heldout_blade(blade_model, packing=pk_other, exits=args.exits, **hb))
     thr = X.step_throughput(pile_model) if args.throughput else []
     print()
     print(X.table(results))
     if sweep:
         print("\nsweep: speed-up against error")
         for s in sweep:
+            if "failed" in s:
+                print(f"  {s['setting']:28s} FAILED: {s['failed']}")
+                continue
             print(f"  {s['setting']:28s} {s['name']:15s} speed-up {s['speedup']:8.3g}  accuracy {100 * s['accuracy']:6.1f}%")
     for row in thr:
         print(f"reduced step, {row['n']:>8d} particles: {row['ms_per_step']:8.2f} ms/step "
@@ -295,8 +297,9 @@ def _handler(args: argparse.Namespace) -> int:
     print(f"\nwrote {out} and {len(plots)} plots")
     if args.synthetic:
         print("NOTE: synthetic models -- the accuracy numbers only check the machinery.")
-    if failed:
-        print("FAILED: " + "; ".join(f"{f['name']} ({f['error']})" for f in failed), flush=True)
+    bad_points = [f"sweep point {s['setting']} ({s['failed']})" for s in sweep if "failed" in s]
+    if failed or bad_points:
+        print("FAILED: " + "; ".join([f"{f['name']} ({f['error']})" for f in failed] + bad_points), flush=True)
         return 1
     return 0
 
@@ -382,6 +385,22 @@ def _user_profiles(items, interp) -> list[tuple[str, object]]:
         check_scene_controls(p, scene)
         out.append((scene, p))
     return out
+
+
+def _sweep_point(sweep: list, setting: str, run) -> None:
+    """One ``--sweep`` point: ``run()`` (an experiment) appended as ``{"setting", **row}``; a
+    numerical failure (non-finite state, a particle faster than the skin) is appended as
+    ``{"setting", "failed": message}`` and the sweep goes on with its other points."""
+    from granrom.core.dem.timestep import UnstableTimeStepError
+
+    try:
+        r = run()
+    except (UnstableTimeStepError, FloatingPointError) as e:
+        msg = f"{type(e).__name__}: {e}"
+        print(f"sweep point {setting}: FAILED ({msg}); going on with the other points", flush=True)
+        sweep.append({"setting": setting, "failed": msg})
+        return
+    sweep.append({"setting": setting, **r.row()})
 
 
 def _shipped(scene: str, scale: float | None = None):

@@ -304,3 +304,32 @@ def test_bench_rom_sweep_after_a_failed_heldout_blade_is_skipped(tmp_path, monke
                  "--profiles", "2", "--sweep", "--threads", "1"]) == 1
     doc = json.loads(out.read_text())
     assert doc["failed"][0]["name"] == "heldout-blade" and doc["sweep"] == []
+
+
+def test_bench_rom_sweep_point_that_fails_is_listed_and_the_others_run(tmp_path, monkeypatch):
+    """A sweep point that fails numerically (the full-width blade at dt_red 1/30 s once moved a
+    particle beyond the skin) is written as ``{"setting", "failed"}``; the other points still
+    run, the JSON and the plot are written, the command exits 1."""
+    from granrom.core.cli import main
+    from granrom.core.dem.timestep import UnstableTimeStepError
+    from granrom.core.experiments.heldout import ProfilesResult
+
+    def fake(model_path, **k):
+        if k.get("dt_red") == 1 / 30:
+            raise UnstableTimeStepError("a particle moved 0.0252 m in one step (> skin 0.02 m)")
+        return ProfilesResult(name="heldout-blade", mode="reduced", t_real=1.0, t_res=10.0, t_red=0.1,
+                              reduction=0.0, error=0.25, error_measure="final-surface E_h", n_particles=10,
+                              settings={"dt_red": k.get("dt_red", 1 / 60)}, summary={"speedup": 100.0},
+                              per_profile=[], series={})
+
+    monkeypatch.setattr(H, "heldout_blade", fake)
+    grid = load_scene_spec("blade", scale=SCALE).grid()
+    model = train_synthetic_model(tmp_path / "blade.h5", scene="blade", grid=grid, seed=0)
+    out = tmp_path / "s.json"
+    assert main(["bench", "rom", "--json", str(out), "--experiments", "heldout-blade", "--blade-model", str(model),
+                 "--profiles", "2", "--sweep", "--threads", "1"]) == 1
+    sweep = json.loads(out.read_text())["sweep"]
+    assert sweep[1] == {"setting": "heldout-blade dt_red=0.0333",
+                        "failed": "UnstableTimeStepError: a particle moved 0.0252 m in one step (> skin 0.02 m)"}
+    assert len(sweep) == 6 and all("speedup" in p for i, p in enumerate(sweep) if i != 1)
+    assert (tmp_path / "s-plots" / "sweep.png").exists()
