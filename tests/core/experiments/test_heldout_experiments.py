@@ -307,8 +307,8 @@ def test_bench_rom_sweep_after_a_failed_heldout_blade_is_skipped(tmp_path, monke
 
 
 def test_bench_rom_sweep_point_that_fails_is_listed_and_the_others_run(tmp_path, monkeypatch):
-    """A sweep point that fails numerically (the full-width blade at dt_red 1/30 s once moved a
-    particle beyond the skin) is written as ``{"setting", "failed"}``; the other points still
+    """A sweep point that fails numerically (the full-width blade with --exits release once moved
+    a particle beyond the skin) is written as ``{"setting", "failed"}``; the other points still
     run, the JSON and the plot are written, the command exits 1."""
     from granrom.core.cli import main
     from granrom.core.dem.timestep import UnstableTimeStepError
