@@ -259,20 +259,24 @@ def test_heldout_blade_release_exits_and_reused_resolved_runs(tmp_path, monkeypa
         ReducedScene(load_scene_spec("blade", scale=SCALE), load_predictor(model), "reduced", exits="release")
 
 
+def _fake_blade_result(k: dict):
+    """A stand-in heldout-blade result for the CLI wiring tests (no simulation)."""
+    return H.ProfilesResult(name="heldout-blade", mode="reduced", t_real=1.0, t_res=10.0, t_red=0.1, reduction=0.0,
+                            error=0.25, error_measure="final-surface E_h", n_particles=10,
+                            settings={"dt_red": k.get("dt_red", 1 / 60)}, summary={"speedup": 100.0},
+                            per_profile=[], series={})
+
+
 def test_bench_rom_sweep_places_the_blade_levers(tmp_path, monkeypatch):
     """--sweep with heldout-blade: the reduced step, the other exits and the packing corrections,
     each a point on the same held-out profiles with the resolved runs reused."""
     from granrom.core.cli import main
-    from granrom.core.experiments.heldout import ProfilesResult
 
     seen = []
 
     def fake(model_path, **k):
         seen.append(k)
-        return ProfilesResult(name="heldout-blade", mode="reduced", t_real=1.0, t_res=10.0, t_red=0.1,
-                              reduction=0.0, error=0.25, error_measure="final-surface E_h", n_particles=10,
-                              settings={"dt_red": k.get("dt_red", 1 / 60)}, summary={"speedup": 100.0},
-                              per_profile=[], series={})
+        return _fake_blade_result(k)
 
     monkeypatch.setattr(H, "heldout_blade", fake)
     grid = load_scene_spec("blade", scale=SCALE).grid()
@@ -312,15 +316,11 @@ def test_bench_rom_sweep_point_that_fails_is_listed_and_the_others_run(tmp_path,
     run, the JSON and the plot are written, the command exits 1."""
     from granrom.core.cli import main
     from granrom.core.dem.timestep import UnstableTimeStepError
-    from granrom.core.experiments.heldout import ProfilesResult
 
     def fake(model_path, **k):
         if k.get("dt_red") == 1 / 30:
             raise UnstableTimeStepError("a particle moved 0.0252 m in one step (> skin 0.02 m)")
-        return ProfilesResult(name="heldout-blade", mode="reduced", t_real=1.0, t_res=10.0, t_red=0.1,
-                              reduction=0.0, error=0.25, error_measure="final-surface E_h", n_particles=10,
-                              settings={"dt_red": k.get("dt_red", 1 / 60)}, summary={"speedup": 100.0},
-                              per_profile=[], series={})
+        return _fake_blade_result(k)
 
     monkeypatch.setattr(H, "heldout_blade", fake)
     grid = load_scene_spec("blade", scale=SCALE).grid()
