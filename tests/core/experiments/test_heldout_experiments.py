@@ -267,11 +267,22 @@ def _fake_blade_result(k: dict):
                             per_profile=[], series={})
 
 
+def _blade_sweep_cli(tmp_path, expect_rc: int):
+    """``bench rom --experiments heldout-blade --sweep`` on a synthetic blade model (heldout_blade
+    patched by the caller); returns the JSON path."""
+    from granrom.core.cli import main
+
+    grid = load_scene_spec("blade", scale=SCALE).grid()
+    model = train_synthetic_model(tmp_path / "blade.h5", scene="blade", grid=grid, seed=0)
+    out = tmp_path / "s.json"
+    assert main(["bench", "rom", "--json", str(out), "--experiments", "heldout-blade", "--blade-model", str(model),
+                 "--profiles", "2", "--sweep", "--threads", "1"]) == expect_rc
+    return out
+
+
 def test_bench_rom_sweep_places_the_blade_levers(tmp_path, monkeypatch):
     """--sweep with heldout-blade: the reduced step, the other exits and the packing corrections,
     each a point on the same held-out profiles with the resolved runs reused."""
-    from granrom.core.cli import main
-
     seen = []
 
     def fake(model_path, **k):
@@ -279,11 +290,7 @@ def test_bench_rom_sweep_places_the_blade_levers(tmp_path, monkeypatch):
         return _fake_blade_result(k)
 
     monkeypatch.setattr(H, "heldout_blade", fake)
-    grid = load_scene_spec("blade", scale=SCALE).grid()
-    model = train_synthetic_model(tmp_path / "blade.h5", scene="blade", grid=grid, seed=0)
-    out = tmp_path / "s.json"
-    assert main(["bench", "rom", "--json", str(out), "--experiments", "heldout-blade", "--blade-model", str(model),
-                 "--profiles", "2", "--sweep", "--threads", "1"]) == 0
+    out = _blade_sweep_cli(tmp_path, expect_rc=0)
     settings = [p["setting"] for p in json.loads(out.read_text())["sweep"]]
     assert settings == ["heldout-blade as run (dt_red=0.0167, exits freeze)", "heldout-blade dt_red=0.0333", "heldout-blade dt_red=0.1", "heldout-blade exits release",
                         "heldout-blade packing relax", "heldout-blade packing settle"]
@@ -294,18 +301,13 @@ def test_bench_rom_sweep_places_the_blade_levers(tmp_path, monkeypatch):
 def test_bench_rom_sweep_after_a_failed_heldout_blade_is_skipped(tmp_path, monkeypatch):
     """A heldout-blade that fails numerically is reported in ``failed``; its --sweep, which
     needs the experiment's own run, is skipped instead of ending the bench."""
-    from granrom.core.cli import main
     from granrom.core.dem.timestep import UnstableTimeStepError
 
     def boom(model_path, **k):
         raise UnstableTimeStepError("a particle moved 0.2 m in one step")
 
     monkeypatch.setattr(H, "heldout_blade", boom)
-    grid = load_scene_spec("blade", scale=SCALE).grid()
-    model = train_synthetic_model(tmp_path / "blade.h5", scene="blade", grid=grid, seed=0)
-    out = tmp_path / "s.json"
-    assert main(["bench", "rom", "--json", str(out), "--experiments", "heldout-blade", "--blade-model", str(model),
-                 "--profiles", "2", "--sweep", "--threads", "1"]) == 1
+    out = _blade_sweep_cli(tmp_path, expect_rc=1)
     doc = json.loads(out.read_text())
     assert doc["failed"][0]["name"] == "heldout-blade" and doc["sweep"] == []
 
@@ -314,7 +316,6 @@ def test_bench_rom_sweep_point_that_fails_is_listed_and_the_others_run(tmp_path,
     """A sweep point that fails numerically (the full-width blade with --exits release once moved
     a particle beyond the skin) is written as ``{"setting", "failed"}``; the other points still
     run, the JSON and the plot are written, the command exits 1."""
-    from granrom.core.cli import main
     from granrom.core.dem.timestep import UnstableTimeStepError
 
     def fake(model_path, **k):
@@ -323,11 +324,7 @@ def test_bench_rom_sweep_point_that_fails_is_listed_and_the_others_run(tmp_path,
         return _fake_blade_result(k)
 
     monkeypatch.setattr(H, "heldout_blade", fake)
-    grid = load_scene_spec("blade", scale=SCALE).grid()
-    model = train_synthetic_model(tmp_path / "blade.h5", scene="blade", grid=grid, seed=0)
-    out = tmp_path / "s.json"
-    assert main(["bench", "rom", "--json", str(out), "--experiments", "heldout-blade", "--blade-model", str(model),
-                 "--profiles", "2", "--sweep", "--threads", "1"]) == 1
+    out = _blade_sweep_cli(tmp_path, expect_rc=1)
     sweep = json.loads(out.read_text())["sweep"]
     assert sweep[1] == {"setting": "heldout-blade dt_red=0.0333",
                         "failed": "UnstableTimeStepError: a particle moved 0.0252 m in one step (> skin 0.02 m)"}
